@@ -1,0 +1,187 @@
+"""The shared machinery of simulated plants: symbolic model -> integrator -> Plant.
+
+A concrete plant writes its physics once as a :class:`SymbolicModel` (CasADi
+expressions); :class:`SimulatedPlant` turns it into
+
+- ``dynamics``: ``casadi.Function(x, a, p) -> xdot``, the explicit ODE;
+- ``step_function``: ``casadi.Function(x, a, p) -> (x_next, s_next)``, one
+  control period ``dt`` of a CasADi integrator followed by the output map;
+
+and implements the :class:`softctl.Plant` protocol on top (``reset``/``step``,
+seeded measurement noise, parameters changed by value without rebuilding).
+
+Stiff dynamics are integrated by Radau IIA collocation (CasADi
+``collocation``, scheme ``radau``), which is L-stable: a mode far faster than
+``dt`` (here the finger's inertia against its damping) is damped out instead of
+blowing up. The model is handed to it in semi-explicit DAE form,
+``xdot = ode(x, z)``, ``0 = alg(x, z)``, so that the Newton iterations work on
+force-sized residuals instead of on accelerations of order 1e4.
+``method="cvodes"`` (variable-step BDF) is the accurate reference the tests
+compare against.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from softctl._checks import as_vector
+
+__all__ = ["SymbolicModel", "SimulatedPlant"]
+
+
+@dataclass
+class SymbolicModel:
+    """The physics of a plant as CasADi expressions.
+
+    Attributes
+    ----------
+    x, a, p : casadi.SX
+        Differential state, action (in ``[-1, 1]^da``) and physical parameters.
+    ode : casadi.SX
+        ``xdot`` in terms of ``x``, ``a``, ``p`` and the algebraic ``z``.
+    output : casadi.SX
+        Measurement ``s`` (mm) in terms of ``x`` and ``p``.
+    xdot : casadi.SX
+        The same ODE in explicit form (``z`` eliminated), for ``dynamics``.
+    z, alg : casadi.SX
+        Algebraic variables and their equations ``0 = alg``; empty if none.
+    parameters : dict
+        Parameter name -> default value, in the order of ``p``.
+    x0 : numpy.ndarray
+        The rest state that ``reset`` returns to.
+    """
+
+    x: ca.SX
+    a: ca.SX
+    p: ca.SX
+    ode: ca.SX
+    output: ca.SX
+    xdot: ca.SX
+    parameters: dict
+    x0: np.ndarray
+    z: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+    alg: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+
+
+class SimulatedPlant:
+    """A :class:`softctl.Plant` simulated from a :class:`SymbolicModel`.
+
+    Parameters
+    ----------
+    model : SymbolicModel
+    dt : float
+        Control period, s: each ``step`` holds the action for ``dt``.
+    noise_std : float
+        Standard deviation of additive Gaussian measurement noise, mm
+        (0 = noise-free). Seeded by ``seed`` / ``reset(seed)``.
+    seed : int, optional
+    method : {"radau", "cvodes"}
+        Integrator (see the module docstring).
+    **params
+        Values for the model's physical parameters (names in ``parameters``).
+    """
+
+    name = "simulated"
+
+    def __init__(self, model: SymbolicModel, *, dt: float = 0.1, noise_std: float = 0.0,
+                 seed: int | None = None, method: str = "radau", **params):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (np.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be >= 0 mm, got {noise_std!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.noise_std = float(noise_std)
+        self.method = method
+        self.state_dim = model.output.numel()
+        self.action_dim = model.a.numel()
+        self._p = np.array(list(model.parameters.values()), dtype=float)
+        self.set_params(**params)
+        self.dynamics = ca.Function("dynamics", [model.x, model.a, model.p], [model.xdot],
+                                    ["x", "a", "p"], ["xdot"])
+        self.output_function = ca.Function("output", [model.x, model.p], [model.output],
+                                           ["x", "p"], ["s"])
+        self.step_function = self._discretise(method)
+        self._rng = np.random.default_rng(seed)
+        self._x = np.array(model.x0, dtype=float)
+
+    # -- construction ---------------------------------------------------------------
+    def _discretise(self, method: str) -> ca.Function:
+        m = self.model
+        u = ca.vertcat(m.a, m.p)
+        if method == "radau":
+            dae = {"x": m.x, "z": m.z, "p": u, "ode": m.ode, "alg": m.alg}
+            opts = {"collocation_scheme": "radau", "interpolation_order": 3,
+                    "number_of_finite_elements": 1, "rootfinder": "newton",
+                    # residuals are force-sized (DAE form): 1e-9 is far below
+                    # anything the output can show, and reachable in doubles.
+                    "rootfinder_options": {"abstol": 1e-9, "abstolStep": 1e-12}}
+            integ = ca.integrator("discrete", "collocation", dae, 0.0, self.dt, opts)
+        elif method == "cvodes":
+            dae = {"x": m.x, "p": u, "ode": m.xdot}
+            integ = ca.integrator("discrete", "cvodes", dae, 0.0, self.dt,
+                                  {"abstol": 1e-10, "reltol": 1e-10})
+        else:
+            raise ValueError(f"method must be 'radau' or 'cvodes', got {method!r}")
+        x_next = integ(x0=m.x, p=u)["xf"]
+        s_next = ca.substitute(m.output, m.x, x_next)
+        return ca.Function("step", [m.x, m.a, m.p], [x_next, s_next],
+                           ["x", "a", "p"], ["x_next", "s_next"])
+
+    # -- parameters -----------------------------------------------------------------
+    @property
+    def params(self) -> dict:
+        """Current physical parameters, name -> value (units in the plant's docstring)."""
+        return dict(zip(self.model.parameters, self._p.tolist()))
+
+    def set_params(self, **values) -> None:
+        """Change physical parameters by value; nothing is rebuilt."""
+        names = list(self.model.parameters)
+        for key, value in values.items():
+            if key not in self.model.parameters:
+                raise KeyError(f"unknown parameter {key!r}; this plant has {names}")
+            value = float(value)
+            if not np.isfinite(value):
+                raise ValueError(f"parameter {key} must be finite, got {value}")
+            self._p[names.index(key)] = value
+
+    # -- the Plant protocol ---------------------------------------------------------
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Return to rest; ``seed`` reseeds the measurement noise. Returns ``s_0``, (ds,)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._x = np.array(self.model.x0, dtype=float)
+        s = self.output_function(self._x, self._p).full().ravel()
+        return self._measure(s)
+
+    def step(self, a) -> np.ndarray:
+        """Hold action ``a`` (da,) in ``[-1, 1]`` for ``dt``; return ``s_{t+1}`` (ds,) in mm.
+
+        Raises ``ValueError`` for a wrong shape, a non-finite value, or a value
+        outside ``[-1, 1]`` (beyond 1e-9 of rounding, which is clipped).
+        """
+        a = as_vector(a, self.action_dim, "action")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a}")
+        if np.abs(a).max() > 1.0 + 1e-9:
+            raise ValueError(f"action must lie in [-1, 1], got {a}")
+        x_next, s_next = self.step_function(self._x, np.clip(a, -1.0, 1.0), self._p)
+        self._x = x_next.full().ravel()
+        return self._measure(s_next.full().ravel())
+
+    @property
+    def state(self) -> np.ndarray:
+        """The internal (differential) state ``x``; a copy."""
+        return self._x.copy()
+
+    def _measure(self, s: np.ndarray) -> np.ndarray:
+        if self.noise_std > 0:
+            s = s + self._rng.normal(0.0, self.noise_std, size=s.shape)
+        return s
+
+    def __repr__(self) -> str:
+        params = ", ".join(f"{k}={v:g}" for k, v in self.params.items())
+        return f"{type(self).__name__}(dt={self.dt:g}, noise_std={self.noise_std:g}, {params})"

@@ -1,0 +1,19 @@
+"""Input checks shared by plants, controllers and the runner."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def as_vector(value, dim: int, what: str) -> np.ndarray:
+    """``value`` as a float vector of shape ``(dim,)``; a scalar is accepted when ``dim == 1``.
+
+    Raises ``ValueError`` naming ``what`` and both shapes otherwise. Finiteness
+    is not checked here: callers decide what a NaN means for them.
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (dim,):
+        return arr
+    if arr.ndim == 0 and dim == 1:
+        return arr.reshape(1)
+    raise ValueError(f"{what} must have shape ({dim},), got shape {arr.shape}")

@@ -1,0 +1,116 @@
+"""The ``softctl`` command line.
+
+    softctl run --plant finger --controller adapj --task sine-steps --out runs/demo
+
+Every command that produces numbers also writes them as JSON under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .experiment import CONTROLLERS, PLANTS, TASKS, make_controller, make_plant, make_task
+from .solvers import UPDATE_RULES
+
+__all__ = ["main"]
+
+
+def _table(rows: list[dict]) -> str:
+    """A plain-text table of ``rows`` (same keys), columns padded."""
+    keys = list(rows[0])
+    cells = [[str(r[k]) for k in keys] for r in rows]
+    widths = [max(len(k), *(len(c[i]) for c in cells)) for i, k in enumerate(keys)]
+    line = lambda vals: "  ".join(v.rjust(w) for v, w in zip(vals, widths))
+    return "\n".join([line(keys), line(["-" * w for w in widths])] + [line(c) for c in cells])
+
+
+def _cmd_run(args) -> int:
+    plant = make_plant(args.plant, dt=args.dt, noise_std=args.noise_std, seed=args.seed)
+    task = make_task(args.task, plant.dt)
+    options = {}
+    if args.controller == "adapj":
+        for key in ("rule", "trust_radius"):
+            if getattr(args, key) is not None:
+                options[key] = getattr(args, key)
+    print(f"initialising {args.controller} on {args.plant} "
+          f"({args.fit_samples or CONTROLLERS[args.controller][1]} babbling samples, seed {args.seed})",
+          file=sys.stderr)
+    controller = make_controller(args.controller, plant, seed=args.seed,
+                                 n_samples=args.fit_samples, **options)
+    from .runner import run
+    result = run(plant, controller, task, seed=args.seed, progress=not args.no_progress)
+    out = result.save(args.out)
+    from .plots import tracking_figure
+    tracking_figure(result, out / "tracking.png")
+    summary = result.summary()
+    print(_table([{
+        "controller": summary["controller"], "plant": summary["plant"], "task": summary["task"],
+        "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
+        "step median (us)": f"{summary['step_time_us_median']:.1f}",
+        "params": summary["n_params"],
+        "fit (ms)": f"{summary['fit_time_ms']:.2f}",
+        "fit samples": summary["n_fit_samples"],
+    }]))
+    if "matrices_final" in summary:
+        for when in ("initial", "final"):
+            mats = summary[f"matrices_{when}"]
+            text = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4)}" for k, v in mats.items())
+            print(f"{when:>7}: {text}")
+    print(f"wrote {out / 'result.json'}, {out / 'result.npz'}, {out / 'tracking.png'}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="softctl",
+        description="Optimisation-centred control of soft manipulators: AdapJ and its "
+                    "baselines on simulated plants (and, later, the pneumatic rig).",
+        epilog="Run 'softctl COMMAND --help' for a command's options.")
+    parser.add_argument("--version", action="version", version=f"softctl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run", help="run one controller on one plant and task; write result.json and tracking.png",
+        description="Initialise a controller the paper's way (motor babbling on the plant, "
+                    "then its own fit), close the loop on a task, print MAE ± std (mm), "
+                    "compute time per step, parameter count and fit time, and write "
+                    "OUT/result.json, OUT/result.npz and OUT/tracking.png.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    run.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
+    run.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS), help="controller")
+    run.add_argument("--task", default="sine-steps", choices=sorted(TASKS), help="reference trajectory")
+    run.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder")
+    run.add_argument("--seed", type=int, default=0, help="seeds babbling and measurement noise")
+    run.add_argument("--dt", type=float, default=0.1, help="control period, s")
+    run.add_argument("--noise-std", type=float, default=0.0, help="measurement noise, mm")
+    run.add_argument("--fit-samples", type=int, default=None,
+                     help="babbling samples for the fit (default: the paper's, 100 for adapj)")
+    run.add_argument("--rule", choices=UPDATE_RULES, default=None,
+                     help="AdapJ online update rule (default lm)")
+    run.add_argument("--trust-radius", type=float, default=None,
+                     help="AdapJ's largest parameter step per update (eq. 2.11)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.set_defaults(handler=_cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return args.handler(args)
+    except (ValueError, KeyError) as exc:
+        print(f"softctl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""AdapJ, the adaptive extended Jacobian controller (paper Sec. 2.2-2.3).
+
+The action is linear in the target, the current state and the last action,
+with three independent matrices (eq. 2.9)::
+
+    a_t = A0 sd_{t+1} + A1 s_t + B0 a_{t-1}
+
+initialised by batch least squares on motor-babbling data (eq. 2.10) and
+updated online as an inverse model: once ``s_{t+1}`` is measured, the sample
+``([s_{t+1}, s_t, a_{t-1}], a_t)`` is one step of an online regression with a
+trust region (eq. 2.11-2.12, :class:`softctl.solvers.OnlineLinearRegression`).
+
+>>> controller = AdapJ.fit(softctl.babble(plant, 100))      # eq. 2.10
+>>> controller.A0, controller.A1, controller.B0
+
+Orders: with ``state_order = ns`` and ``action_order = na`` the law uses
+``s_t .. s_{t-ns+1}`` and ``a_{t-1} .. a_{t-na}``; ``A1`` is then the block row
+``[A1 A2 .. A_ns]`` (da, ds ns) and ``B0`` the block row ``[B0 B1 ..]``
+(da, da na). The paper's orders are one and one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from softctl._checks import as_vector
+from softctl.solvers import OnlineLinearRegression
+
+__all__ = ["AdapJ"]
+
+# Defaults chosen on softctl.tasks.tuning() (not the scored sine-steps task);
+# see docs in README "Tuning".
+DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 0.002, "step_size": 1.0, "damping": 1.0}
+
+
+class AdapJ:
+    """Adaptive extended Jacobian controller, eq. 2.9.
+
+    Parameters
+    ----------
+    A0 : array, shape (da, ds)
+        Gain on the target ``sd_{t+1}``, 1/mm.
+    A1 : array, shape (da, ds * state_order)
+        Gains on ``s_t, s_{t-1}, ...``, 1/mm.
+    B0 : array, shape (da, da * action_order)
+        Gains on ``a_{t-1}, a_{t-2}, ...`` (dimensionless).
+    learn : bool
+        Update the matrices online (default True); False freezes them.
+    action_bounds : (float, float)
+        Actions are clipped to ``[low, high]`` (the plants' ``[-1, 1]``).
+    **update
+        Options of :class:`softctl.solvers.OnlineLinearRegression` (``rule``,
+        ``trust_radius``, ``step_size``, ``damping``, ``window``,
+        ``forgetting``, ...); defaults in ``DEFAULT_UPDATE``.
+
+    Notes
+    -----
+    ``reset(s0)`` starts a run from the matrices the controller was built (or
+    fitted) with, so runs are independent; one long task is one adaptation.
+
+    A measurement that is ``None`` or not finite skips the update and leaves
+    the matrices unchanged; the action is then held (``a_t = a_{t-1}``), and the
+    next update waits until the regressor holds measured values only. A target
+    or measurement of the wrong shape raises ``ValueError``; so does a
+    non-finite target.
+    """
+
+    name = "adapj"
+
+    def __init__(self, A0, A1, B0, *, learn: bool = True, action_bounds=(-1.0, 1.0), **update):
+        A0, A1, B0 = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A0, A1, B0))
+        da, ds = A0.shape
+        if A1.shape[0] != da or A1.shape[1] % ds or A1.shape[1] == 0:
+            raise ValueError(f"A1 must be (da, ds * state_order) = ({da}, {ds}k), got {A1.shape}")
+        if B0.shape[0] != da or B0.shape[1] % da or B0.shape[1] == 0:
+            raise ValueError(f"B0 must be (da, da * action_order) = ({da}, {da}k), got {B0.shape}")
+        for name, m in (("A0", A0), ("A1", A1), ("B0", B0)):
+            if not np.isfinite(m).all():
+                raise ValueError(f"{name} must be finite")
+        low, high = (float(v) for v in action_bounds)
+        if not low < high:
+            raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
+        self.state_dim, self.action_dim = ds, da
+        self.state_order = A1.shape[1] // ds
+        self.action_order = B0.shape[1] // da
+        self.learn = bool(learn)
+        self.action_bounds = (low, high)
+        self.update_options = {**DEFAULT_UPDATE, **update}
+        # W = [A0 A1 B0]^T, shape (p, da): the paper's omega (eq. 2.12).
+        self._W0 = np.vstack([A0.T, A1.T, B0.T])
+        OnlineLinearRegression(self._W0, **self.update_options)  # validate the options now
+        self._low = np.full(da, low)
+        self._high = np.full(da, high)
+        self.fit_time_ms = 0.0
+        self.n_fit_samples = 0
+        self.reset(np.zeros(ds))
+
+    # -- construction from data (eq. 2.10) -----------------------------------------------
+    @classmethod
+    def fit(cls, dataset, n_samples: int = 100, *, state_order: int = 1, action_order: int = 1,
+            **options) -> AdapJ:
+        """Batch least squares on the first ``n_samples`` of ``dataset`` (eq. 2.10).
+
+        Solves ``min || A0 s_{t+1} + A1 s_t + B0 a_{t-1} - a_t ||^2`` over every
+        ``t`` the data allow (eq. 2.10 with its ``B0 s_{t-1}`` read as the
+        ``B0 a_{t-1}`` of eq. 2.9), and returns ``AdapJ(A0, A1, B0, **options)``
+        with ``fit_time_ms`` and ``n_fit_samples`` set.
+        """
+        if len(dataset) < n_samples:
+            raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
+        if state_order < 1 or action_order < 1:
+            raise ValueError("state_order and action_order must be >= 1")
+        start = time.perf_counter()
+        data = dataset.head(n_samples)
+        s, a = data.s, data.a
+        n = len(data)
+        first = max(state_order - 1, action_order)
+        if n - first < 1:
+            raise ValueError(f"{n} samples are too few for orders ({state_order}, {action_order})")
+        t = np.arange(first, n)
+        columns = [s[t + 1]] + [s[t - k] for k in range(state_order)] \
+            + [a[t - 1 - k] for k in range(action_order)]
+        Phi = np.hstack(columns)
+        W, _, rank, _ = np.linalg.lstsq(Phi, a[t], rcond=None)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        if rank < Phi.shape[1]:
+            warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "
+                          "the fit is the minimum-norm one", stacklevel=2)
+        ds = s.shape[1]
+        A0 = W[:ds].T
+        A1 = W[ds: ds * (1 + state_order)].T
+        B0 = W[ds * (1 + state_order):].T
+        controller = cls(A0, A1, B0, **options)
+        controller.fit_time_ms = elapsed_ms
+        controller.n_fit_samples = n
+        return controller
+
+    # -- what it has learned ---------------------------------------------------------------
+    @property
+    def n_params(self) -> int:
+        return self._W0.size
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """The current ``[A0 A1 B0]^T`` flattened, shape (n_params,); a copy."""
+        return self._reg.weights.ravel()
+
+    def matrices(self) -> dict:
+        """Current ``{"A0", "A1", "B0"}`` (shapes in the class docstring); copies."""
+        W = self._reg.weights
+        ds = self.state_dim
+        return {"A0": W[:ds].T, "A1": W[ds: ds * (1 + self.state_order)].T,
+                "B0": W[ds * (1 + self.state_order):].T}
+
+    @property
+    def A0(self) -> np.ndarray:
+        return self.matrices()["A0"]
+
+    @property
+    def A1(self) -> np.ndarray:
+        return self.matrices()["A1"]
+
+    @property
+    def B0(self) -> np.ndarray:
+        return self.matrices()["B0"]
+
+    @property
+    def regression(self) -> OnlineLinearRegression:
+        """The online regression doing the updates (counts of updates, clips, skips)."""
+        return self._reg
+
+    # -- the control loop ------------------------------------------------------------------
+    def reset(self, s0) -> None:
+        """Start a run at measurement ``s0`` (ds,), from the initial matrices; ``a_{-1} = 0``."""
+        s0 = as_vector(s0, self.state_dim, "s0")
+        if not np.isfinite(s0).all():
+            raise ValueError(f"s0 must be finite, got {s0}")
+        ds, da = self.state_dim, self.action_dim
+        self._reg = OnlineLinearRegression(self._W0, **self.update_options)
+        # phi = [target | s_t .. s_{t-ns+1} | a_{t-1} .. a_{t-na}], rebuilt in place.
+        self._phi = np.concatenate([np.tile(s0, 1 + self.state_order),
+                                    np.zeros(da * self.action_order)])
+        self._actions_at = ds * (1 + self.state_order)
+        self._a_prev = np.zeros(da)
+        self._valid_states = self.state_order  # consecutive measured states in phi
+        self._pending = False                  # phi holds a valid regressor for a_prev
+
+    def act(self, s, sd_next) -> np.ndarray:
+        """``a_t`` for measurement ``s_t`` (ds,) and target ``sd_{t+1}`` (ds,), mm; shape (da,).
+
+        First learns from ``s_t`` (the response to ``a_{t-1}``), then applies eq. 2.9.
+        """
+        ds, phi, k = self.state_dim, self._phi, self._actions_at
+        sd_next = as_vector(sd_next, ds, "sd_next")
+        if not math.isfinite(sd_next @ sd_next):
+            raise ValueError(f"sd_next must be finite, got {sd_next}")
+        measured = s is not None
+        if measured:
+            s = as_vector(s, ds, "s")
+            measured = math.isfinite(s @ s)
+        if measured and self._pending and self.learn:
+            phi[:ds] = s                     # the state a_{t-1} actually reached
+            self._reg.update(phi, self._a_prev)
+        # shift the histories by one step: s_t and a_{t-1} enter
+        if self.state_order > 1:
+            phi[2 * ds: k] = phi[ds: k - ds]
+        if self.action_order > 1:
+            phi[k + self.action_dim:] = phi[k: -self.action_dim]
+        phi[k: k + self.action_dim] = self._a_prev
+        if measured:
+            phi[ds: 2 * ds] = s
+            self._valid_states = min(self._valid_states + 1, self.state_order)
+        else:
+            phi[ds: 2 * ds] = np.nan
+            self._valid_states = 0
+        phi[:ds] = sd_next
+        if self._valid_states >= self.state_order and measured:
+            a = np.minimum(np.maximum(self._reg.predict(phi), self._low), self._high)  # eq. 2.9
+            self._pending = True
+        else:
+            a = self._a_prev.copy()          # hold: no valid regressor for this step
+            self._pending = False
+        self._a_prev = a
+        return a.copy()
+
+    def __repr__(self) -> str:
+        return (f"AdapJ(ds={self.state_dim}, da={self.action_dim}, orders=({self.state_order}, "
+                f"{self.action_order}), rule={self.update_options['rule']!r})")

@@ -1,0 +1,42 @@
+"""Figures the CLI writes. Matplotlib with the Agg backend: no screen needed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["tracking_figure"]
+
+
+def tracking_figure(result, path, title: str | None = None) -> Path:
+    """Target against measured (one panel per state dimension) and the error, to ``path``."""
+    ds = result.s.shape[1]
+    t = result.time
+    fig, axes = plt.subplots(ds + 1, 1, figsize=(11, 2.6 * (ds + 1)), sharex=True,
+                             constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    for i in range(ds):
+        ax = axes[i]
+        ax.plot(t, result.sd[:, i], "k:", lw=1.4, label="target $s_d$")
+        ax.plot(t, result.s[:, i], color="tab:red", lw=1.0, label="measured $s$")
+        ax.set_ylabel(f"s[{i}] (mm)" if ds > 1 else "tip x (mm)")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    err = axes[-1]
+    err.plot(t[1:], result.error, color="tab:blue", lw=0.8)
+    err.set_yscale("symlog", linthresh=1.0)
+    err.set_ylabel("|error| (mm)")
+    err.set_xlabel("time (s)")
+    err.grid(alpha=0.3)
+    err.set_title(f"MAE {result.mae:.2f} ± {result.std:.2f} mm", fontsize=9, loc="left")
+    info = result.info
+    fig.suptitle(title or f"{info.get('controller')} on {info.get('plant')}, task {info.get('task')}")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,170 @@
+"""The closed-loop runner and what it records.
+
+>>> result = softctl.run(plant, controller, task)
+>>> result.mae, result.std, np.median(result.step_time)   # mm, mm, s
+>>> result.save("runs/demo")                               # result.json + result.npz
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Result", "run"]
+
+
+@dataclass
+class Result:
+    """One closed-loop run, in softctl's time-series convention.
+
+    Attributes
+    ----------
+    s : (T + 1, ds) measurements, mm.
+    a : (T, da) actions.
+    sd : (T + 1, ds) references, mm.
+    dt : control period, s.
+    step_time : (T,) wall time of each ``controller.act``, s.
+    parameters : (T + 1, p) or None
+        The controller's parameters after reset and after each ``act``, for
+        controllers that expose ``parameters`` (AdapJ: ``[A0 A1 B0]^T`` flat).
+    info : dict
+        ``controller``, ``plant``, ``task``, ``n_params``, ``fit_time_ms``,
+        ``n_fit_samples`` and, for AdapJ, ``matrices_initial`` / ``matrices_final``.
+    """
+
+    s: np.ndarray
+    a: np.ndarray
+    sd: np.ndarray
+    dt: float
+    step_time: np.ndarray
+    parameters: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def time(self) -> np.ndarray:
+        """Time of each row of ``s``, s, shape (T + 1,)."""
+        return np.arange(self.s.shape[0]) * self.dt
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``|s_t - sd_t|`` (Euclidean over dimensions), mm, t = 1..T, shape (T,)."""
+        return np.linalg.norm(self.s[1:] - self.sd[1:], axis=1)
+
+    @property
+    def mae(self) -> float:
+        """Mean absolute (Euclidean) tracking error, mm; NaN if a measurement was missing."""
+        return float(np.mean(self.error))
+
+    @property
+    def std(self) -> float:
+        """Standard deviation of the tracking error, mm."""
+        return float(np.std(self.error))
+
+    def summary(self) -> dict:
+        """The figures of ``result.json`` (see DESIGN.md, "Result files")."""
+        out = {k: self.info.get(k) for k in ("controller", "plant", "task")}
+        out.update(
+            mae_mm=self.mae,
+            std_mm=self.std,
+            step_time_us_median=float(np.median(self.step_time) * 1e6),
+            step_time_us_p99=float(np.percentile(self.step_time, 99) * 1e6),
+            n_params=self.info.get("n_params"),
+            fit_time_ms=self.info.get("fit_time_ms"),
+            n_fit_samples=self.info.get("n_fit_samples"),
+            steps=int(self.a.shape[0]),
+            dt_s=self.dt,
+        )
+        for key in ("matrices_initial", "matrices_final"):
+            if key in self.info:
+                out[key] = self.info[key]
+        return out
+
+    def save(self, out_dir) -> Path:
+        """Write ``result.json`` (figures) and ``result.npz`` (arrays) into ``out_dir``."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "result.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
+        arrays = dict(s=self.s, a=self.a, sd=self.sd, dt=self.dt, step_time=self.step_time)
+        if self.parameters is not None:
+            arrays["parameters"] = self.parameters
+        np.savez(out / "result.npz", **arrays)
+        return out
+
+    @classmethod
+    def load(cls, out_dir) -> Result:
+        """Read back what :meth:`save` wrote."""
+        out = Path(out_dir)
+        info = json.loads((out / "result.json").read_text())
+        with np.load(out / "result.npz") as f:
+            params = f["parameters"] if "parameters" in f else None
+            return cls(f["s"], f["a"], f["sd"], float(f["dt"]), f["step_time"], params, info)
+
+
+def _matrices(controller) -> dict | None:
+    get = getattr(controller, "matrices", None)
+    return {k: np.asarray(v).tolist() for k, v in get().items()} if get else None
+
+
+def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False) -> Result:
+    """Close the loop: ``a_t = controller.act(s_t, sd_{t+1})``, ``s_{t+1} = plant.step(a_t)``.
+
+    Parameters
+    ----------
+    plant : Plant
+        Its ``dt`` must equal ``task.dt``.
+    controller : Controller
+    task : softctl.tasks.Task
+        ``task.sd`` must have the plant's state dimension.
+    seed : int or None
+        Passed to ``plant.reset``.
+    progress : bool
+        Show a progress bar (on stderr).
+
+    Returns
+    -------
+    Result
+        Every sample, the compute time of every ``act`` and the run's figures.
+    """
+    if abs(plant.dt - task.dt) > 1e-12:
+        raise ValueError(f"task dt {task.dt} s differs from plant dt {plant.dt} s")
+    if task.sd.shape[1] != plant.state_dim:
+        raise ValueError(f"task is {task.sd.shape[1]}-D, plant state is {plant.state_dim}-D")
+    T, sd = task.steps, task.sd
+    s = np.empty((T + 1, plant.state_dim))
+    a = np.empty((T, plant.action_dim))
+    step_time = np.empty(T)
+    has_params = hasattr(controller, "parameters")
+    params = None
+    s[0] = plant.reset(seed=seed)
+    controller.reset(s[0])
+    if has_params:
+        params = np.empty((T + 1, np.asarray(controller.parameters).size))
+        params[0] = controller.parameters
+    info = {"controller": getattr(controller, "name", type(controller).__name__),
+            "plant": getattr(plant, "name", type(plant).__name__),
+            "task": task.name, "n_params": int(controller.n_params),
+            "fit_time_ms": float(getattr(controller, "fit_time_ms", 0.0)),
+            "n_fit_samples": int(getattr(controller, "n_fit_samples", 0))}
+    initial = _matrices(controller)
+    steps = range(T)
+    if progress:
+        from tqdm import tqdm
+        steps = tqdm(steps, desc=f"{info['controller']} on {info['plant']}", unit="step",
+                     mininterval=0.5, leave=False)
+    clock = time.perf_counter_ns
+    for t in steps:
+        start = clock()
+        a_t = controller.act(s[t], sd[t + 1])
+        step_time[t] = (clock() - start) * 1e-9
+        a[t] = a_t
+        s[t + 1] = plant.step(a_t)
+        if has_params:
+            params[t + 1] = controller.parameters
+    if initial is not None:
+        info["matrices_initial"] = initial
+        info["matrices_final"] = _matrices(controller)
+    return Result(s, a, sd.copy(), plant.dt, step_time, params, info)

@@ -1,0 +1,13 @@
+"""Numerical building blocks of softctl's controllers (``softctl.solvers``).
+
+- :class:`OnlineLinearRegression`: online least squares ``y ~ W^T phi`` with a
+  trust region on every step (the paper's eq. 2.11-2.12), by damped
+  Gauss-Newton (Levenberg-Marquardt), recursive least squares with
+  forgetting, or the normalised gradient.
+
+Solvers know nothing of plants or tasks.
+"""
+
+from .online_regression import OnlineLinearRegression, UPDATE_RULES
+
+__all__ = ["OnlineLinearRegression", "UPDATE_RULES"]

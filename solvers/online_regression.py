@@ -1,0 +1,188 @@
+"""Online linear regression with trust-region clipping (paper eq. 2.11-2.12).
+
+The model is ``y = W^T phi`` with weights ``W`` of shape ``(p, m)``, a
+regressor ``phi`` (p,) and a target ``y`` (m,). Each :meth:`update` takes one
+new sample, proposes a step ``dW`` by the chosen rule and applies it inside a
+trust region (eq. 2.11): a step whose Frobenius norm exceeds
+``trust_radius`` is scaled back to that length.
+
+>>> reg = OnlineLinearRegression(np.zeros((3, 1)), rule="lm", trust_radius=0.1)
+>>> step = reg.update(phi, y)                       # applied step length
+
+Rules (``rule=``):
+
+``"lm"``  Levenberg-Marquardt: the damped Gauss-Newton step on the last
+    ``window`` samples, ``dW = rho (Phi^T Phi + lambda I)^-1 Phi^T R`` with
+    ``R = Y - Phi W`` the residuals. With ``window=1`` this is eq. 2.12
+    (``dW = rho (phi phi^T)^-1 phi E``) made solvable: ``phi phi^T`` has rank
+    one, and the damping ``lambda`` restores an inverse. By Sherman-Morrison
+    that step is ``rho phi e^T / (lambda + |phi|^2)`` exactly.
+``"nlms"``  normalised gradient (normalised LMS): the gradient of the window's
+    squared error divided by its energy, ``dW = mu Phi^T R / (eps + |Phi|_F^2)``.
+    Over one sample it coincides with ``"lm"`` (``mu = rho``, ``eps = lambda``);
+    over a window they differ: LM whitens the directions, NLMS does not.
+``"rls"``  recursive least squares with forgetting factor ``forgetting``:
+    ``k = P phi / (f + phi^T P phi)``, ``dW = k e^T``, ``P <- (P - k phi^T P) / f``.
+    The covariance is not inflated by ``1/f`` once its trace passes
+    ``max_covariance_trace`` (anti-windup while the data are not exciting).
+
+A sample with a non-finite ``phi`` or ``y`` is skipped: ``update`` returns 0
+and ``W`` (and ``P``) are left exactly as they were.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
+
+UPDATE_RULES = ("lm", "rls", "nlms")
+
+
+class OnlineLinearRegression:
+    """Online least squares for ``y = W^T phi`` with a trust region (eq. 2.11).
+
+    Parameters
+    ----------
+    weights : array, shape (p, m)
+        Initial ``W`` (for AdapJ, the batch fit of eq. 2.10).
+    rule : {"lm", "rls", "nlms"}
+        Update rule; see the module docstring.
+    trust_radius : float
+        Largest Frobenius norm of one step, the paper's ``dw_max`` (> 0; ``inf``
+        turns the trust region off).
+    step_size : float
+        ``rho`` (LM) or ``mu`` (NLMS), in (0, 2).
+    damping : float
+        LM's ``lambda`` and NLMS's ``eps``, in the units of ``|phi|^2`` (> 0).
+    window : int
+        Samples the LM / NLMS step looks at (>= 1).
+    forgetting : float
+        RLS forgetting factor in (0, 1].
+    covariance : float
+        RLS initial covariance ``P = covariance * I``, in units of ``1/|phi|^2``.
+    max_covariance_trace : float
+        RLS anti-windup bound on ``trace(P)``.
+    """
+
+    def __init__(self, weights, *, rule: str = "lm", trust_radius: float = 0.05,
+                 step_size: float = 1.0, damping: float = 1.0, window: int = 1,
+                 forgetting: float = 0.99, covariance: float = 1e-3,
+                 max_covariance_trace: float = 1.0):
+        W = np.array(weights, dtype=float)
+        if W.ndim != 2 or not np.isfinite(W).all():
+            raise ValueError(f"weights must be a finite (p, m) array, got shape {W.shape}")
+        if rule not in UPDATE_RULES:
+            raise ValueError(f"rule must be one of {UPDATE_RULES}, got {rule!r}")
+        if not trust_radius > 0:
+            raise ValueError(f"trust_radius must be > 0, got {trust_radius}")
+        if not 0 < step_size < 2:
+            raise ValueError(f"step_size must lie in (0, 2), got {step_size}")
+        if not damping > 0:
+            raise ValueError(f"damping must be > 0, got {damping}")
+        if int(window) != window or window < 1:
+            raise ValueError(f"window must be an integer >= 1, got {window}")
+        if not 0 < forgetting <= 1:
+            raise ValueError(f"forgetting must lie in (0, 1], got {forgetting}")
+        if not (covariance > 0 and max_covariance_trace > 0):
+            raise ValueError("covariance and max_covariance_trace must be > 0")
+        self._W = W
+        self.rule = rule
+        self.trust_radius = float(trust_radius)
+        self.step_size = float(step_size)
+        self.damping = float(damping)
+        self.window = int(window)
+        self.forgetting = float(forgetting)
+        self.covariance = float(covariance)
+        self.max_covariance_trace = float(max_covariance_trace)
+        p, m = W.shape
+        self._P = np.eye(p) * self.covariance
+        self._Phi = np.zeros((self.window, p))   # ring buffer of regressors
+        self._Y = np.zeros((self.window, m))     # and of targets
+        self._filled = 0
+        self.n_updates = 0
+        self.n_clipped = 0
+        self.n_skipped = 0
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Current ``W``, shape (p, m); a copy."""
+        return self._W.copy()
+
+    @property
+    def covariance_matrix(self) -> np.ndarray:
+        """RLS's ``P``, shape (p, p); a copy."""
+        return self._P.copy()
+
+    def predict(self, phi) -> np.ndarray:
+        """``W^T phi``, shape (m,)."""
+        return np.asarray(phi, dtype=float) @ self._W
+
+    def update(self, phi: np.ndarray, y: np.ndarray) -> float:
+        """Learn from one sample; return the length of the step taken (0 if skipped).
+
+        ``phi`` (p,) and ``y`` (m,) are float arrays; no copy is kept of them.
+        """
+        if not math.isfinite(phi @ phi + y @ y):
+            self.n_skipped += 1
+            return 0.0
+        if self.window == 1 and self.rule != "rls":
+            # eq. 2.12 damped, in closed form: rho phi e^T / (lambda + |phi|^2)
+            # (LM and NLMS coincide over one sample).
+            e = y - phi @ self._W
+            gain = self.step_size / (self.damping + phi @ phi)
+            length = gain * math.sqrt((phi @ phi) * (e @ e))
+            return self._apply(phi, e * gain, length)
+        if self.rule == "rls":
+            Pphi = self._P @ phi
+            k = Pphi / (self.forgetting + phi @ Pphi)
+            e = y - phi @ self._W
+            length = math.sqrt((k @ k) * (e @ e))
+            if not math.isfinite(length):
+                self.n_skipped += 1
+                return 0.0
+            self._P -= np.outer(k, Pphi)
+            if np.trace(self._P) < self.max_covariance_trace:
+                self._P /= self.forgetting
+            return self._apply(k, e, length)
+        return self._window_step(phi, y)
+
+    def _window_step(self, phi, y) -> float:
+        i = self.n_updates % self.window
+        self._Phi[i] = phi
+        self._Y[i] = y
+        self._filled = min(self._filled + 1, self.window)
+        Phi, Y = self._Phi[: self._filled], self._Y[: self._filled]
+        R = Y - Phi @ self._W
+        if self.rule == "lm":
+            H = Phi.T @ Phi
+            H[np.diag_indices_from(H)] += self.damping
+            step = self.step_size * np.linalg.solve(H, Phi.T @ R)
+        else:  # nlms
+            step = self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
+        length = float(np.sqrt(np.sum(step * step)))
+        if not math.isfinite(length):
+            self.n_skipped += 1
+            return 0.0
+        if length > self.trust_radius:
+            step *= self.trust_radius / length
+            length = self.trust_radius
+            self.n_clipped += 1
+        self._W += step
+        self.n_updates += 1
+        return length
+
+    def _apply(self, u: np.ndarray, v: np.ndarray, length: float) -> float:
+        """``W += u v^T`` scaled into the trust region (eq. 2.11); ``length = |u v^T|_F``."""
+        if not math.isfinite(length):
+            self.n_skipped += 1
+            return 0.0
+        if length > self.trust_radius:
+            v = v * (self.trust_radius / length)
+            length = self.trust_radius
+            self.n_clipped += 1
+        self._W += np.multiply.outer(u, v)
+        self.n_updates += 1
+        return length
