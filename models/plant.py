@@ -4,8 +4,10 @@ A concrete plant writes its physics once as a :class:`SymbolicModel` (CasADi
 expressions); :class:`SimulatedPlant` turns it into
 
 - ``dynamics``: ``casadi.Function(x, a, p) -> xdot``, the explicit ODE;
-- ``step_function``: ``casadi.Function(x, a, p) -> (x_next, s_next)``, one
-  control period ``dt`` of a CasADi integrator followed by the output map;
+- ``step_function``: ``casadi.Function(x, a, p, dt) -> [x_next; s_next]``, one
+  control period of a CasADi integrator followed by the output map. The
+  integrator runs on normalised time (``d/dtau = dt d/dt``, tau in [0, 1]) so
+  that ``dt`` is a parameter too: 8, 10 or 15 Hz share one function;
 
 and implements the :class:`softctl.Plant` protocol on top (``reset``/``step``,
 seeded measurement noise, parameters changed by value without rebuilding).
@@ -22,6 +24,10 @@ compare against.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+import warnings
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -30,6 +36,51 @@ import numpy as np
 from softctl._checks import as_vector
 
 __all__ = ["SymbolicModel", "SimulatedPlant"]
+
+# (plant class, method, jit) -> step function; built once per process.
+_STEP_FUNCTIONS: dict = {}
+
+
+def _have_compiler() -> bool:
+    return shutil.which("gcc") is not None or shutil.which("cc") is not None
+
+
+def _step_function(m: SymbolicModel, method: str, jit: bool) -> ca.Function:
+    """``(x, a, p, dt) -> [x_next; s_next]`` for one control period."""
+    dt = ca.SX.sym("dt")
+    u = ca.vertcat(m.a, m.p, dt)
+    if method == "radau":
+        # Radau IIA, 3 collocation points over one period: order 5, L-stable.
+        # simplify=True makes it a plain (code-generatable) function around a
+        # Newton rootfinder instead of an Integrator object.
+        dae = {"x": m.x, "z": m.z, "p": u, "ode": dt * m.ode, "alg": m.alg}
+        opts = {"collocation_scheme": "radau", "interpolation_order": 3,
+                "number_of_finite_elements": 1, "simplify": True,
+                "rootfinder": "fast_newton",
+                # residuals are force-sized (DAE form): 1e-9 is far below what
+                # the output can show, and reachable in doubles.
+                "rootfinder_options": {"abstol": 1e-9, "abstolStep": 1e-12, "max_iter": 30}}
+        integ = ca.integrator("discrete", "collocation", dae, 0.0, 1.0, opts)
+    else:
+        dae = {"x": m.x, "p": u, "ode": dt * m.xdot}
+        integ = ca.integrator("discrete", "cvodes", dae, 0.0, 1.0,
+                              {"abstol": 1e-10, "reltol": 1e-10})
+    x, a, p, h = ca.MX.sym("x", m.x.numel()), ca.MX.sym("a", m.a.numel()), \
+        ca.MX.sym("p", m.p.numel()), ca.MX.sym("dt")
+    x_next = integ(x0=x, p=ca.vertcat(a, p, h))["xf"]
+    output = ca.Function("output", [m.x, m.p], [m.output])
+    args = ("step", [x, a, p, h], [ca.vertcat(x_next, output(x_next, p))],
+            ["x", "a", "p", "dt"], ["x_s_next"])
+    if jit:
+        opts = {"jit": True, "compiler": "shell",
+                "jit_options": {"flags": ["-O2"], "verbose": False,
+                                "directory": tempfile.gettempdir() + os.sep}}
+        try:
+            return ca.Function(*args, opts)
+        except RuntimeError as exc:  # a broken compiler: run interpreted instead
+            warnings.warn(f"JIT compilation of the plant step failed, running it interpreted "
+                          f"(slower, same results): {str(exc).splitlines()[-1]}", stacklevel=3)
+    return ca.Function(*args)
 
 
 @dataclass
@@ -80,6 +131,11 @@ class SimulatedPlant:
     seed : int, optional
     method : {"radau", "cvodes"}
         Integrator (see the module docstring).
+    jit : bool, optional
+        Compile the Radau step to machine code with the system C compiler
+        (CasADi's JIT; about 3x faster per step). Default: when ``cc`` or
+        ``gcc`` is on the PATH. The compiled function is built once per plant
+        class and process, and shared.
     **params
         Values for the model's physical parameters (names in ``parameters``).
     """
@@ -87,7 +143,8 @@ class SimulatedPlant:
     name = "simulated"
 
     def __init__(self, model: SymbolicModel, *, dt: float = 0.1, noise_std: float = 0.0,
-                 seed: int | None = None, method: str = "radau", **params):
+                 seed: int | None = None, method: str = "radau", jit: bool | None = None,
+                 **params):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (np.isfinite(noise_std) and noise_std >= 0):
@@ -95,7 +152,10 @@ class SimulatedPlant:
         self.model = model
         self.dt = float(dt)
         self.noise_std = float(noise_std)
+        if method not in ("radau", "cvodes"):
+            raise ValueError(f"method must be 'radau' or 'cvodes', got {method!r}")
         self.method = method
+        self.jit = (method == "radau" and _have_compiler()) if jit is None else bool(jit)
         self.state_dim = model.output.numel()
         self.action_dim = model.a.numel()
         self._p = np.array(list(model.parameters.values()), dtype=float)
@@ -110,26 +170,10 @@ class SimulatedPlant:
 
     # -- construction ---------------------------------------------------------------
     def _discretise(self, method: str) -> ca.Function:
-        m = self.model
-        u = ca.vertcat(m.a, m.p)
-        if method == "radau":
-            dae = {"x": m.x, "z": m.z, "p": u, "ode": m.ode, "alg": m.alg}
-            opts = {"collocation_scheme": "radau", "interpolation_order": 3,
-                    "number_of_finite_elements": 1, "rootfinder": "newton",
-                    # residuals are force-sized (DAE form): 1e-9 is far below
-                    # anything the output can show, and reachable in doubles.
-                    "rootfinder_options": {"abstol": 1e-9, "abstolStep": 1e-12}}
-            integ = ca.integrator("discrete", "collocation", dae, 0.0, self.dt, opts)
-        elif method == "cvodes":
-            dae = {"x": m.x, "p": u, "ode": m.xdot}
-            integ = ca.integrator("discrete", "cvodes", dae, 0.0, self.dt,
-                                  {"abstol": 1e-10, "reltol": 1e-10})
-        else:
-            raise ValueError(f"method must be 'radau' or 'cvodes', got {method!r}")
-        x_next = integ(x0=m.x, p=u)["xf"]
-        s_next = ca.substitute(m.output, m.x, x_next)
-        return ca.Function("step", [m.x, m.a, m.p], [x_next, s_next],
-                           ["x", "a", "p"], ["x_next", "s_next"])
+        key = (type(self), method, self.jit)
+        if key not in _STEP_FUNCTIONS:
+            _STEP_FUNCTIONS[key] = _step_function(self.model, method, self.jit)
+        return _STEP_FUNCTIONS[key]
 
     # -- parameters -----------------------------------------------------------------
     @property
@@ -168,9 +212,10 @@ class SimulatedPlant:
             raise ValueError(f"action must be finite, got {a}")
         if np.abs(a).max() > 1.0 + 1e-9:
             raise ValueError(f"action must lie in [-1, 1], got {a}")
-        x_next, s_next = self.step_function(self._x, np.clip(a, -1.0, 1.0), self._p)
-        self._x = x_next.full().ravel()
-        return self._measure(s_next.full().ravel())
+        out = self.step_function(self._x, np.clip(a, -1.0, 1.0), self._p, self.dt).full().ravel()
+        nx = self._x.size
+        self._x = out[:nx]
+        return self._measure(out[nx:])
 
     @property
     def state(self) -> np.ndarray:

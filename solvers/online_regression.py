@@ -125,31 +125,35 @@ class OnlineLinearRegression:
 
         ``phi`` (p,) and ``y`` (m,) are float arrays; no copy is kept of them.
         """
-        if not math.isfinite(phi @ phi + y @ y):
-            self.n_skipped += 1
-            return 0.0
-        if self.window == 1 and self.rule != "rls":
-            # eq. 2.12 damped, in closed form: rho phi e^T / (lambda + |phi|^2)
-            # (LM and NLMS coincide over one sample).
-            e = y - phi @ self._W
-            gain = self.step_size / (self.damping + phi @ phi)
-            length = gain * math.sqrt((phi @ phi) * (e @ e))
-            return self._apply(phi, e * gain, length)
+        if self.window > 1 and self.rule != "rls":
+            return self._window_step(phi, y)
+        e = y - phi @ self._W                     # the prediction error E of eq. 2.12
         if self.rule == "rls":
             Pphi = self._P @ phi
             k = Pphi / (self.forgetting + phi @ Pphi)
-            e = y - phi @ self._W
             length = math.sqrt((k @ k) * (e @ e))
             if not math.isfinite(length):
-                self.n_skipped += 1
-                return 0.0
+                return self._skip()
             self._P -= np.outer(k, Pphi)
             if np.trace(self._P) < self.max_covariance_trace:
                 self._P /= self.forgetting
             return self._apply(k, e, length)
-        return self._window_step(phi, y)
+        # eq. 2.12 damped, in closed form: rho phi e^T / (lambda + |phi|^2)
+        # (LM and NLMS coincide over one sample).
+        pp = phi @ phi
+        gain = self.step_size / (self.damping + pp)
+        length = gain * math.sqrt(pp * (e @ e))
+        if not math.isfinite(length):
+            return self._skip()
+        return self._apply(phi, e * gain, length)
+
+    def _skip(self) -> float:
+        self.n_skipped += 1
+        return 0.0
 
     def _window_step(self, phi, y) -> float:
+        if not math.isfinite(phi @ phi + y @ y):
+            return self._skip()
         i = self.n_updates % self.window
         self._Phi[i] = phi
         self._Y[i] = y
@@ -164,8 +168,7 @@ class OnlineLinearRegression:
             step = self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
         length = float(np.sqrt(np.sum(step * step)))
         if not math.isfinite(length):
-            self.n_skipped += 1
-            return 0.0
+            return self._skip()
         if length > self.trust_radius:
             step *= self.trust_radius / length
             length = self.trust_radius
@@ -176,9 +179,6 @@ class OnlineLinearRegression:
 
     def _apply(self, u: np.ndarray, v: np.ndarray, length: float) -> float:
         """``W += u v^T`` scaled into the trust region (eq. 2.11); ``length = |u v^T|_F``."""
-        if not math.isfinite(length):
-            self.n_skipped += 1
-            return 0.0
         if length > self.trust_radius:
             v = v * (self.trust_radius / length)
             length = self.trust_radius

@@ -1,0 +1,33 @@
+"""The softctl command line, used as a user would."""
+
+import json
+import subprocess
+import sys
+
+from softctl.cli import main
+
+
+def test_run_writes_result_and_plot(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--task", "tuning", "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "MAE ± std (mm)" in printed and "adapj" in printed
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["task"] == "tuning" and doc["mae_mm"] < 5 and doc["n_fit_samples"] == 100
+    assert (out / "tracking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "result.npz").exists()
+
+
+def test_bad_values_give_a_clear_error(tmp_path, capsys):
+    assert main(["run", "--dt", "-1", "--out", str(tmp_path)]) == 2
+    assert "dt must be a positive" in capsys.readouterr().err
+
+
+def test_help_texts_work():
+    for args in (["--help"], ["run", "--help"]):
+        done = subprocess.run([sys.executable, "-m", "softctl.cli", *args],
+                              capture_output=True, text=True)
+        assert done.returncode == 0 and "usage: softctl" in done.stdout
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--controller", "nope"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "invalid choice" in done.stderr
