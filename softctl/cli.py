@@ -65,6 +65,23 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    import json
+    from .tuning import BUDGET, tune
+
+    def show(trial):
+        params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
+        print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm  ({trial['seconds']:.1f} s)", flush=True)
+
+    print(f"tuning {args.controller} on the tuning task, budget {BUDGET} runs")
+    result = tune(args.controller, progress=show)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"tuning_{args.controller}.json"
+    path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+    print(f"best: {result.best}\nwrote {path}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -96,6 +113,17 @@ def _parser() -> argparse.ArgumentParser:
                      help="AdapJ's largest parameter step per update (eq. 2.11)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
+
+    from .tuning import SEARCH_SPACES
+    tune = sub.add_parser(
+        "tune", help="tune a controller's hyperparameters on the tuning task (not the scored one)",
+        description="The tuning procedure of softctl.tuning: the same budget of closed-loop "
+                    "runs for every controller, on softctl.tasks.tuning(), lowest MAE wins. "
+                    "Writes OUT/tuning_NAME.json with every trial.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    tune.add_argument("--controller", default="adapj", choices=sorted(SEARCH_SPACES))
+    tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
+    tune.set_defaults(handler=_cmd_tune)
     return parser
 
 

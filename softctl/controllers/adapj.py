@@ -33,8 +33,8 @@ from softctl.solvers import OnlineLinearRegression
 __all__ = ["AdapJ"]
 
 # Defaults chosen on softctl.tasks.tuning() (not the scored sine-steps task);
-# see docs in README "Tuning".
-DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 0.002, "step_size": 1.0, "damping": 1.0}
+# the procedure is softctl.tuning, the command `softctl tune --controller adapj`.
+DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
 
 
 class AdapJ:

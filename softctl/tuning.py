@@ -1,0 +1,79 @@
+"""The hyperparameter tuning procedure every controller goes through.
+
+The procedure, the same for each controller:
+
+1. A controller has a **search space**: a grid of candidate settings
+   (``SEARCH_SPACES``). If the grid has more points than the **budget**
+   (``BUDGET`` = 18 closed-loop runs, the same for every controller), a
+   seeded random subset of ``BUDGET`` points is taken; a smaller grid is run
+   whole.
+2. Each candidate is initialised the paper's way on the **default plant**
+   (motor babbling with seed 0, the paper's number of samples) and run on the
+   **tuning task** :func:`softctl.tasks.tuning`, which is not the scored task
+   (different shape, different levels, different length).
+3. The candidate with the lowest MAE wins (ties: the first in grid order).
+   The defaults in each controller's module are the winners, with the
+   command that regenerates them: ``softctl tune --controller NAME``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import tasks
+from .experiment import make_controller, make_plant
+from .runner import run
+
+__all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "tune"]
+
+BUDGET = 18
+
+SEARCH_SPACES = {
+    "adapj": {"rule": ["lm", "nlms", "rls"],
+              "trust_radius": [1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2]},
+}
+
+
+@dataclass
+class TuningResult:
+    controller: str
+    best: dict
+    trials: list          # [{"params": {...}, "mae_mm": ..., "std_mm": ..., "seconds": ...}]
+
+    def to_dict(self) -> dict:
+        return {"controller": self.controller, "best": self.best, "budget": BUDGET,
+                "task": "tuning", "trials": self.trials}
+
+
+def candidates(space: dict, budget: int = BUDGET, seed: int = 0) -> list[dict]:
+    """The grid of ``space`` in order, or a seeded random ``budget`` of it."""
+    keys = list(space)
+    grid = [dict(zip(keys, values)) for values in itertools.product(*(space[k] for k in keys))]
+    if len(grid) <= budget:
+        return grid
+    pick = np.sort(np.random.default_rng(seed).choice(len(grid), size=budget, replace=False))
+    return [grid[i] for i in pick]
+
+
+def tune(controller: str, *, plant: str = "finger", budget: int = BUDGET, seed: int = 0,
+         progress=None) -> TuningResult:
+    """Run the procedure of this module's docstring for one controller."""
+    space = SEARCH_SPACES.get(controller)
+    if space is None:
+        raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
+    trials = []
+    for params in candidates(space, budget, seed):
+        start = time.perf_counter()
+        p = make_plant(plant)
+        c = make_controller(controller, p, seed=seed, **params)
+        result = run(p, c, tasks.tuning(dt=p.dt), seed=seed)
+        trials.append({"params": params, "mae_mm": result.mae, "std_mm": result.std,
+                       "seconds": time.perf_counter() - start})
+        if progress:
+            progress(trials[-1])
+    best = min(trials, key=lambda t: t["mae_mm"])["params"]
+    return TuningResult(controller, best, trials)
