@@ -150,7 +150,7 @@ class SimulatedPlant:
         if not (np.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std must be >= 0 mm, got {noise_std!r}")
         self.model = model
-        self.dt = float(dt)
+        self._dt = float(dt)
         self.noise_std = float(noise_std)
         if method not in ("radau", "cvodes"):
             raise ValueError(f"method must be 'radau' or 'cvodes', got {method!r}")
@@ -167,6 +167,17 @@ class SimulatedPlant:
         self.step_function = self._discretise(method)
         self._rng = np.random.default_rng(seed)
         self._x = np.array(model.x0, dtype=float)
+        # The step runs through CasADi's buffer interface: these arrays are
+        # bound once (``_p`` is changed in place by ``set_params``), so a step
+        # costs no argument conversion.
+        nx = self._x.size
+        self._in_x, self._in_a = np.zeros(nx), np.zeros(self.action_dim)
+        self._in_dt = np.array([self._dt])
+        self._out = np.zeros(nx + self.state_dim)
+        self._buffer, self._evaluate = self.step_function.buffer()
+        for i, arr in enumerate((self._in_x, self._in_a, self._p, self._in_dt)):
+            self._buffer.set_arg(i, memoryview(arr))
+        self._buffer.set_res(0, memoryview(self._out))
 
     # -- construction ---------------------------------------------------------------
     def _discretise(self, method: str) -> ca.Function:
@@ -174,6 +185,18 @@ class SimulatedPlant:
         if key not in _STEP_FUNCTIONS:
             _STEP_FUNCTIONS[key] = _step_function(self.model, method, self.jit)
         return _STEP_FUNCTIONS[key]
+
+    @property
+    def dt(self) -> float:
+        """Control period, s. Settable: the step function takes it as a parameter."""
+        return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {value!r}")
+        self._dt = float(value)
+        self._in_dt[0] = self._dt
 
     # -- parameters -----------------------------------------------------------------
     @property
@@ -212,10 +235,12 @@ class SimulatedPlant:
             raise ValueError(f"action must be finite, got {a}")
         if np.abs(a).max() > 1.0 + 1e-9:
             raise ValueError(f"action must lie in [-1, 1], got {a}")
-        out = self.step_function(self._x, np.clip(a, -1.0, 1.0), self._p, self.dt).full().ravel()
+        self._in_x[:] = self._x
+        np.clip(a, -1.0, 1.0, out=self._in_a)
+        self._evaluate()
         nx = self._x.size
-        self._x = out[:nx]
-        return self._measure(out[nx:])
+        self._x = self._out[:nx].copy()
+        return self._measure(self._out[nx:].copy())
 
     @property
     def state(self) -> np.ndarray:

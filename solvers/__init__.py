@@ -4,10 +4,13 @@
   trust region on every step (the paper's eq. 2.11-2.12), by damped
   Gauss-Newton (Levenberg-Marquardt), recursive least squares with
   forgetting, or the normalised gradient.
+- :class:`ParametricQP`: a QP written once from CasADi expressions, solved by
+  OSQP (set up once, updated, warm-started), cvxpy or CasADi's qpsol.
 
 Solvers know nothing of plants or tasks.
 """
 
 from .online_regression import OnlineLinearRegression, UPDATE_RULES
+from .qp import QP_BACKENDS, ParametricQP, QPSolution
 
-__all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
+__all__ = ["OnlineLinearRegression", "UPDATE_RULES", "ParametricQP", "QPSolution", "QP_BACKENDS"]
