@@ -67,18 +67,20 @@ def _cmd_run(args) -> int:
 
 def _cmd_tune(args) -> int:
     import json
-    from .tuning import BUDGET, tune
+    from .tuning import BUDGET, SEARCH_SPACES, tune
 
     def show(trial):
         params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
         print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm  ({trial['seconds']:.1f} s)", flush=True)
 
-    print(f"tuning {args.controller} on the tuning task, budget {BUDGET} runs")
-    result = tune(args.controller, progress=show)
+    names = list(SEARCH_SPACES) if args.controller == "all" else [args.controller]
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"tuning_{args.controller}.json"
-    path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-    print(f"best: {result.best}\nwrote {path}")
+    for name in names:
+        print(f"tuning {name} on the tuning task, budget {BUDGET} runs", flush=True)
+        result = tune(name, progress=show)
+        path = args.out / f"tuning_{name}.json"
+        path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        print(f"best for {name}: {result.best}\nwrote {path}", flush=True)
     return 0
 
 
@@ -121,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
                     "runs for every controller, on softctl.tasks.tuning(), lowest MAE wins. "
                     "Writes OUT/tuning_NAME.json with every trial.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    tune.add_argument("--controller", default="adapj", choices=sorted(SEARCH_SPACES))
+    tune.add_argument("--controller", default="all", choices=sorted(SEARCH_SPACES) + ["all"])
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
     tune.set_defaults(handler=_cmd_tune)
     return parser

@@ -28,8 +28,48 @@ def _adapj(plant, seed, n_samples, **options):
     return AdapJ.fit(babble(plant, n_samples, seed=seed), n_samples, **options)
 
 
-# name -> (builder, the paper's number of babbling samples)
-CONTROLLERS = {"adapj": (_adapj, 100)}
+def _jacobian(plant, seed, n_samples, *, increment=0.1, settle_steps=1, **options):
+    from softctl.controllers import Jacobian
+    return Jacobian.initialise(plant, increment=increment, settle_steps=settle_steps, **options)
+
+
+def _mpc(plant, seed, n_samples, **options):
+    from softctl.controllers import IterativeMPC
+    return IterativeMPC.fit(babble(plant, n_samples, seed=seed), n_samples, **options)
+
+
+# Trained networks, by everything that determines them (training is seeded
+# and deterministic): IFC and RNN share one, and tuning IFC's gain trains once.
+_TRAINED: dict = {}
+
+
+def _rnn(plant, seed, n_samples, **options):
+    from softctl.controllers import RNN
+    key = (type(plant).__name__, tuple(plant.params.items()) if hasattr(plant, "params") else id(plant),
+           plant.dt, seed, n_samples, tuple(sorted(options.items())))
+    if key not in _TRAINED:
+        _TRAINED[key] = RNN.fit(babble(plant, n_samples, seed=seed), n_samples, seed=seed, **options)
+    controller = _TRAINED[key]
+    controller.name = "rnn" if n_samples == 5000 else f"rnn_{n_samples}"
+    return controller
+
+
+def _ifc(plant, seed, n_samples, *, gain=None, **options):
+    from softctl.controllers import IFC
+    rnn = _rnn(plant, seed, n_samples, **options)
+    return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
+
+
+# name -> (builder, the paper's number of babbling samples); Jacobian babbles
+# nothing: it moves each actuator once.
+CONTROLLERS = {
+    "jacobian": (_jacobian, 0),
+    "mpc": (_mpc, 5000),
+    "rnn": (_rnn, 5000),
+    "ifc": (_ifc, 5000),
+    "rnn_100": (_rnn, 100),
+    "adapj": (_adapj, 100),
+}
 
 
 def _pick(table: dict, name: str, what: str):
@@ -55,3 +95,4 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
     return builder(plant, seed, n_samples or paper_samples, **options)
+

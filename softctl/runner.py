@@ -139,6 +139,8 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
     step_time = np.empty(T)
     has_params = hasattr(controller, "parameters")
     params = None
+    if hasattr(controller, "preview"):   # controllers that plan ahead (MPC) see the task
+        controller.preview(sd)
     s[0] = plant.reset(seed=seed)
     controller.reset(s[0])
     if has_params:

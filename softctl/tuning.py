@@ -32,9 +32,19 @@ __all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "tune"]
 
 BUDGET = 18
 
+_RNN_SPACE = {"learning_rate": [1e-3, 3e-3, 1e-2], "batch_size": [32, 64, 128],
+              "patience": [10, 30]}
+
 SEARCH_SPACES = {
     "adapj": {"rule": ["lm", "nlms", "rls"],
               "trust_radius": [1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2]},
+    "jacobian": {"form": ["qp", "inverse"], "settle_steps": [1, 3, 10],
+                 "beta": [(1.0, 1e-4), (1.0, 1e-2), (1.0, 1.0)]},
+    "mpc": {"horizon": [3, 5, 10], "r_weight": [1.0, 10.0, 100.0], "window": [10, 50]},
+    "rnn": _RNN_SPACE,
+    "rnn_100": _RNN_SPACE,
+    # the network is RNN's (tuned defaults); IFC's own hyperparameter is its gain
+    "ifc": {"gain": [float(g) for g in np.round(np.geomspace(1e-3, 1.0, BUDGET), 5)]},
 }
 
 

@@ -22,8 +22,8 @@ Backends (``backend=``):
     the last solution, polished.
 ``"cvxpy"``  the problem rebuilt from the numbers and solved by cvxpy with
     Clarabel (an interior-point method: an independent cross-check, slower).
-``"qpsol"``  CasADi's ``conic`` interface with its own active-set solver
-    ``qrqp`` (a third, independent method).
+``"qpsol"``  CasADi's ``conic`` (qpsol) interface to qpOASES, an active-set
+    method (a third, independent one).
 
 :meth:`ParametricQP.solve` never raises: a solve that fails, is infeasible or
 meets non-finite data returns ``ok=False`` with ``x`` set to the ``fallback``
@@ -84,8 +84,8 @@ class ParametricQP:
             constraints, lower, upper = ca.SX(0, 1), ca.SX(0, 1), ca.SX(0, 1)
         constraints = ca.vec(ca.SX(constraints))
         m = constraints.numel()
-        lower = ca.vec(ca.SX(lower if lower is not None else -np.inf * np.ones(m)))
-        upper = ca.vec(ca.SX(upper if upper is not None else np.inf * np.ones(m)))
+        lower = _column(-np.inf * np.ones(m) if lower is None else lower)
+        upper = _column(np.inf * np.ones(m) if upper is None else upper)
         if lower.numel() != m or upper.numel() != m:
             raise ValueError(f"lower and upper need {m} entries, like constraints")
         H = ca.hessian(cost, x)[0]
@@ -166,7 +166,6 @@ class ParametricQP:
         import osqp
 
         if self._solver is None:
-            solver = osqp.OSQP()
             # No polishing: in OSQP 1.x it prints on every solve without an
             # active set whatever `verbose` says (osqp/osqp#785), and can accept
             # a polished point outside the tolerances (osqp/osqp#790). Tight
@@ -174,21 +173,29 @@ class ParametricQP:
             settings = {"verbose": False, "polishing": False, "warm_starting": True,
                         "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000}
             settings.update(self.settings)
-            solver.setup(_csc(self._P_sparsity, d["Px"]), d["q"], _csc(self._A_sparsity, d["Ax"]),
-                         d["l"], d["u"], **settings)
-            self._solver = solver
+            wrapper = osqp.OSQP()
+            wrapper.setup(_csc(self._P_sparsity, d["Px"]), d["q"], _csc(self._A_sparsity, d["Ax"]),
+                          d["l"], d["u"], **settings)
+            # The extension's solver object, which osqp.OSQP wraps: its update
+            # and solve cost ~2 us, the wrapper's ~25 us (a namespace of every
+            # info field per solve, module look-ups per update).
+            self._solver = wrapper._solver
+            self._osqp_infinity = float(osqp.constant("OSQP_INFTY"))
         else:
+            inf = self._osqp_infinity
+            self._solver.update_data_vec(q=d["q"], l=np.maximum(d["l"], -inf),
+                                         u=np.minimum(d["u"], inf))
             # matrices only when they changed: a new P or A costs a refactorisation
-            matrices = {}
-            if not np.array_equal(d["Px"], self._last_Px):
-                matrices["Px"] = d["Px"]
-            if not np.array_equal(d["Ax"], self._last_Ax):
-                matrices["Ax"] = d["Ax"]
-            self._solver.update(q=d["q"], l=d["l"], u=d["u"], **matrices)
+            new_P = not np.array_equal(d["Px"], self._last_Px)
+            new_A = not np.array_equal(d["Ax"], self._last_Ax)
+            if new_P or new_A:
+                self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
+                                             A_x=d["Ax"] if new_A else None, A_i=None)
         self._last_Px, self._last_Ax = d["Px"].copy(), d["Ax"].copy()
-        res = self._solver.solve()
-        ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
-        return res.x.copy(), ok, res.info.status, float(res.info.run_time)
+        self._solver.solve()
+        info = self._solver.info
+        ok = info.status_val in (1, 2)  # solved, solved inaccurate
+        return np.array(self._solver.solution.x), ok, info.status, float(info.run_time)
 
     def _solve_cvxpy(self, d):
         import cvxpy as cp
@@ -218,10 +225,11 @@ class ParametricQP:
 
     def _solve_qpsol(self, d):
         if self._solver is None:
-            opts = {"print_iter": False, "print_header": False, "print_info": False,
-                    "error_on_fail": False}
+            # qpOASES (active set). Not CasADi's own qrqp: it reported success on
+            # a point outside the bounds on one of the tests' random instances.
+            opts = {"printLevel": "none", "error_on_fail": False}
             opts.update(self.settings)
-            self._solver = ca.conic("qp", "qrqp", {"h": self._H_sparsity, "a": self._A_sparsity}, opts)
+            self._solver = ca.conic("qp", "qpoases", {"h": self._H_sparsity, "a": self._A_sparsity}, opts)
         h = ca.DM(self._H_sparsity, d["Hx"])
         a = ca.DM(self._A_sparsity, d["Ax"])
         out = self._solver(h=h, g=d["q"], a=a, lba=d["l"], uba=d["u"])
@@ -229,6 +237,13 @@ class ParametricQP:
         ok = bool(stats.get("success", False))
         return (out["x"].full().ravel(), ok, str(stats.get("return_status", "unknown")),
                 float(stats.get("t_wall_total", 0.0)))
+
+
+def _column(value) -> ca.SX:
+    """Bounds as an SX column: an expression, a number, an array, or a list mixing them."""
+    if isinstance(value, (list, tuple)):
+        return ca.vertcat(*(ca.vec(ca.SX(v)) for v in value)) if value else ca.SX(0, 1)
+    return ca.vec(ca.SX(np.asarray(value, dtype=float)) if not isinstance(value, (ca.SX, ca.DM)) else ca.SX(value))
 
 
 def _csc(sp: ca.Sparsity, values: np.ndarray) -> sparse.csc_matrix:

@@ -1,8 +1,18 @@
 """Controllers (``softctl.controllers``), each faithful to its source.
 
 - :class:`AdapJ`: the adaptive extended Jacobian controller (eq. 2.9-2.12).
+- :class:`Jacobian`: Yip & Camarillo 2014 (eq. 2.1-2.3), the action as a QP or eq. 2.2.
+- :class:`IterativeMPC`: Tang et al. 2019, linear model + Gauss-Newton, QP action.
+- :class:`RNN`: Chen et al. 2023, LSTM inverse model (``RNN_100``: trained on 100 samples).
+- :class:`IFC`: Li et al. 2024, the RNN with online error compensation.
+
+All meet :class:`softctl.Controller`; a measurement that is missing or not
+finite makes each of them hold its last action and learn nothing.
 """
 
 from .adapj import AdapJ
+from .jacobian import Jacobian
+from .mpc import IterativeMPC
+from .rnn import IFC, RNN
 
-__all__ = ["AdapJ"]
+__all__ = ["AdapJ", "Jacobian", "IterativeMPC", "RNN", "IFC"]

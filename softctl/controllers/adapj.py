@@ -21,7 +21,6 @@ Orders: with ``state_order = ns`` and ``action_order = na`` the law uses
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 
@@ -29,6 +28,8 @@ import numpy as np
 
 from softctl._checks import as_vector
 from softctl.solvers import OnlineLinearRegression
+
+from ._common import check_bounds, read_inputs
 
 __all__ = ["AdapJ"]
 
@@ -81,9 +82,7 @@ class AdapJ:
         for name, m in (("A0", A0), ("A1", A1), ("B0", B0)):
             if not np.isfinite(m).all():
                 raise ValueError(f"{name} must be finite")
-        low, high = (float(v) for v in action_bounds)
-        if not low < high:
-            raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
+        low, high = check_bounds(action_bounds)
         self.state_dim, self.action_dim = ds, da
         self.state_order = A1.shape[1] // ds
         self.action_order = B0.shape[1] // da
@@ -195,13 +194,8 @@ class AdapJ:
         First learns from ``s_t`` (the response to ``a_{t-1}``), then applies eq. 2.9.
         """
         ds, phi, k = self.state_dim, self._phi, self._actions_at
-        sd_next = as_vector(sd_next, ds, "sd_next")
-        if not math.isfinite(sd_next @ sd_next):
-            raise ValueError(f"sd_next must be finite, got {sd_next}")
+        s, sd_next = read_inputs(s, sd_next, ds)
         measured = s is not None
-        if measured:
-            s = as_vector(s, ds, "s")
-            measured = math.isfinite(s @ s)
         if measured and self._pending and self.learn:
             phi[:ds] = s                     # the state a_{t-1} actually reached
             self._reg.update(phi, self._a_prev)

@@ -1,0 +1,32 @@
+"""Input handling shared by the controllers (one behaviour for bad input, written once)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from softctl._checks import as_vector
+
+
+def read_inputs(s, sd_next, ds: int):
+    """``(s or None, sd_next)`` as float vectors of shape (ds,).
+
+    A measurement that is ``None`` or not finite comes back as ``None`` (the
+    controller then holds its last action and learns nothing); a wrong shape,
+    or a non-finite target, raises ``ValueError``.
+    """
+    sd_next = as_vector(sd_next, ds, "sd_next")
+    if not math.isfinite(sd_next @ sd_next):
+        raise ValueError(f"sd_next must be finite, got {sd_next}")
+    if s is None:
+        return None, sd_next
+    s = as_vector(s, ds, "s")
+    return (s if math.isfinite(s @ s) else None), sd_next
+
+
+def check_bounds(action_bounds) -> tuple[float, float]:
+    low, high = (float(v) for v in action_bounds)
+    if not low < high:
+        raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
+    return low, high

@@ -1,0 +1,196 @@
+"""The model-less Jacobian controller (Yip & Camarillo 2014, the paper's [14MY]; Sec. 2.1.1).
+
+A forward Jacobian ``J`` (ds, da), ``ds = J da``, is measured by moving each
+actuator alone by an increment, then used and re-estimated at every step:
+
+- action, eq. 2.1, posed as a QP (:class:`softctl.solvers.ParametricQP`)::
+
+      min_a  alpha1 |a|^2 + alpha2 |a - a_{t-1}|^2
+      s.t.   J (a - a_{t-1}) = sd_{t+1} - s_t,  -1 <= a <= 1,  |a - a_{t-1}| <= rate_limit
+
+  or, with ``form="inverse"``, eq. 2.2: ``a = a_{t-1} + J^+ (sd_{t+1} - s_t)``
+  (``J^-1`` when square), clipped to the bounds and the rate limit;
+- update, eq. 2.3, in closed form (its exact minimiser)::
+
+      J <- J + beta1 (ds - J da) da^T / (beta1 |da|^2 + beta2),
+      ds = s_t - s_{t-1},  da = a_{t-1} - a_{t-2},
+
+  skipped inside a dead-band ``|da| <= deadband``, where ``ds`` is mostly the
+  delayed response to older actions and would corrupt ``J``.
+
+When the QP is infeasible (the target is out of reach within the bounds or
+the rate limit) or fails, the action is eq. 2.2 projected onto the bounds and
+rate limit: the documented safe action.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from softctl.solvers import ParametricQP
+
+from ._common import check_bounds, read_inputs
+
+__all__ = ["Jacobian"]
+
+# From `softctl tune --controller jacobian` (softctl.tuning; tuning task, not the scored one).
+DEFAULTS = {"form": "inverse", "beta": (1.0, 1e-3), "rate_limit": 1.0}
+
+
+class Jacobian:
+    """Jacobian controller, eq. 2.1 / 2.2 with the update of eq. 2.3.
+
+    Parameters
+    ----------
+    J : array, shape (ds, da)
+        Initial Jacobian, mm per unit action.
+    form : {"qp", "inverse"}
+        Action by the eq. 2.1 QP or by eq. 2.2.
+    alpha : (float, float)
+        Eq. 2.1 weights on ``|a|^2`` and ``|a - a_{t-1}|^2`` (only matter when
+        da > ds; Yip & Camarillo use (1, 0)).
+    beta : (float, float)
+        Eq. 2.3 weights (beta1 > 0 on the secant error, beta2 >= 0 on |dJ|^2).
+    rate_limit : float
+        Largest |a_t - a_{t-1}| per step, per actuator.
+    deadband : float
+        No update while |a_{t-1} - a_{t-2}| is at most this.
+    backend : str
+        QP backend (``"osqp"``, ``"cvxpy"``, ``"qpsol"``).
+    """
+
+    name = "jacobian"
+
+    def __init__(self, J, *, form: str = DEFAULTS["form"], alpha=(1.0, 0.0),
+                 beta=DEFAULTS["beta"], rate_limit: float = DEFAULTS["rate_limit"],
+                 deadband: float = 1e-3, backend: str = "osqp", learn: bool = True,
+                 action_bounds=(-1.0, 1.0)):
+        J = np.atleast_2d(np.asarray(J, dtype=float))
+        if not np.isfinite(J).all():
+            raise ValueError("J must be finite")
+        if form not in ("qp", "inverse"):
+            raise ValueError(f"form must be 'qp' or 'inverse', got {form!r}")
+        beta1, beta2 = (float(b) for b in beta)
+        if not (beta1 > 0 and beta2 >= 0):
+            raise ValueError(f"beta must be (beta1 > 0, beta2 >= 0), got {beta}")
+        if not rate_limit > 0 or deadband < 0:
+            raise ValueError("rate_limit must be > 0 and deadband >= 0")
+        self.state_dim, self.action_dim = J.shape
+        self.form, self.alpha, self.beta = form, tuple(alpha), (beta1, beta2)
+        self.rate_limit, self.deadband, self.learn = float(rate_limit), float(deadband), learn
+        self.action_bounds = check_bounds(action_bounds)
+        self._J0 = J.copy()
+        self.fit_time_ms = 0.0
+        self.n_fit_samples = 0
+        self.qp = self._build_qp(backend) if form == "qp" else None
+        self.last_solution = None
+        self.reset(np.zeros(self.state_dim))
+
+    def _build_qp(self, backend: str) -> ParametricQP:
+        """Eq. 2.1 in the decision ``a``; parameters ``[vec(J), s_t, sd_{t+1}, a_{t-1}]``."""
+        ds, da = self.state_dim, self.action_dim
+        a = ca.SX.sym("a", da)
+        J = ca.SX.sym("J", ds, da)
+        s, sd, a_prev = ca.SX.sym("s", ds), ca.SX.sym("sd", ds), ca.SX.sym("a_prev", da)
+        alpha1, alpha2 = self.alpha
+        cost = alpha1 * ca.sumsqr(a) + alpha2 * ca.sumsqr(a - a_prev)
+        low, high = self.action_bounds
+        r = self.rate_limit
+        constraints = ca.vertcat(J @ (a - a_prev) - (sd - s), a, a - a_prev)
+        lower = ca.vertcat(ca.DM.zeros(ds), low * ca.DM.ones(da), -r * ca.DM.ones(da))
+        upper = ca.vertcat(ca.DM.zeros(ds), high * ca.DM.ones(da), r * ca.DM.ones(da))
+        theta = ca.vertcat(ca.vec(J), s, sd, a_prev)
+        return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend)
+
+    @classmethod
+    def initialise(cls, plant, increment: float = 0.1, settle_steps: int = 1, **options) -> Jacobian:
+        """Measure ``J`` by moving each actuator alone by ``increment`` from rest.
+
+        Column ``i`` is ``(s - s_0) / increment`` after holding ``increment e_i``
+        for ``settle_steps`` control periods (1: the step response the update
+        sees; more: closer to the static gain).
+        """
+        if not 0 < abs(increment) <= 1 or settle_steps < 1:
+            raise ValueError("increment must be in (0, 1] in magnitude and settle_steps >= 1")
+        start = time.perf_counter()
+        J = np.empty((plant.state_dim, plant.action_dim))
+        for i in range(plant.action_dim):
+            s0 = plant.reset()
+            a = np.zeros(plant.action_dim)
+            a[i] = increment
+            for _ in range(settle_steps):
+                s = plant.step(a)
+            J[:, i] = (s - s0) / increment
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        controller = cls(J, **options)
+        controller.fit_time_ms = elapsed_ms
+        controller.n_fit_samples = plant.action_dim * settle_steps
+        return controller
+
+    @property
+    def n_params(self) -> int:
+        return self._J0.size
+
+    @property
+    def J(self) -> np.ndarray:
+        """The current Jacobian (ds, da), mm per unit action; a copy."""
+        return self._J.copy()
+
+    @property
+    def parameters(self) -> np.ndarray:
+        return self._J.ravel().copy()
+
+    def reset(self, s0) -> None:
+        """Start a run at ``s0`` from the initial ``J``, at rest (``a_{-1} = a_{-2} = 0``)."""
+        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
+        if s0 is None:
+            raise ValueError("s0 must be finite")
+        self._J = self._J0.copy()
+        self._s_prev = s0.copy()
+        self._a_prev = np.zeros(self.action_dim)
+        self._a_prev2 = np.zeros(self.action_dim)
+        self._pending = False    # s_prev is a measurement taken after a_prev2 was applied
+
+    def _update(self, s: np.ndarray) -> None:
+        """Eq. 2.3 on ds = s_t - s_{t-1}, da = a_{t-1} - a_{t-2}."""
+        da = self._a_prev - self._a_prev2
+        dada = da @ da
+        if dada <= self.deadband**2:
+            return
+        beta1, beta2 = self.beta
+        residual = (s - self._s_prev) - self._J @ da
+        self._J += np.outer(beta1 * residual / (beta1 * dada + beta2), da)
+
+    def _inverse_action(self, s, sd_next) -> np.ndarray:
+        """Eq. 2.2, projected onto the rate limit and the bounds."""
+        step = np.linalg.lstsq(self._J, sd_next - s, rcond=None)[0] if self.state_dim != self.action_dim \
+            else np.linalg.solve(self._J, sd_next - s)
+        step = np.clip(step, -self.rate_limit, self.rate_limit)
+        return np.clip(self._a_prev + step, *self.action_bounds)
+
+    def act(self, s, sd_next) -> np.ndarray:
+        """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
+        s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        if s is None:
+            a = self._a_prev.copy()
+            self._pending = False
+        else:
+            if self._pending and self.learn:
+                self._update(s)
+            if self.qp is not None:
+                theta = np.concatenate([self._J.ravel(order="F"), s, sd_next, self._a_prev])
+                self.last_solution = self.qp.solve(theta)
+            if self.qp is not None and self.last_solution.ok:
+                a = np.clip(self.last_solution.x, *self.action_bounds)
+            else:
+                try:
+                    a = self._inverse_action(s, sd_next)
+                except np.linalg.LinAlgError:   # a singular J: hold
+                    a = self._a_prev.copy()
+            self._s_prev = s
+            self._pending = True
+        self._a_prev2, self._a_prev = self._a_prev, a
+        return a.copy()

@@ -1,0 +1,186 @@
+"""Iterative-learning model predictive control (Tang et al. 2019, the paper's [19ZT]).
+
+A linear forward model (4 parameters in 1-D, matrices in n-D)::
+
+    s_{t+1} = Th1 s_t + Th2 s_{t-1} + Th3 a_t + Th4 a_{t-1}
+
+is fitted by least squares on babbling data and updated online by damped
+Gauss-Newton over a sliding window of the latest samples
+(:class:`softctl.solvers.OnlineLinearRegression` with ``rule="lm"``; for a
+model linear in its parameters one Gauss-Newton step is the window's least
+squares). The action is the first of a receding-horizon plan, a QP over the
+next ``horizon`` actions::
+
+    min  sum_k  |s_{t+k} - sd_{t+k}|^2 + r |a_{t+k-1} - a_{t+k-2}|^2,  k = 1..N
+    s.t. the model's predictions,  -1 <= a <= 1
+
+built once in CasADi (:class:`softctl.solvers.ParametricQP`), its model,
+state and references passed as numbers each step. The references are the
+task's next ``N`` when the runner gives the controller a preview
+(:meth:`IterativeMPC.preview`); without one, ``sd_{t+1}`` is held over the
+horizon. A failed solve holds the last action.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from softctl.solvers import OnlineLinearRegression, ParametricQP
+
+from ._common import check_bounds, read_inputs
+
+__all__ = ["IterativeMPC"]
+
+# From `softctl tune --controller mpc` (softctl.tuning; tuning task, not the scored one).
+DEFAULTS = {"horizon": 5, "r_weight": 10.0, "window": 20}
+
+
+class IterativeMPC:
+    """Iterative-learning MPC with an online-updated linear model.
+
+    Parameters
+    ----------
+    Th1, Th2 : array, shape (ds, ds)
+    Th3, Th4 : array, shape (ds, da)
+        The forward model (mm, mm per unit action).
+    horizon : int
+        Prediction horizon N, steps.
+    r_weight : float
+        Weight of ``|Delta a|^2`` against ``|s - sd|^2`` (mm^2 per unit action^2).
+    window : int
+        Samples in the Gauss-Newton window.
+    damping, trust_radius : float
+        Of the model update (see :class:`~softctl.solvers.OnlineLinearRegression`).
+    backend : str
+        QP backend.
+    """
+
+    name = "mpc"
+
+    def __init__(self, Th1, Th2, Th3, Th4, *, horizon: int = DEFAULTS["horizon"],
+                 r_weight: float = DEFAULTS["r_weight"], window: int = DEFAULTS["window"],
+                 damping: float = 1e-3, trust_radius: float = np.inf, backend: str = "osqp",
+                 learn: bool = True, action_bounds=(-1.0, 1.0)):
+        Th = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (Th1, Th2, Th3, Th4)]
+        ds, da = Th[0].shape[0], Th[2].shape[1]
+        if Th[0].shape != (ds, ds) or Th[1].shape != (ds, ds) or Th[3].shape != (ds, da):
+            raise ValueError("Th1, Th2 must be (ds, ds) and Th3, Th4 (ds, da)")
+        if horizon < 1 or not r_weight >= 0:
+            raise ValueError("horizon must be >= 1 and r_weight >= 0")
+        self.state_dim, self.action_dim = ds, da
+        self.horizon, self.r_weight, self.learn = int(horizon), float(r_weight), learn
+        self.action_bounds = check_bounds(action_bounds)
+        self._W0 = np.vstack([m.T for m in Th])    # (2 ds + 2 da, ds)
+        self._update_options = {"rule": "lm", "window": window, "damping": damping,
+                                "trust_radius": trust_radius}
+        OnlineLinearRegression(self._W0, **self._update_options)   # validate now
+        self.qp = self._build_qp(backend)
+        self.fit_time_ms = 0.0
+        self.n_fit_samples = 0
+        self._reference = None
+        self.last_solution = None
+        self.reset(np.zeros(ds))
+
+    def _build_qp(self, backend: str) -> ParametricQP:
+        ds, da, N = self.state_dim, self.action_dim, self.horizon
+        u = ca.SX.sym("a", da, N)                     # a_t .. a_{t+N-1}
+        W = ca.SX.sym("W", 2 * ds + 2 * da, ds)       # the model, as the regression holds it
+        s, s_prev, a_prev = ca.SX.sym("s", ds), ca.SX.sym("s_prev", ds), ca.SX.sym("a_prev", da)
+        sd = ca.SX.sym("sd", ds, N)                   # sd_{t+1} .. sd_{t+N}
+        Th1, Th2 = W[:ds, :].T, W[ds: 2 * ds, :].T
+        Th3, Th4 = W[2 * ds: 2 * ds + da, :].T, W[2 * ds + da:, :].T
+        cost = 0
+        s_k, s_km1, a_km1 = s, s_prev, a_prev
+        for k in range(N):
+            s_next = Th1 @ s_k + Th2 @ s_km1 + Th3 @ u[:, k] + Th4 @ a_km1
+            cost += ca.sumsqr(s_next - sd[:, k]) + self.r_weight * ca.sumsqr(u[:, k] - a_km1)
+            s_km1, s_k, a_km1 = s_k, s_next, u[:, k]
+        low, high = self.action_bounds
+        theta = ca.vertcat(ca.vec(W), s, s_prev, a_prev, ca.vec(sd))
+        return ParametricQP(ca.vec(u), theta, cost, ca.vec(u), low * np.ones(da * N),
+                            high * np.ones(da * N), backend=backend)
+
+    @classmethod
+    def fit(cls, dataset, n_samples: int = 5000, **options) -> IterativeMPC:
+        """Least squares of the forward model on the first ``n_samples`` of ``dataset``."""
+        if len(dataset) < n_samples:
+            raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
+        start = time.perf_counter()
+        data = dataset.head(n_samples)
+        s, a = data.s, data.a
+        t = np.arange(1, len(data))
+        Phi = np.hstack([s[t], s[t - 1], a[t], a[t - 1]])
+        W = np.linalg.lstsq(Phi, s[t + 1], rcond=None)[0]
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        ds, da = s.shape[1], a.shape[1]
+        Th = (W[:ds].T, W[ds: 2 * ds].T, W[2 * ds: 2 * ds + da].T, W[2 * ds + da:].T)
+        controller = cls(*Th, **options)
+        controller.fit_time_ms = elapsed_ms
+        controller.n_fit_samples = len(data)
+        return controller
+
+    @property
+    def n_params(self) -> int:
+        return self._W0.size
+
+    @property
+    def parameters(self) -> np.ndarray:
+        return self._model.weights.ravel()
+
+    def model(self) -> dict:
+        """The current forward model ``{"Th1", "Th2", "Th3", "Th4"}``; copies."""
+        W, ds, da = self._model.weights, self.state_dim, self.action_dim
+        return {"Th1": W[:ds].T, "Th2": W[ds: 2 * ds].T, "Th3": W[2 * ds: 2 * ds + da].T,
+                "Th4": W[2 * ds + da:].T}
+
+    def preview(self, sd) -> None:
+        """Give the whole reference ``sd`` (T + 1, ds) of the coming run; ``act`` then plans on it."""
+        sd = np.asarray(sd, dtype=float)
+        if sd.ndim != 2 or sd.shape[1] != self.state_dim or not np.isfinite(sd).all():
+            raise ValueError(f"preview needs a finite (T + 1, {self.state_dim}) reference")
+        self._reference = sd
+
+    def reset(self, s0) -> None:
+        """Start a run at ``s0`` from the fitted model, at rest; the preview is kept."""
+        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
+        if s0 is None:
+            raise ValueError("s0 must be finite")
+        self._model = OnlineLinearRegression(self._W0, **self._update_options)
+        self._s, self._s_prev = s0.copy(), s0.copy()
+        self._a_prev, self._a_prev2 = np.zeros(self.action_dim), np.zeros(self.action_dim)
+        self._t = 0
+        self._pending = False
+
+    def _references(self, sd_next: np.ndarray) -> np.ndarray:
+        """sd_{t+1} .. sd_{t+N}, (ds, N): from the preview when it agrees with ``sd_next``."""
+        N, ref = self.horizon, self._reference
+        if ref is not None and self._t + 1 < ref.shape[0] and np.allclose(ref[self._t + 1], sd_next):
+            rows = ref[self._t + 1: self._t + 1 + N]
+            if rows.shape[0] < N:
+                rows = np.vstack([rows, np.repeat(rows[-1:], N - rows.shape[0], axis=0)])
+            return rows.T
+        return np.repeat(sd_next[:, None], N, axis=1)
+
+    def act(self, s, sd_next) -> np.ndarray:
+        """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
+        s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        if s is None:
+            a = self._a_prev.copy()
+            self._pending = False
+        else:
+            if self._pending and self.learn:   # the sample (s_t; s_{t-1}, s_{t-2}, a_{t-1}, a_{t-2})
+                phi = np.concatenate([self._s, self._s_prev, self._a_prev, self._a_prev2])
+                self._model.update(phi, s)
+            # after a missing measurement, s_{t-1} is unknown: take s_t for it
+            self._s_prev, self._s = (self._s if self._pending or self._t == 0 else s), s
+            theta = np.concatenate([self._model.weights.ravel(order="F"), s, self._s_prev,
+                                    self._a_prev, self._references(sd_next).ravel(order="F")])
+            self.last_solution = self.qp.solve(theta, fallback=np.tile(self._a_prev, self.horizon))
+            a = np.clip(self.last_solution.x[: self.action_dim], *self.action_bounds)
+            self._pending = True
+        self._a_prev2, self._a_prev = self._a_prev, a
+        self._t += 1
+        return a.copy()

@@ -1,0 +1,361 @@
+"""The LSTM inverse-model controller (Chen et al. 2023, the paper's [23ZCc]) and IFC (Li et al. 2024, [24XL]).
+
+RNN (eq. 2.5): ``a_t = f(sd_{t+1}, s_t .. s_{t-3}, a_{t-1} .. a_{t-5})`` as a
+sequence of five steps, step ``j`` (oldest first) being ``[s_{t-3+j},
+a_{t-5+j}]`` with the measured ``s_{t+1}`` of the last step replaced by the
+target: the last step is ``[sd_{t+1}, a_{t-1}]``. The network is
+``LSTM(ds + da, 32, num_layers=2)`` followed by ``Linear(32, da)`` on the last
+step's output (13089 parameters in 1-D), trained in PyTorch on babbling data
+rescaled to [-1, 1] with MSE loss, Adam, mini-batches and early stopping on a
+validation split, seeded and deterministic on the CPU.
+
+Inference does not go through PyTorch's per-call overhead (~150 us for this
+tiny network): the trained forward pass is rebuilt as a CasADi function of
+(sequence, weights), built once per architecture and process, and evaluated
+through CasADi's buffer interface (~50 us). A test checks it against the
+PyTorch module.
+
+IFC: the trained RNN with its target compensated online by the tracking error
+accumulated over the previous steps, ``sd'_{t+1} = sd_{t+1} + c_t``,
+``c_t = c_{t-1} + gain (sd_t - s_t)``, one gain (13090 parameters); ``c`` is
+limited to the range the network was trained on (anti-windup).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ._common import check_bounds, read_inputs
+
+__all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
+
+SEQUENCE_LENGTH = 5
+# From `softctl tune --controller rnn` / `--controller ifc` (softctl.tuning).
+DEFAULTS = {"learning_rate": 3e-3, "batch_size": 64, "hidden": 32, "layers": 2}
+IFC_DEFAULTS = {"gain": 0.1}
+
+
+@dataclass
+class TrainingReport:
+    epochs: int
+    best_epoch: int
+    train_loss: float
+    validation_loss: float
+    seconds: float
+
+
+def _torch():
+    import torch
+    return torch
+
+
+def make_network(input_size: int, output_size: int, hidden: int, layers: int, seed: int):
+    """The LSTM + Linear inverse model, initialised from ``seed``."""
+    torch = _torch()
+
+    class InverseLSTM(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lstm = torch.nn.LSTM(input_size, hidden, num_layers=layers, batch_first=True)
+            self.head = torch.nn.Linear(hidden, output_size)
+
+        def forward(self, x):           # x: (batch, seq, input) -> (batch, output)
+            return self.head(self.lstm(x)[0][:, -1])
+
+    torch.manual_seed(seed)
+    return InverseLSTM()
+
+
+def sequences(s: np.ndarray, a: np.ndarray):
+    """Training pairs from data: X (N, 5, ds + da) in raw units, Y = a_t (N, da).
+
+    For each ``t`` with ``t - 5 >= 0`` and ``t + 1 <= n``: step ``j`` is
+    ``[s_{t-3+j}, a_{t-5+j}]``, so the last is ``[s_{t+1}, a_{t-1}]``.
+    """
+    n = a.shape[0]
+    L = SEQUENCE_LENGTH
+    t = np.arange(L, n)
+    if t.size == 0:
+        raise ValueError(f"need more than {L} samples to build sequences")
+    j = np.arange(L)
+    S = s[t[:, None] - (L - 2) + j]          # s_{t-3} .. s_{t+1}
+    A = a[t[:, None] - L + j]                # a_{t-5} .. a_{t-1}
+    return np.concatenate([S, A], axis=2), a[t]
+
+
+def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
+    """CasADi forward pass ``(x (L * input,), w (n_params,)) -> y (output,)``, torch's LSTM equations."""
+    L = SEQUENCE_LENGTH
+    # MX keeps the matrix products whole (300 instructions, ~50 us in CasADi's
+    # VM); SX would scalarise them into 125k.
+    x = ca.MX.sym("x", L * input_size)
+    shapes = []
+    for layer in range(layers):
+        n_in = input_size if layer == 0 else hidden
+        shapes += [(4 * hidden, n_in), (4 * hidden, hidden), (4 * hidden,), (4 * hidden,)]
+    shapes += [(output_size, hidden), (output_size,)]
+    n_params = sum(int(np.prod(sh)) for sh in shapes)
+    w = ca.MX.sym("w", n_params)
+    mats, k = [], 0
+    for sh in shapes:
+        size = int(np.prod(sh))
+        block = w[k: k + size]
+        # torch stores row-major; reshape column-major then transpose
+        mats.append(ca.reshape(block, sh[1], sh[0]).T if len(sh) == 2 else block)
+        k += size
+    inputs = [x[i * input_size:(i + 1) * input_size] for i in range(L)]
+    sig = lambda z: 1 / (1 + ca.exp(-z))
+    for layer in range(layers):
+        W_ih, W_hh, b_ih, b_hh = mats[4 * layer: 4 * layer + 4]
+        h, c = ca.MX.zeros(hidden), ca.MX.zeros(hidden)
+        outputs = []
+        for xt in inputs:
+            g = W_ih @ xt + W_hh @ h + b_ih + b_hh
+            i, f = sig(g[:hidden]), sig(g[hidden: 2 * hidden])
+            gg, o = ca.tanh(g[2 * hidden: 3 * hidden]), sig(g[3 * hidden:])
+            c = f * c + i * gg
+            h = o * ca.tanh(c)
+            outputs.append(h)
+        inputs = outputs
+    W_out, b_out = mats[-2:]
+    return ca.Function("lstm", [x, w], [W_out @ inputs[-1] + b_out])
+
+
+_FUNCTIONS: dict = {}
+
+
+def _lstm(input_size, output_size, hidden, layers) -> ca.Function:
+    """The forward pass for one architecture, built once per process."""
+    key = (input_size, output_size, hidden, layers)
+    if key not in _FUNCTIONS:
+        _FUNCTIONS[key] = _lstm_function(*key)
+    return _FUNCTIONS[key]
+
+
+class RNN:
+    """LSTM inverse-model controller; see the module docstring.
+
+    Build it with :meth:`RNN.fit`. ``act`` keeps the last four measurements and
+    five actions; a missing measurement holds the last action.
+    """
+
+    name = "rnn"
+
+    def __init__(self, network, s_low, s_high, *, action_bounds=(-1.0, 1.0)):
+        torch = _torch()
+        self.network = network.eval()
+        lstm = network.lstm
+        self.hidden, self.layers = lstm.hidden_size, lstm.num_layers
+        self.action_bounds = check_bounds(action_bounds)
+        self.state_dim = int(np.size(s_low))
+        self.action_dim = network.head.out_features
+        if lstm.input_size != self.state_dim + self.action_dim:
+            raise ValueError("network input must be ds + da")
+        self._s_mid = (np.asarray(s_high, float) + np.asarray(s_low, float)) / 2
+        self._s_half = np.maximum((np.asarray(s_high, float) - np.asarray(s_low, float)) / 2, 1e-9)
+        low, high = self.action_bounds
+        self._a_mid, self._a_half = (high + low) / 2, (high - low) / 2
+        with torch.no_grad():
+            weights = [p.detach().double().numpy().ravel() for p in network.parameters()]
+        self._weights = np.concatenate(weights)
+        f = _lstm(lstm.input_size, self.action_dim, self.hidden, self.layers)
+        self._x = np.zeros(SEQUENCE_LENGTH * lstm.input_size)
+        self._y = np.zeros(self.action_dim)
+        self._buffer, self._forward = f.buffer()
+        self._buffer.set_arg(0, memoryview(self._x))
+        self._buffer.set_arg(1, memoryview(self._weights))
+        self._buffer.set_res(0, memoryview(self._y))
+        self.fit_time_ms = 0.0
+        self.n_fit_samples = 0
+        self.report = None
+        self.reset(np.zeros(self.state_dim))
+
+    @classmethod
+    def fit(cls, dataset, n_samples: int = 5000, *, hidden: int = DEFAULTS["hidden"],
+            layers: int = DEFAULTS["layers"], learning_rate: float = DEFAULTS["learning_rate"],
+            batch_size: int = DEFAULTS["batch_size"], max_epochs: int = 300, patience: int = 20,
+            validation_fraction: float = 0.2, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
+        """Train on the first ``n_samples`` of ``dataset``; ``fit_time_ms`` is the training time."""
+        torch = _torch()
+        if len(dataset) < n_samples:
+            raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
+        start = time.perf_counter()
+        data = dataset.head(n_samples)
+        s_low, s_high = data.s.min(axis=0), data.s.max(axis=0)
+        X, Y = sequences(data.s, data.a)
+        ds, da = data.s.shape[1], data.a.shape[1]
+        model = make_network(ds + da, da, hidden, layers, seed)
+        scale = _Scaler(s_low, s_high, action_bounds)
+        Xs = torch.tensor(scale.sequence(X), dtype=torch.float32)
+        Ys = torch.tensor(scale.action(Y), dtype=torch.float32)
+        gen = torch.Generator().manual_seed(seed)
+        order = torch.randperm(len(Xs), generator=gen)
+        n_val = max(1, int(round(validation_fraction * len(Xs))))
+        val, train = order[:n_val], order[n_val:]
+        optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
+        loss_fn = torch.nn.MSELoss()
+        best, best_state, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
+        train_loss = np.nan
+        for epoch in range(1, max_epochs + 1):
+            model.train()
+            perm = train[torch.randperm(len(train), generator=gen)]
+            total = 0.0
+            for i in range(0, len(perm), batch_size):
+                idx = perm[i: i + batch_size]
+                optimiser.zero_grad()
+                loss = loss_fn(model(Xs[idx]), Ys[idx])
+                loss.backward()
+                optimiser.step()
+                total += loss.item() * len(idx)
+            train_loss = total / len(perm)
+            model.eval()
+            with torch.no_grad():
+                val_loss = loss_fn(model(Xs[val]), Ys[val]).item()
+            if val_loss < best - 1e-7:
+                best, best_state, best_epoch, stale = val_loss, copy.deepcopy(model.state_dict()), epoch, 0
+            else:
+                stale += 1
+                if stale >= patience:
+                    break
+        model.load_state_dict(best_state)
+        elapsed = time.perf_counter() - start
+        controller = cls(model, s_low, s_high, action_bounds=action_bounds)
+        controller.fit_time_ms = elapsed * 1e3
+        controller.n_fit_samples = len(data)
+        controller.report = TrainingReport(epoch, best_epoch, train_loss, best, elapsed)
+        return controller
+
+    @property
+    def n_params(self) -> int:
+        return int(self._weights.size)
+
+    def predict_torch(self, X: np.ndarray) -> np.ndarray:
+        """The PyTorch module's output for raw sequences X (N, 5, ds + da): actions (N, da)."""
+        torch = _torch()
+        scale = _Scaler(self._s_mid - self._s_half, self._s_mid + self._s_half, self.action_bounds)
+        with torch.no_grad():
+            out = self.network.double()(torch.tensor(scale.sequence(X), dtype=torch.float64)).numpy()
+        self.network.float()
+        return scale.unscale_action(out)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """The controller's own (CasADi) forward pass for raw sequences X (N, 5, ds + da)."""
+        out = []
+        for seq in np.asarray(X, dtype=float):
+            self._x[:] = self._scaled(seq).ravel()
+            self._forward()
+            out.append(self._y * self._a_half + self._a_mid)
+        return np.array(out)
+
+    def _scaled(self, seq: np.ndarray) -> np.ndarray:
+        ds = self.state_dim
+        out = np.empty_like(seq)
+        out[:, :ds] = (seq[:, :ds] - self._s_mid) / self._s_half
+        out[:, ds:] = (seq[:, ds:] - self._a_mid) / self._a_half
+        return out
+
+    def reset(self, s0) -> None:
+        """Start at rest at ``s0``: past states ``s0``, past actions 0."""
+        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
+        if s0 is None:
+            raise ValueError("s0 must be finite")
+        L, ds = SEQUENCE_LENGTH, self.state_dim
+        self._states = np.tile(s0, (L, 1))                 # s_{t-3} .. s_t, then the target
+        self._actions = np.zeros((L, self.action_dim))    # a_{t-5} .. a_{t-1}
+        self._a_prev = np.zeros(self.action_dim)
+
+    def act(self, s, sd_next) -> np.ndarray:
+        """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
+        s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        a = self._a_prev.copy() if s is None else self._infer(s, sd_next)
+        self._actions[:-1] = self._actions[1:]
+        self._actions[-1] = a
+        self._a_prev = a
+        return a.copy()
+
+    def _infer(self, s, target) -> np.ndarray:
+        ds, L = self.state_dim, SEQUENCE_LENGTH
+        states = self._states
+        states[:-2] = states[1:-1]
+        states[-2] = s
+        states[-1] = target
+        x = self._x.reshape(L, ds + self.action_dim)
+        x[:, :ds] = (states - self._s_mid) / self._s_half
+        x[:, ds:] = (self._actions - self._a_mid) / self._a_half
+        self._forward()
+        return np.clip(self._y * self._a_half + self._a_mid, *self.action_bounds)
+
+
+class _Scaler:
+    """Raw units <-> the network's [-1, 1]."""
+
+    def __init__(self, s_low, s_high, action_bounds):
+        self.s_mid = (np.asarray(s_high) + np.asarray(s_low)) / 2
+        self.s_half = np.maximum((np.asarray(s_high) - np.asarray(s_low)) / 2, 1e-9)
+        low, high = action_bounds
+        self.a_mid, self.a_half = (high + low) / 2, (high - low) / 2
+
+    def sequence(self, X):
+        ds = self.s_mid.size
+        out = np.array(X, dtype=float)
+        out[..., :ds] = (out[..., :ds] - self.s_mid) / self.s_half
+        out[..., ds:] = (out[..., ds:] - self.a_mid) / self.a_half
+        return out
+
+    def action(self, Y):
+        return (np.asarray(Y, float) - self.a_mid) / self.a_half
+
+    def unscale_action(self, Y):
+        return np.asarray(Y) * self.a_half + self.a_mid
+
+
+class IFC:
+    """Iterative feedback controller: an :class:`RNN` with integral target compensation.
+
+    Parameters
+    ----------
+    rnn : RNN
+        The trained network (shared, not copied: IFC changes only its input).
+    gain : float
+        The compensation gain (per step).
+    """
+
+    name = "ifc"
+
+    def __init__(self, rnn: RNN, gain: float = IFC_DEFAULTS["gain"]):
+        if not np.isfinite(gain) or gain < 0:
+            raise ValueError(f"gain must be finite and >= 0, got {gain}")
+        self.rnn, self.gain = rnn, float(gain)
+        self.state_dim, self.action_dim = rnn.state_dim, rnn.action_dim
+        self.action_bounds = rnn.action_bounds
+        self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
+        self.reset(np.zeros(self.state_dim))
+
+    @property
+    def n_params(self) -> int:
+        return self.rnn.n_params + 1
+
+    @property
+    def compensation(self) -> np.ndarray:
+        """The current target offset ``c_t`` (ds,), mm."""
+        return self._c.copy()
+
+    def reset(self, s0) -> None:
+        self.rnn.reset(s0)
+        self._c = np.zeros(self.state_dim)
+        self._sd = None    # the target of the last step, sd_t
+
+    def act(self, s, sd_next) -> np.ndarray:
+        s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        if s is None:
+            return self.rnn.act(None, sd_next)
+        if self._sd is not None:
+            limit = self.rnn._s_half
+            self._c = np.clip(self._c + self.gain * (self._sd - s), -limit, limit)
+        self._sd = sd_next
+        return self.rnn.act(s, sd_next + self._c)

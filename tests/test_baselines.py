@@ -1,0 +1,149 @@
+"""Jacobian, MPC, RNN and IFC: what each is defined to do."""
+
+import numpy as np
+import pytest
+
+import softctl
+from softctl.controllers import IFC, RNN, IterativeMPC, Jacobian
+from softctl.controllers.rnn import sequences
+from softctl.models import PseudoRigidFinger
+
+
+class StaticPlant:
+    """s = G a: the plant the Jacobian's assumptions hold for."""
+
+    name = "static"
+    dt = 0.1
+
+    def __init__(self, G):
+        self.G = np.atleast_2d(np.asarray(G, float))
+        self.state_dim, self.action_dim = self.G.shape
+
+    def reset(self, seed=None):
+        return np.zeros(self.state_dim)
+
+    def step(self, a):
+        return self.G @ np.asarray(a, float)
+
+
+class Arx2Plant:
+    """s_{t+1} = 0.6 s_t + 0.2 s_{t-1} + 20 a_t + 5 a_{t-1}: the MPC's model class."""
+
+    name = "arx2"
+    dt = 0.1
+    state_dim = action_dim = 1
+    theta = (0.6, 0.2, 20.0, 5.0)
+
+    def reset(self, seed=None):
+        self.s, self.s_prev, self.a_prev = np.zeros(1), np.zeros(1), np.zeros(1)
+        return self.s.copy()
+
+    def step(self, a):
+        t1, t2, t3, t4 = self.theta
+        a = np.asarray(a, float)
+        s_next = t1 * self.s + t2 * self.s_prev + t3 * a + t4 * self.a_prev
+        self.s_prev, self.s, self.a_prev = self.s, s_next, a
+        return s_next.copy()
+
+
+def test_jacobian_initialisation_measures_the_static_gain():
+    G = [[30.0, -4.0], [2.0, 25.0]]
+    controller = Jacobian.initialise(StaticPlant(G), increment=0.1)
+    assert np.allclose(controller.J, G)
+    assert controller.n_params == 4
+
+
+def test_jacobian_update_eq_2_3_learns_a_static_gain_and_respects_the_deadband():
+    plant = StaticPlant([[40.0]])
+    controller = Jacobian(np.array([[10.0]]), beta=(1.0, 1e-6))
+    task = softctl.tasks.sine(50, 4, 10)
+    softctl.run(plant, controller, task)
+    assert controller.J[0, 0] == pytest.approx(40.0, rel=1e-3)
+    # constant action: no update at all
+    controller = Jacobian(np.array([[10.0]]), beta=(1.0, 1e-6))
+    controller.reset(np.zeros(1))
+    for _ in range(10):
+        controller.act(np.zeros(1), np.zeros(1))
+    assert controller.J[0, 0] == 10.0
+
+
+def test_jacobian_qp_respects_rate_limit_and_falls_back_when_infeasible():
+    controller = Jacobian(np.array([[20.0]]), form="qp", rate_limit=0.1, learn=False)
+    controller.reset(np.zeros(1))
+    a = controller.act(np.zeros(1), np.array([100.0]))   # needs 5 units: infeasible
+    assert not controller.last_solution.ok
+    assert a[0] == pytest.approx(0.1)                      # eq. 2.2 projected: the rate limit
+    a2 = controller.act(np.zeros(1), np.array([1.0]))     # needs a step of 0.05: feasible
+    assert controller.last_solution.ok and a2[0] == pytest.approx(0.15, abs=1e-6)
+
+
+def test_mpc_fit_and_online_update_recover_a_known_arx_model():
+    plant = Arx2Plant()
+    data = softctl.babble(plant, 300, seed=3)
+    fitted = IterativeMPC.fit(data, 300)
+    assert np.allclose([m[0, 0] for m in fitted.model().values()], plant.theta, atol=1e-8)
+    # start from a wrong model and learn the right one online
+    wrong = IterativeMPC(0.3, 0.0, 10.0, 0.0, window=20, damping=1e-9, horizon=3)
+    task = softctl.tasks.Task("excite", 40 * np.sin(np.arange(301) * 0.7) + 20 * np.cos(np.arange(301) * 1.9), 0.1)
+    softctl.run(plant, wrong, task)
+    assert np.allclose([m[0, 0] for m in wrong.model().values()], plant.theta, atol=1e-6)
+
+
+def test_mpc_tracks_its_own_model_class_and_uses_the_preview():
+    plant = Arx2Plant()
+    controller = IterativeMPC(*plant.theta, horizon=5, r_weight=0.0, learn=False)
+    task = softctl.tasks.sine(30, 5, 20)
+    result = softctl.run(plant, controller, task)
+    assert result.mae < 1e-4
+    assert controller.qp.n_failures == 0
+
+
+@pytest.fixture(scope="module")
+def finger_data():
+    return softctl.babble(PseudoRigidFinger(), 600, seed=0)
+
+
+def test_rnn_parameter_counts(finger_data):
+    rnn = RNN.fit(finger_data, 600, max_epochs=1)
+    assert rnn.n_params == 13089
+    assert IFC(rnn).n_params == 13090
+    # in 2-D: LSTM(4, 32, 2) + Linear(32, 2)
+    data2 = softctl.Dataset(np.random.default_rng(0).normal(size=(101, 2)),
+                            np.random.default_rng(1).uniform(-1, 1, size=(100, 2)), 0.1)
+    rnn2 = RNN.fit(data2, 100, max_epochs=1)
+    assert rnn2.n_params == 4 * 32 * (4 + 32) + 256 + 4 * 32 * 64 + 256 + 32 * 2 + 2
+
+
+def test_rnn_training_is_reproducible_by_seed(finger_data):
+    a = RNN.fit(finger_data, 600, max_epochs=4, seed=7)
+    b = RNN.fit(finger_data, 600, max_epochs=4, seed=7)
+    c = RNN.fit(finger_data, 600, max_epochs=4, seed=8)
+    assert np.array_equal(a._weights, b._weights)
+    assert not np.array_equal(a._weights, c._weights)
+
+
+def test_rnn_sequences_end_with_target_and_last_action():
+    s = np.arange(12.0)[:, None]           # s_t = t
+    a = 100 + np.arange(11.0)[:, None]     # a_t = 100 + t
+    X, Y = sequences(s, a)
+    t = 5                                  # the first usable t
+    assert X[0, -1].tolist() == [t + 1, 100 + t - 1]   # [s_{t+1}, a_{t-1}]
+    assert X[0, 0].tolist() == [t - 3, 100 + t - 5]    # [s_{t-3}, a_{t-5}]
+    assert Y[0, 0] == 100 + t
+
+
+def test_rnn_casadi_forward_equals_the_torch_module(finger_data):
+    rnn = RNN.fit(finger_data, 600, max_epochs=2)
+    X, _ = sequences(finger_data.s[:61], finger_data.a[:60])
+    assert np.allclose(rnn.predict(X), rnn.predict_torch(X), atol=1e-9)
+
+
+def test_ifc_accumulates_the_error_into_the_target(finger_data):
+    rnn = RNN.fit(finger_data, 600, max_epochs=1)
+    ifc = IFC(rnn, gain=0.5)
+    ifc.reset(np.zeros(1))
+    ifc.act(np.zeros(1), np.array([10.0]))
+    ifc.act(np.array([4.0]), np.array([10.0]))     # error sd_t - s_t = 6
+    assert ifc.compensation[0] == pytest.approx(3.0)
+    ifc.act(np.array([8.0]), np.array([10.0]))     # + 0.5 * 2
+    assert ifc.compensation[0] == pytest.approx(4.0)

@@ -1,0 +1,63 @@
+"""The one contract every controller meets (softctl.Controller), checked on each."""
+
+import numpy as np
+import pytest
+
+import softctl
+from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
+from softctl.models import PseudoRigidFinger
+
+
+@pytest.fixture(scope="module")
+def finger_data():
+    finger = PseudoRigidFinger()
+    return finger, softctl.babble(finger, 400, seed=0)
+
+
+@pytest.fixture(scope="module")
+def small_rnn(finger_data):
+    # a quick network: the contract does not depend on training length
+    return RNN.fit(finger_data[1], 400, max_epochs=3, seed=0)
+
+
+def build(name, finger_data, small_rnn):
+    finger, data = finger_data
+    return {
+        "adapj": lambda: AdapJ.fit(data),
+        "jacobian": lambda: Jacobian.initialise(finger),
+        "jacobian_qp": lambda: Jacobian.initialise(finger, form="qp", rate_limit=0.3),
+        "mpc": lambda: IterativeMPC.fit(data, 400),
+        "rnn": lambda: small_rnn,
+        "ifc": lambda: IFC(small_rnn, gain=0.2),
+    }[name]()
+
+
+EXPECTED_PARAMS = {"adapj": 3, "jacobian": 1, "jacobian_qp": 1, "mpc": 4, "rnn": 13089, "ifc": 13090}
+
+
+@pytest.mark.parametrize("name", list(EXPECTED_PARAMS))
+def test_controller_contract(name, finger_data, small_rnn):
+    controller = build(name, finger_data, small_rnn)
+    assert isinstance(controller, softctl.Controller)
+    assert controller.n_params == EXPECTED_PARAMS[name]
+    rng = np.random.default_rng(11)
+    controller.reset(np.array([rng.uniform(-50, 50)]))
+    for _ in range(200):
+        s = np.array([rng.uniform(-140, 140)])
+        sd = np.array([rng.uniform(-130, 130)])
+        a = controller.act(s, sd)
+        assert a.shape == (1,) and np.isfinite(a).all() and np.abs(a).max() <= 1.0
+    # a missing measurement holds the last action; a bad shape raises
+    held = controller.act(np.array([np.nan]), np.array([10.0]))
+    assert np.array_equal(held, a)
+    assert np.array_equal(controller.act(None, np.array([10.0])), a)
+    with pytest.raises(ValueError):
+        controller.act(np.zeros(2), np.zeros(1))
+    with pytest.raises(ValueError):
+        controller.act(np.zeros(1), np.array([np.inf]))
+    # reset gives a fresh, repeatable run (to the QP tolerance: OSQP warm-starts)
+    controller.reset(np.zeros(1))
+    first = [controller.act(np.array([x]), np.array([20.0]))[0] for x in (0.0, 5.0, 9.0)]
+    controller.reset(np.zeros(1))
+    again = [controller.act(np.array([x]), np.array([20.0]))[0] for x in (0.0, 5.0, 9.0)]
+    assert np.allclose(first, again, atol=1e-6)

@@ -1,0 +1,109 @@
+"""The QP layer: three backends agree on every QP the controllers pose; failures fall back."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from softctl.controllers import IterativeMPC, Jacobian
+from softctl.solvers import QP_BACKENDS, ParametricQP
+
+
+def solve_all(make_qp, thetas):
+    """Solve each theta with every backend; return {backend: [solutions]}."""
+    qps = {b: make_qp(b) for b in QP_BACKENDS}
+    return {b: [qp.solve(t) for t in thetas] for b, qp in qps.items()}
+
+
+def assert_agree(solutions, tol=1e-5):
+    ref = solutions["qpsol"]
+    for backend, sols in solutions.items():
+        for sol, r in zip(sols, ref):
+            assert sol.ok and r.ok, (backend, sol.status, r.status)
+            assert np.max(np.abs(sol.x - r.x)) < tol, backend
+            assert sol.wall_time > 0 and sol.solver_time >= 0
+
+
+def test_backends_agree_on_random_generic_qps():
+    rng = np.random.default_rng(0)
+    x, th = ca.SX.sym("x", 3), ca.SX.sym("th", 3)
+    M = rng.normal(size=(3, 3))
+    cost = ca.sumsqr(ca.DM(M) @ x - th) + 0.1 * ca.sumsqr(x)
+    cons = ca.vertcat(x, ca.sum1(x))
+    make = lambda b: ParametricQP(x, th, cost, cons, [-1, -1, -1, -1.5], [1, 1, 1, 1.5], backend=b)
+    assert_agree(solve_all(make, rng.uniform(-3, 3, size=(25, 3))))
+
+
+def test_backends_agree_on_the_jacobian_qp():
+    rng = np.random.default_rng(1)
+    thetas = []
+    for _ in range(25):   # feasible instances: |J^-1 (sd - s)| within the bounds
+        J, a_prev = rng.uniform(5, 40), rng.uniform(-0.5, 0.5)
+        step = rng.uniform(-0.4, 0.4)
+        s = rng.uniform(-50, 50)
+        thetas.append([J, s, s + J * step, a_prev])
+    for dims in ((1, 1), (1, 2)):
+        def make(b, dims=dims):
+            ds, da = dims
+            return Jacobian(np.full((ds, da), 20.0), form="qp", alpha=(1.0, 0.5), backend=b).qp
+        if dims == (1, 1):
+            assert_agree(solve_all(make, thetas))
+        else:   # redundant actuation: alpha decides, the three must still agree
+            th2 = [[J, J / 2, s, sd, a, -a] for J, s, sd, a in thetas]
+            assert_agree(solve_all(make, th2))
+
+
+def test_backends_agree_on_the_mpc_qp():
+    rng = np.random.default_rng(2)
+    thetas = []
+    for _ in range(20):
+        W = [rng.uniform(0.3, 0.6), rng.uniform(0.0, 0.3), rng.uniform(15, 30), rng.uniform(0, 10)]
+        s, s_prev, a_prev = rng.uniform(-60, 60), rng.uniform(-60, 60), rng.uniform(-1, 1)
+        sd = rng.uniform(-100, 100, size=5)
+        thetas.append(np.concatenate([W, [s, s_prev, a_prev], sd]))
+    make = lambda b: IterativeMPC(0.5, 0.1, 20.0, 5.0, horizon=5, r_weight=10.0, backend=b).qp
+    assert_agree(solve_all(make, thetas))
+
+
+def test_jacobian_qp_with_loose_bounds_is_eq_2_2():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        J = rng.uniform(10, 40, size=(2, 2)) + np.eye(2) * 30
+        controller = Jacobian(J, form="qp", rate_limit=100.0, learn=False,
+                              action_bounds=(-100.0, 100.0))
+        inverse = Jacobian(J, form="inverse", rate_limit=100.0, learn=False,
+                           action_bounds=(-100.0, 100.0))
+        s, sd = rng.uniform(-20, 20, 2), rng.uniform(-20, 20, 2)
+        a = controller.act(s, sd)
+        expected = np.linalg.solve(J, sd - s)   # eq. 2.2 with a_{t-1} = 0
+        assert controller.last_solution.ok
+        assert np.allclose(a, expected, atol=1e-6)
+        assert np.allclose(inverse.act(s, sd), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", QP_BACKENDS)
+def test_infeasible_or_bad_data_falls_back_without_raising(backend):
+    x, th = ca.SX.sym("x"), ca.SX.sym("th")
+    qp = ParametricQP(x, th, (x - th) ** 2, ca.vertcat(x, x), [th, -1], [1, th - 5], backend=backend)
+    sol = qp.solve([0.0], fallback=[0.25])
+    assert not sol.ok and sol.x.tolist() == [0.25]
+    sol = qp.solve([np.nan], fallback=[0.5])
+    assert not sol.ok and sol.status == "non-finite data" and sol.x.tolist() == [0.5]
+    assert qp.n_failures == 2
+
+
+def test_osqp_recovers_after_a_failure():
+    x, th = ca.SX.sym("x"), ca.SX.sym("th")
+    qp = ParametricQP(x, th, (x - th) ** 2, x, -1, 1)
+    assert qp.solve([0.3]).x == pytest.approx([0.3], abs=1e-7)
+    assert not qp.solve([np.inf]).ok
+    assert qp.solve([2.0]).x == pytest.approx([1.0], abs=1e-7)
+
+
+def test_non_quadratic_or_non_affine_problems_are_refused():
+    x, th = ca.SX.sym("x"), ca.SX.sym("th")
+    with pytest.raises(ValueError, match="quadratic"):
+        ParametricQP(x, th, x**4)
+    with pytest.raises(ValueError, match="affine"):
+        ParametricQP(x, th, x**2, x**2, 0, 1)
+    with pytest.raises(ValueError, match="backend"):
+        ParametricQP(x, th, x**2, backend="gurobi")
