@@ -2,12 +2,17 @@
 
     python benchmarks/bench_core.py
 
-- AdapJ ``act`` with its online update, 1-D, per rule: median and p99 per step
-  (the paper reports 0.04 ms per step on an i5-12500H; goal here: <= 10 us median);
-- the finger's simulation throughput: 500 s at 10 Hz step by step (goal <= 0.5 s),
-  for the Radau integrator and the CVODES reference.
+- per-step ``act`` time in 1-D, with each controller's online update, on one
+  recorded (s, sd) sequence of the finger's sine-steps task: AdapJ per update
+  rule (goal <= 10 us median; the paper reports 0.04 ms on an i5-12500H),
+  Jacobian with its QP (goal <= 50 us) and in the inverse form, MPC (goal
+  <= 200 us; paper 1.89 ms), RNN and IFC (goal <= 100 us; paper 0.25 ms).
+  The networks are trained for a few epochs only: inference time does not
+  depend on how well they were trained;
+- the finger's simulation time for 500 s at 10 Hz step by step (goal <= 0.5 s),
+  Radau (the default) against the CVODES reference.
 
-The machine is shared and noisy: read the figures against each other, within
+The machine is shared and noisy: read the figures against each other within
 the run (the ratio column), not against another day's.
 """
 
@@ -18,23 +23,22 @@ import time
 import numpy as np
 
 import softctl
-from softctl.controllers import AdapJ
+from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
 from softctl.models import PseudoRigidFinger
 
 
-def act_times(rule: str, steps: int = 20000) -> np.ndarray:
-    """Per-call time of AdapJ.act (s), on a recorded finger trajectory, learning on."""
-    plant = PseudoRigidFinger()
-    controller = AdapJ.fit(softctl.babble(plant, 100, seed=0), rule=rule)
-    task = softctl.tasks.sine_steps()
-    run = softctl.run(plant, controller, task)       # a realistic (s, sd) sequence
-    s, sd = run.s, run.sd
+def act_times(controller, s, sd, steps: int = 10000) -> np.ndarray:
+    """Per-call wall time of ``controller.act`` (s) over a replayed trajectory, learning on."""
     controller.reset(s[0])
+    if hasattr(controller, "preview"):
+        controller.preview(sd)
+    T = sd.shape[0] - 1
     times = np.empty(steps)
     clock = time.perf_counter_ns
-    T = task.steps
     for i in range(steps):
         t = i % T
+        if t == 0:
+            controller.reset(s[0])
         start = clock()
         controller.act(s[t], sd[t + 1])
         times[i] = clock() - start
@@ -56,11 +60,30 @@ def finger_seconds(method: str, repeats: int = 3) -> float:
 
 
 def main() -> None:
-    print("AdapJ act + online update, 1-D (us per step)")
-    print(f"{'rule':>6} {'median':>8} {'p99':>8}   goal <= 10 us median")
-    for rule in ("lm", "nlms", "rls"):
-        t = act_times(rule) * 1e6
-        print(f"{rule:>6} {np.median(t):8.2f} {np.percentile(t, 99):8.2f}")
+    plant = PseudoRigidFinger()
+    data = softctl.babble(plant, 5000, seed=0)
+    task = softctl.tasks.sine_steps()
+    recorded = softctl.run(plant, AdapJ.fit(data), task)   # a realistic (s, sd) sequence
+    rnn = RNN.fit(data, 5000, max_epochs=3)
+    controllers = {
+        "adapj (lm)": (AdapJ.fit(data, rule="lm"), 10),
+        "adapj (nlms)": (AdapJ.fit(data, rule="nlms"), 10),
+        "adapj (rls)": (AdapJ.fit(data, rule="rls"), 10),
+        "jacobian (qp)": (Jacobian.initialise(plant, form="qp"), 50),
+        "jacobian (inverse)": (Jacobian.initialise(plant, form="inverse"), None),
+        "mpc": (IterativeMPC.fit(data), 200),
+        "rnn": (rnn, 100),
+        "ifc": (IFC(rnn), 100),
+    }
+    print("act + online update, 1-D, on the finger's sine-steps trajectory (us per step)")
+    print(f"{'controller':>20} {'median':>8} {'p99':>8} {'goal':>6} {'x adapj':>8}")
+    base = None
+    for name, (controller, goal) in controllers.items():
+        t = act_times(controller, recorded.s, recorded.sd) * 1e6
+        median = float(np.median(t))
+        base = base or median
+        print(f"{name:>20} {median:8.2f} {np.percentile(t, 99):8.2f} "
+              f"{(f'<={goal}' if goal else '-'):>6} {median / base:8.1f}")
     print()
     print("Finger simulation, 500 s at 10 Hz step by step (s)")
     radau = finger_seconds("radau")

@@ -84,6 +84,35 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from .reproduce import REPRODUCTIONS
+
+    names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
+    for name in names:
+        out = args.out if len(names) == 1 else args.out / name
+        print(f"reproducing {name} -> {out}", flush=True)
+        outcome = REPRODUCTIONS[name](out, progress=not args.no_progress)
+        paper = {(r["scenario"], r["controller"]): r for r in outcome["paper"]}
+        table = []
+        for row in outcome["rows"]:
+            ref = paper.get((row["scenario"], row["controller"]), {})
+            line = {"scenario": row["scenario"], "controller": row["controller"],
+                    "MAE ± std (mm)": f"{row['mae_mm']:.2f} ± {row['std_mm']:.2f}",
+                    "paper (mm)": f"{ref['mae_mm']:.2f} ± {ref['std_mm']:.2f}" if ref else "-"}
+            if "step_time_us_mean" in row:
+                line["step (ms)"] = f"{row['step_time_us_mean'] / 1e3:.3f}"
+                line["paper (ms)"] = f"{ref['step_time_us_mean'] / 1e3:.2f}" if ref.get("step_time_us_mean") else "-"
+            if row.get("n_params") is not None:
+                line["params"] = row["n_params"]
+            if row.get("fit_time_ms") is not None:
+                line["fit (ms)"] = f"{row['fit_time_ms']:.1f}"
+                line["paper fit (ms)"] = f"{ref['fit_time_ms']:.2f}" if ref.get("fit_time_ms") else "-"
+            table.append(line)
+        print(_table(table))
+        print("wrote " + ", ".join(outcome["files"]))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -115,6 +144,17 @@ def _parser() -> argparse.ArgumentParser:
                      help="AdapJ's largest parameter step per update (eq. 2.11)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
+
+    from .reproduce import REPRODUCTIONS
+    reproduce = sub.add_parser(
+        "reproduce", help="regenerate one of the paper's results in simulation",
+        description="Regenerate a table or figure of the paper in simulation, print our numbers "
+                    "beside the paper's, and write OUT/NAME.json, OUT/NAME.md and the figure.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"], help="what to reproduce")
+    reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
+    reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
+    reproduce.set_defaults(handler=_cmd_reproduce)
 
     from .tuning import SEARCH_SPACES
     tune = sub.add_parser(

@@ -54,11 +54,24 @@ def _rnn(plant, seed, n_samples, **options):
     return controller
 
 
-def _ifc(plant, seed, n_samples, *, gain=None, **options):
+def _ifc(plant, seed, n_samples, *, gain, **options):
     from softctl.controllers import IFC
-    rnn = _rnn(plant, seed, n_samples, **options)
-    return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
+    # IFC is RNN's trained network plus the gain: the same network, by default
+    return IFC(_rnn(plant, seed, n_samples, **{**TUNED["rnn"], **options}), gain=gain)
 
+
+# The hyperparameters softctl.tuning chose for each controller on the finger's
+# tuning task (`softctl tune --controller all` regenerates them, with every
+# trial, into runs/tuning/tuning_NAME.json). make_controller applies them
+# unless the caller overrides them.
+TUNED = {
+    "adapj": {"rule": "lm", "trust_radius": 1e-4},
+    "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
+    "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10},
+    "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
+    "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
+    "ifc": {"gain": 1e-3},
+}
 
 # name -> (builder, the paper's number of babbling samples); Jacobian babbles
 # nothing: it moves each actuator once.
@@ -91,8 +104,9 @@ def make_task(name: str, dt: float):
 def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = None, **options):
     """A controller by name, initialised the paper's way on babbling data from ``plant``.
 
-    ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100).
+    ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100);
+    ``options`` override the tuned hyperparameters (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
-    return builder(plant, seed, n_samples or paper_samples, **options)
+    return builder(plant, seed, n_samples or paper_samples, **{**TUNED[name], **options})
 

@@ -70,6 +70,7 @@ class Result:
         out.update(
             mae_mm=self.mae,
             std_mm=self.std,
+            step_time_us_mean=float(np.mean(self.step_time) * 1e6),
             step_time_us_median=float(np.median(self.step_time) * 1e6),
             step_time_us_p99=float(np.percentile(self.step_time, 99) * 1e6),
             n_params=self.info.get("n_params"),

@@ -12,8 +12,11 @@ The procedure, the same for each controller:
    **tuning task** :func:`softctl.tasks.tuning`, which is not the scored task
    (different shape, different levels, different length).
 3. The candidate with the lowest MAE wins (ties: the first in grid order).
-   The defaults in each controller's module are the winners, with the
-   command that regenerates them: ``softctl tune --controller NAME``.
+   The winners are ``softctl.experiment.TUNED``, which ``make_controller``
+   (and so the CLI and the reproductions) applies; ``softctl tune
+   --controller NAME`` regenerates them. IFC is tuned on RNN's tuned network
+   (its own hyperparameter is the gain); RNN_100 is tuned like RNN, on its
+   100 samples.
 """
 
 from __future__ import annotations

@@ -33,8 +33,7 @@ from ._common import check_bounds, read_inputs
 
 __all__ = ["AdapJ"]
 
-# Defaults chosen on softctl.tasks.tuning() (not the scored sine-steps task);
-# the procedure is softctl.tuning, the command `softctl tune --controller adapj`.
+# The values softctl.tuning chose on the tuning task (softctl.experiment.TUNED["adapj"]).
 DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
 
 

@@ -36,8 +36,9 @@ from ._common import check_bounds, read_inputs
 
 __all__ = ["Jacobian"]
 
-# From `softctl tune --controller jacobian` (softctl.tuning; tuning task, not the scored one).
-DEFAULTS = {"form": "inverse", "beta": (1.0, 1e-3), "rate_limit": 1.0}
+# Generic defaults; the values the tuning chose for the paper's comparison are
+# softctl.experiment.TUNED["jacobian"].
+DEFAULTS = {"form": "qp", "beta": (1.0, 1e-2), "rate_limit": 1.0}
 
 
 class Jacobian:

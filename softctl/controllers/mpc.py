@@ -34,8 +34,9 @@ from ._common import check_bounds, read_inputs
 
 __all__ = ["IterativeMPC"]
 
-# From `softctl tune --controller mpc` (softctl.tuning; tuning task, not the scored one).
-DEFAULTS = {"horizon": 5, "r_weight": 10.0, "window": 20}
+# Generic defaults; the values the tuning chose for the paper's comparison are
+# softctl.experiment.TUNED["mpc"].
+DEFAULTS = {"horizon": 5, "r_weight": 1.0, "window": 10}
 
 
 class IterativeMPC:

@@ -35,9 +35,10 @@ from ._common import check_bounds, read_inputs
 __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
 
 SEQUENCE_LENGTH = 5
-# From `softctl tune --controller rnn` / `--controller ifc` (softctl.tuning).
-DEFAULTS = {"learning_rate": 3e-3, "batch_size": 64, "hidden": 32, "layers": 2}
-IFC_DEFAULTS = {"gain": 0.1}
+# Generic defaults (the paper's architecture); the values the tuning chose for
+# the paper's comparison are softctl.experiment.TUNED["rnn"], ["rnn_100"], ["ifc"].
+DEFAULTS = {"learning_rate": 1e-3, "batch_size": 32, "hidden": 32, "layers": 2}
+IFC_DEFAULTS = {"gain": 1e-3}
 
 
 @dataclass
@@ -178,7 +179,7 @@ class RNN:
     @classmethod
     def fit(cls, dataset, n_samples: int = 5000, *, hidden: int = DEFAULTS["hidden"],
             layers: int = DEFAULTS["layers"], learning_rate: float = DEFAULTS["learning_rate"],
-            batch_size: int = DEFAULTS["batch_size"], max_epochs: int = 300, patience: int = 20,
+            batch_size: int = DEFAULTS["batch_size"], max_epochs: int = 300, patience: int = 30,
             validation_fraction: float = 0.2, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
         """Train on the first ``n_samples`` of ``dataset``; ``fit_time_ms`` is the training time."""
         torch = _torch()

@@ -1,0 +1,64 @@
+"""Writing a comparison: the JSON of DESIGN.md and a Markdown table with the paper beside ours."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+__all__ = ["write_comparison", "markdown_table"]
+
+
+def write_comparison(out: Path, name: str, rows: list[dict], paper_rows: list[dict],
+                     notes: list[str] | None = None, columns=None) -> tuple[Path, Path]:
+    """``out/name.json`` (rows + paper) and ``out/name.md``; returns both paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"rows": rows, "paper": {"rows": paper_rows}}
+    if notes:
+        doc["notes"] = notes
+    json_path = out / f"{name}.json"
+    json_path.write_text(json.dumps(doc, indent=2) + "\n")
+    md_path = out / f"{name}.md"
+    md = markdown_table(rows, paper_rows, columns)
+    if notes:
+        md += "\n" + "\n".join(f"- {n}" for n in notes) + "\n"
+    md_path.write_text(md)
+    return json_path, md_path
+
+
+def _paper_row(paper_rows, row):
+    for p in paper_rows:
+        if p["controller"] == row["controller"] and p["scenario"] == row["scenario"]:
+            return p
+    return {}
+
+
+def markdown_table(rows, paper_rows, columns=None) -> str:
+    """One line per row: each column as ``ours (paper)``.
+
+    ``columns``: ``[(header, formatter(row) -> str), ...]``; formatter gets
+    a row (ours or the paper's) and returns its text, or "" if it has none.
+    """
+    columns = columns or DEFAULT_COLUMNS
+    header = "| scenario | controller | " + " | ".join(f"{h} ours | paper" for h, _ in columns) + " |"
+    rule = "|" + "---|" * (2 + 2 * len(columns))
+    lines = [header, rule]
+    for row in rows:
+        paper = _paper_row(paper_rows, row)
+        cells = []
+        for _, fmt in columns:
+            cells += [fmt(row) or "–", (fmt(paper) if paper else "") or "–"]
+        lines.append(f"| {row['scenario']} | {row['controller']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _get(row, key, fmt):
+    value = row.get(key)
+    return "" if value is None else format(value, fmt)
+
+
+DEFAULT_COLUMNS = [
+    ("MAE ± std (mm)", lambda r: f"{r['mae_mm']:.2f} ± {r['std_mm']:.2f}" if "mae_mm" in r else ""),
+    ("step time mean (ms)", lambda r: _get(r, "step_time_us_mean", "") and f"{r['step_time_us_mean'] / 1e3:.3f}"),
+    ("params", lambda r: _get(r, "n_params", "d")),
+    ("fit time (ms)", lambda r: _get(r, "fit_time_ms", ".2f")),
+]

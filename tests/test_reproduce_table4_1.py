@@ -1,0 +1,25 @@
+"""softctl reproduce table4.1, end to end (about a minute: it trains the RNN on 5000 samples)."""
+
+import json
+
+from softctl.cli import main
+
+
+def test_table4_1_writes_the_comparison(tmp_path, capsys):
+    assert main(["reproduce", "table4.1", "--out", str(tmp_path), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "paper (mm)" in printed and "adapj" in printed
+    doc = json.loads((tmp_path / "table4.1.json").read_text())
+    rows = {r["controller"]: r for r in doc["rows"]}
+    paper = {r["controller"]: r for r in doc["paper"]["rows"]}
+    names = {"jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj"}
+    assert set(rows) == set(paper) == names
+    assert {k: rows[k]["n_params"] for k in names} == {k: paper[k]["n_params"] for k in names}
+    assert rows["adapj"]["n_fit_samples"] == rows["rnn_100"]["n_fit_samples"] == 100
+    assert rows["rnn"]["n_fit_samples"] == rows["mpc"]["n_fit_samples"] == 5000
+    assert rows["adapj"]["mae_mm"] <= 1.0
+    assert rows["rnn_100"]["mae_mm"] > rows["rnn"]["mae_mm"]        # the data requirement
+    for name in names:
+        assert (tmp_path / "runs" / name / "result.json").exists()
+    assert (tmp_path / "fig4.1.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| sine-steps | adapj |" in (tmp_path / "table4.1.md").read_text()
