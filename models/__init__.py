@@ -13,5 +13,6 @@ numbers), discretised by a CasADi integrator at the plant's ``dt``.
 
 from .plant import SimulatedPlant, SymbolicModel
 from .finger import PseudoRigidFinger
+from .pneumatic import PneumaticManipulator
 
-__all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger"]
+__all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger", "PneumaticManipulator"]

@@ -73,12 +73,13 @@ def _cmd_tune(args) -> int:
         params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
         print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm  ({trial['seconds']:.1f} s)", flush=True)
 
-    names = list(SEARCH_SPACES) if args.controller == "all" else [args.controller]
-    args.out.mkdir(parents=True, exist_ok=True)
+    names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
+    out = args.out / args.plant
+    out.mkdir(parents=True, exist_ok=True)
     for name in names:
-        print(f"tuning {name} on the tuning task, budget {BUDGET} runs", flush=True)
-        result = tune(name, progress=show)
-        path = args.out / f"tuning_{name}.json"
+        print(f"tuning {name} on {args.plant}'s tuning task, budget {BUDGET} runs", flush=True)
+        result = tune(name, plant=args.plant, progress=show)
+        path = out / f"tuning_{name}.json"
         path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"best for {name}: {result.best}\nwrote {path}", flush=True)
     return 0
@@ -163,7 +164,9 @@ def _parser() -> argparse.ArgumentParser:
                     "runs for every controller, on softctl.tasks.tuning(), lowest MAE wins. "
                     "Writes OUT/tuning_NAME.json with every trial.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    tune.add_argument("--controller", default="all", choices=sorted(SEARCH_SPACES) + ["all"])
+    tune.add_argument("--controller", default="all",
+                      help=f"one of {sorted(SEARCH_SPACES)}, several joined by commas, or all")
+    tune.add_argument("--plant", default="finger", choices=sorted(PLANTS))
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
     tune.set_defaults(handler=_cmd_tune)
     return parser

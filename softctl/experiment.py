@@ -20,7 +20,12 @@ def _finger(**kw):
     return PseudoRigidFinger(**kw)
 
 
-PLANTS = {"finger": _finger}
+def _pneumatic(robot=1, **kw):
+    from softctl.models import PneumaticManipulator
+    return PneumaticManipulator(robot, **kw)
+
+
+PLANTS = {"finger": _finger, "pneumatic": _pneumatic}
 
 
 def _adapj(plant, seed, n_samples, **options):
@@ -54,24 +59,36 @@ def _rnn(plant, seed, n_samples, **options):
     return controller
 
 
-def _ifc(plant, seed, n_samples, *, gain, **options):
+def _ifc(plant, seed, n_samples, *, gain=1e-3, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
-    return IFC(_rnn(plant, seed, n_samples, **{**TUNED["rnn"], **options}), gain=gain)
+    rnn_options = {**tuned(getattr(plant, "name", ""), "rnn"), **options}
+    return IFC(_rnn(plant, seed, n_samples, **rnn_options), gain=gain)
 
 
-# The hyperparameters softctl.tuning chose for each controller on the finger's
-# tuning task (`softctl tune --controller all` regenerates them, with every
-# trial, into runs/tuning/tuning_NAME.json). make_controller applies them
-# unless the caller overrides them.
+# The hyperparameters softctl.tuning chose for each controller, per plant, on
+# that plant's tuning task (`softctl tune --plant P --controller all`
+# regenerates them, with every trial, into runs/tuning/P/tuning_NAME.json).
+# make_controller applies them unless the caller overrides them.
 TUNED = {
-    "adapj": {"rule": "lm", "trust_radius": 1e-4},
-    "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
-    "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10},
-    "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
-    "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
-    "ifc": {"gain": 1e-3},
+    "finger": {
+        "adapj": {"rule": "lm", "trust_radius": 1e-4},
+        "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
+        "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
+        "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
+        "ifc": {"gain": 1e-3},
+    },
+    "pneumatic": {
+        "adapj": {"rule": "lm", "trust_radius": 1e-3},
+        "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
+    },
 }
+
+
+def tuned(plant_name: str, controller: str) -> dict:
+    """The tuned options of ``controller`` on ``plant_name`` ({} if never tuned there)."""
+    return dict(TUNED.get(plant_name, {}).get(controller, {}))
 
 # name -> (builder, the paper's number of babbling samples); Jacobian babbles
 # nothing: it moves each actuator once.
@@ -108,5 +125,6 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     ``options`` override the tuned hyperparameters (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
-    return builder(plant, seed, n_samples or paper_samples, **{**TUNED[name], **options})
+    options = {**tuned(getattr(plant, "name", ""), name), **options}
+    return builder(plant, seed, n_samples or paper_samples, **options)
 

@@ -110,7 +110,8 @@ def _matrices(controller) -> dict | None:
     return {k: np.asarray(v).tolist() for k, v in get().items()} if get else None
 
 
-def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False) -> Result:
+def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False,
+        before_step=None) -> Result:
     """Close the loop: ``a_t = controller.act(s_t, sd_{t+1})``, ``s_{t+1} = plant.step(a_t)``.
 
     Parameters
@@ -124,6 +125,10 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
         Passed to ``plant.reset``.
     progress : bool
         Show a progress bar (on stderr).
+    before_step : callable, optional
+        ``before_step(t, plant)`` is called before each ``plant.step``, for
+        experiments that change the plant during a run (a disturbance, an
+        obstacle switched on): not timed, not seen by the controller.
 
     Returns
     -------
@@ -164,6 +169,8 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
         a_t = controller.act(s[t], sd[t + 1])
         step_time[t] = (clock() - start) * 1e-9
         a[t] = a_t
+        if before_step is not None:
+            before_step(t, plant)
         s[t + 1] = plant.step(a_t)
         if has_params:
             params[t + 1] = controller.parameters

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Task", "sine", "holds", "sine_steps", "tuning", "TASKS"]
+__all__ = ["Task", "sine", "holds", "sine_steps", "tuning", "spiral", "star", "lissajous",
+           "tuning_2d", "TASKS"]
 
 
 @dataclass(frozen=True)
@@ -128,5 +129,65 @@ def tuning(seed: int = 1, dt: float = 0.1) -> Task:
     return Task("tuning", task.sd, dt)
 
 
+# -- 2-D tasks for the pneumatic manipulator (Sec. 4.2), inside its ~71.7 mm square ----------
+
+def _path(name: str, points: np.ndarray, dt: float, marks=None) -> Task:
+    return Task(name, points, dt, marks or {})
+
+
+def spiral(radius: float = 25.0, turns: float = 3.0, duration: float = 60.0,
+           dt: float = 0.1) -> Task:
+    """An outward spiral from the centre, ``r = radius t / T``, ``turns`` turns (mm)."""
+    t = _samples(duration, dt)
+    r = radius * t / duration
+    angle = 2 * np.pi * turns * t / duration
+    return _path("spiral", np.column_stack([r * np.cos(angle), r * np.sin(angle)]), dt)
+
+
+def star(radius: float = 25.0, duration: float = 60.0, dt: float = 0.1) -> Task:
+    """A five-pointed star (the paper's "triangle" rows): straight lines and sharp turns.
+
+    Vertices on a circle of ``radius`` mm, visited in the order 0, 2, 4, 1, 3, 0
+    at constant speed; the path starts at the centre and goes to vertex 0 first.
+    """
+    t = _samples(duration, dt)
+    angles = np.pi / 2 + 2 * np.pi * np.arange(5) / 5
+    vertices = radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    corners = np.vstack([[0.0, 0.0], vertices[[0, 2, 4, 1, 3, 0]]])
+    lengths = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    along = np.concatenate([[0], np.cumsum(lengths)]) / lengths.sum()
+    u = t / duration
+    xy = np.column_stack([np.interp(u, along, corners[:, i]) for i in range(2)])
+    return _path("star", xy, dt)
+
+
+def lissajous(amplitude: float = 25.0, period: float = 40.0, rounds: int = 5,
+              dt: float = 0.1) -> Task:
+    """A 1:2 Lissajous figure of eight, ``rounds`` times; marks ``"round 1"``.. per round."""
+    t = _samples(period * rounds, dt)
+    w = 2 * np.pi * t / period
+    xy = np.column_stack([amplitude * np.sin(w), amplitude * np.sin(2 * w)])
+    marks = {f"round {i + 1}": (i * period, (i + 1) * period) for i in range(rounds)}
+    return _path("lissajous", xy, dt, marks)
+
+
+def tuning_2d(seed: int = 1, dt: float = 0.1) -> Task:
+    """A 2-D tuning task, unlike spiral, star and Lissajous: a circle, then random holds (120 s).
+
+    The circle (15 mm radius, 20 s a turn, three turns) passes through the
+    centre, where the run starts; then six 10 s holds at levels drawn
+    uniformly from [-25, 25]^2 mm (seeded).
+    """
+    t = _samples(60.0, dt)
+    w = 2 * np.pi * t / 20
+    circle = _path("circle", np.column_stack([15 * (1 - np.cos(w)), 15 * np.sin(w)]), dt)
+    levels = np.random.default_rng(seed).uniform(-25, 25, size=(6, 2))
+    per = _samples(10.0, dt).size - 1
+    sd = np.vstack([levels[:1], np.repeat(levels, per, axis=0)])
+    task = circle + Task("holds", sd, dt)
+    return Task("tuning-2d", task.sd, dt)
+
+
 # CLI / file names -> builders taking dt.
-TASKS = {"sine-steps": sine_steps, "tuning": tuning}
+TASKS = {"sine-steps": sine_steps, "tuning": tuning, "spiral": spiral, "star": star,
+         "lissajous": lissajous, "tuning-2d": tuning_2d}

@@ -9,8 +9,9 @@ The procedure, the same for each controller:
    whole.
 2. Each candidate is initialised the paper's way on the **default plant**
    (motor babbling with seed 0, the paper's number of samples) and run on the
-   **tuning task** :func:`softctl.tasks.tuning`, which is not the scored task
-   (different shape, different levels, different length).
+   **tuning task** :func:`softctl.tasks.tuning` (1-D; 2-D:
+   :func:`softctl.tasks.tuning_2d`), which is not a scored task (different
+   shape, different levels, different length).
 3. The candidate with the lowest MAE wins (ties: the first in grid order).
    The winners are ``softctl.experiment.TUNED``, which ``make_controller``
    (and so the CLI and the reproductions) applies; ``softctl tune
@@ -54,12 +55,14 @@ SEARCH_SPACES = {
 @dataclass
 class TuningResult:
     controller: str
+    plant: str
     best: dict
     trials: list          # [{"params": {...}, "mae_mm": ..., "std_mm": ..., "seconds": ...}]
 
     def to_dict(self) -> dict:
-        return {"controller": self.controller, "best": self.best, "budget": BUDGET,
-                "task": "tuning", "trials": self.trials}
+        return {"controller": self.controller, "plant": self.plant, "best": self.best,
+                "budget": BUDGET, "task": "tuning" if self.plant == "finger" else "tuning-2d",
+                "trials": self.trials}
 
 
 def candidates(space: dict, budget: int = BUDGET, seed: int = 0) -> list[dict]:
@@ -72,9 +75,14 @@ def candidates(space: dict, budget: int = BUDGET, seed: int = 0) -> list[dict]:
     return [grid[i] for i in pick]
 
 
+def tuning_task(plant, dt: float):
+    """The plant's tuning task: :func:`tasks.tuning` in 1-D, :func:`tasks.tuning_2d` in 2-D."""
+    return tasks.tuning(dt=dt) if plant.state_dim == 1 else tasks.tuning_2d(dt=dt)
+
+
 def tune(controller: str, *, plant: str = "finger", budget: int = BUDGET, seed: int = 0,
          progress=None) -> TuningResult:
-    """Run the procedure of this module's docstring for one controller."""
+    """Run the procedure of this module's docstring for one controller on one plant."""
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
@@ -83,10 +91,10 @@ def tune(controller: str, *, plant: str = "finger", budget: int = BUDGET, seed: 
         start = time.perf_counter()
         p = make_plant(plant)
         c = make_controller(controller, p, seed=seed, **params)
-        result = run(p, c, tasks.tuning(dt=p.dt), seed=seed)
+        result = run(p, c, tuning_task(p, p.dt), seed=seed)
         trials.append({"params": params, "mae_mm": result.mae, "std_mm": result.std,
                        "seconds": time.perf_counter() - start})
         if progress:
             progress(trials[-1])
     best = min(trials, key=lambda t: t["mae_mm"])["params"]
-    return TuningResult(controller, best, trials)
+    return TuningResult(controller, plant, best, trials)

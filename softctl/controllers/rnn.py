@@ -235,6 +235,29 @@ class RNN:
     def n_params(self) -> int:
         return int(self._weights.size)
 
+    def export(self) -> dict:
+        """Everything that defines the trained controller, as plain numbers (picklable, JSON-able
+        but for the arrays): rebuild it with :meth:`RNN.from_export`, e.g. in a worker process."""
+        return {"state": {k: v.detach().cpu().numpy().copy() for k, v in self.network.state_dict().items()},
+                "input_size": self.network.lstm.input_size, "output_size": self.action_dim,
+                "hidden": self.hidden, "layers": self.layers,
+                "s_low": self._s_mid - self._s_half, "s_high": self._s_mid + self._s_half,
+                "action_bounds": self.action_bounds, "name": self.name,
+                "fit_time_ms": self.fit_time_ms, "n_fit_samples": self.n_fit_samples}
+
+    @classmethod
+    def from_export(cls, exported: dict) -> RNN:
+        torch = _torch()
+        network = make_network(exported["input_size"], exported["output_size"],
+                               exported["hidden"], exported["layers"], seed=0)
+        network.load_state_dict({k: torch.tensor(v) for k, v in exported["state"].items()})
+        controller = cls(network, exported["s_low"], exported["s_high"],
+                         action_bounds=exported["action_bounds"])
+        controller.name = exported["name"]
+        controller.fit_time_ms = exported["fit_time_ms"]
+        controller.n_fit_samples = exported["n_fit_samples"]
+        return controller
+
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
         """The PyTorch module's output for raw sequences X (N, 5, ds + da): actions (N, da)."""
         torch = _torch()

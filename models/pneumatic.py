@@ -1,0 +1,168 @@
+"""The four-chamber pneumatic soft manipulator of the paper's rig (Sec. 3.2), simulated.
+
+Each modelling choice, with its numbers (SI inside, mm at the output):
+
+- **Actuation, eq. 3.2.** ``a = [a_h, a_v]`` in [-1, 1]^2 opens four valves:
+  ``a_I = max(0, a_h)``, ``a_II = max(0, -a_h)``, ``a_III = max(0, a_v)``,
+  ``a_IV = max(0, -a_v)``, each the set-point of its chamber's normalised
+  pressure (0 = vented, 1 = supply).
+- **Chamber pressure.** First-order, valve-limited, asymmetric:
+  ``dp_i/dt = (a_i - p_i) / tau``, ``tau`` = ``fill_time`` (0.10 s) while
+  filling and ``vent_time`` (0.20 s) while venting (a smooth switch, so the
+  integrator sees a smooth right-hand side).
+- **Bending in two planes, with coupling.** One constant-curvature segment of
+  ``length`` 90 mm (two 45 mm modules bending as one), described by its
+  bending vector ``b = theta [cos phi, sin phi]`` (rad). Chambers I/II press a
+  moment on ``b_x``, III/IV on ``b_y``; fabrication asymmetry leaks a
+  ``coupling`` = 5 % of each pair's moment into the other plane:
+  ``m = G [[1, c], [c, 1]] [p_I - p_II, p_III - p_IV]``. Inertia is
+  negligible against the silicone's damping: ``damping db/dt = m + m_ext -
+  restoring``.
+- **Material hysteresis.** A Bouc-Wen element per plane (n = 1):
+  restoring moment ``k (alpha b + (1 - alpha) z)``,
+  ``dz/dt = db/dt (1 - (beta sgn(db/dt z) + gamma) |z|)``, with alpha = 0.7,
+  beta = 1.5, gamma = 1.0 (|z| saturates at 0.4 rad). A slow up-and-down sweep
+  of ``a_h`` traces two branches.
+- **Inner spring.** ``k = silicone_stiffness + spring_stiffness (d / 0.6 mm)^4``
+  for a spring of wire diameter ``d`` (``spring_wire``; a helical spring's
+  rate goes as d^4): Robot 1 d = 0.6 mm (k = 0.03 + 0.015 N m/rad), Robot 2
+  0.4 mm (softer, k x 0.73), Robot 3 0.8 mm (stiffer, k x 1.72). The bending
+  time constant ``damping / k`` is 0.2 s for Robot 1.
+- **Output.** The end position in the horizontal plane,
+  ``s = L (1 - cos theta) / theta^2 b`` (mm), plus tracker-like Gaussian noise
+  (``noise_std`` = 0.1 mm by default, about Vicon's). The pressure gain ``G``
+  is calibrated so that ``a = (+-1, 0)`` holds Robot 1 at x = +-35.85 mm from
+  rest: a workspace of about 71.69 x 71.69 mm.
+- **Disturbance.** ``disturbance_x``, ``disturbance_y`` (N m) add an external
+  moment on the bending; a parameter, so an experiment changes it each step
+  (the "random pitch" of Sec. 4.2.3) without rebuilding anything.
+- **Obstacle near chamber III.** Chamber III drives the end towards +y; with
+  ``obstacle`` = 1 a one-sided compliant contact at ``obstacle_y`` (mm)
+  pushes back with ``obstacle_stiffness`` (0.001 N m per mm of penetration,
+  a compliant obstacle: 10 mm of penetration costs a third of the full
+  pressure moment) on ``b_y`` when ``s_y`` passes 15 mm. It acts on that side only, and it can be
+  switched on and off during a run (a parameter).
+- **Control period.** ``dt`` (s); 8, 10 and 15 Hz change nothing else.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from .plant import SimulatedPlant, SymbolicModel
+
+__all__ = ["PneumaticManipulator", "ROBOTS", "chamber_setpoints"]
+
+LENGTH_M = 0.09
+HALF_WORKSPACE_MM = 71.69 / 2        # Sec. 3.2: about 71.69 x 71.69 mm
+SILICONE_STIFFNESS = 0.03            # N m / rad
+SPRING_STIFFNESS = 0.015             # N m / rad, the 0.6 mm spring
+DAMPING = 0.009                      # N m s / rad: damping / k = 0.2 s for Robot 1
+ALPHA, BETA, GAMMA = 0.7, 1.5, 1.0   # Bouc-Wen
+ROBOTS = {1: 0.6, 2: 0.4, 3: 0.8}    # robot number -> spring wire diameter, mm
+
+
+def chamber_setpoints() -> ca.Function:
+    """Eq. 3.2 as a CasADi function: ``[a_h, a_v] -> [a_I, a_II, a_III, a_IV]``."""
+    a = ca.SX.sym("a", 2)
+    units = ca.vertcat(ca.fmax(0, a[0]), ca.fmax(0, -a[0]), ca.fmax(0, a[1]), ca.fmax(0, -a[1]))
+    return ca.Function("chambers", [a], [units], ["a"], ["a_chambers"])
+
+
+def _g(theta2):
+    """(1 - cos theta) / theta^2 as a function of theta^2, smooth through 0."""
+    theta = ca.sqrt(theta2 + 1e-300)
+    series = 0.5 - theta2 / 24 + theta2**2 / 720 - theta2**3 / 40320
+    return ca.if_else(theta2 < 1e-4, series, (1 - ca.cos(theta)) / ca.if_else(theta2 == 0, 1, theta2))
+
+
+def _smooth_abs(v, eps=1e-3):
+    return ca.sqrt(v**2 + eps**2)
+
+
+def _calibrated_gain() -> float:
+    """G (N m) holding Robot 1 at x = HALF_WORKSPACE_MM for a = (1, 0), from rest.
+
+    On the virgin loading curve the Bouc-Wen state is
+    z(b) = (1 - exp(-(beta + gamma) b)) / (beta + gamma).
+    """
+    k = SILICONE_STIFFNESS + SPRING_STIFFNESS
+    tip = lambda b: 1000 * LENGTH_M * (1 - np.cos(b)) / b
+    b = brentq(lambda b: tip(b) - HALF_WORKSPACE_MM, 1e-3, 2.0)
+    z = (1 - np.exp(-(BETA + GAMMA) * b)) / (BETA + GAMMA)
+    return k * (ALPHA * b + (1 - ALPHA) * z)
+
+
+def _model() -> SymbolicModel:
+    p = ca.SX.sym("p", 4)          # chamber pressures, normalised
+    b = ca.SX.sym("b", 2)          # bending vector, rad
+    z = ca.SX.sym("z", 2)          # Bouc-Wen states, rad
+    a = ca.SX.sym("a", 2)
+    names = ["length", "spring_wire", "silicone_stiffness", "spring_stiffness", "damping",
+             "pressure_gain", "coupling", "fill_time", "vent_time", "hysteresis_alpha",
+             "hysteresis_beta", "hysteresis_gamma", "disturbance_x", "disturbance_y",
+             "obstacle", "obstacle_y", "obstacle_stiffness"]
+    defaults = [LENGTH_M, ROBOTS[1], SILICONE_STIFFNESS, SPRING_STIFFNESS, DAMPING,
+                _calibrated_gain(), 0.05, 0.10, 0.20, ALPHA, BETA, GAMMA, 0.0, 0.0,
+                0.0, 15.0, 0.001]
+    P = {n: ca.SX.sym(n) for n in names}
+    L = P["length"]
+
+    setpoint = chamber_setpoints()(a)
+    filling = 0.5 * (1 + ca.tanh(50 * (setpoint - p)))          # smooth fill / vent switch
+    rate = filling / P["fill_time"] + (1 - filling) / P["vent_time"]
+    pdot = rate * (setpoint - p)
+
+    k = P["silicone_stiffness"] + P["spring_stiffness"] * (P["spring_wire"] / 0.6) ** 4
+    c = P["coupling"]
+    dp = ca.vertcat(p[0] - p[1], p[2] - p[3])
+    moment = P["pressure_gain"] * ca.vertcat(dp[0] + c * dp[1], c * dp[0] + dp[1])
+    tip_mm = 1000 * L * _g(ca.sumsqr(b)) * b
+    penetration = tip_mm[1] - P["obstacle_y"]                    # mm past the obstacle
+    contact = P["obstacle"] * P["obstacle_stiffness"] * 0.5 * (penetration + _smooth_abs(penetration, 0.01))
+    external = ca.vertcat(P["disturbance_x"], P["disturbance_y"] - contact)
+    alpha = P["hysteresis_alpha"]
+    restoring = k * (alpha * b + (1 - alpha) * z)
+    bdot = (moment + external - restoring) / P["damping"]
+    zdot = bdot * (1 - (P["hysteresis_beta"] * ca.tanh(bdot * z / 1e-3) + P["hysteresis_gamma"])
+                   * _smooth_abs(z, 1e-4))
+
+    x = ca.vertcat(p, b, z)
+    xdot = ca.vertcat(pdot, bdot, zdot)
+    return SymbolicModel(x=x, a=a, p=ca.vertcat(*P.values()), ode=xdot, xdot=xdot,
+                         output=tip_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(8))
+
+
+class PneumaticManipulator(SimulatedPlant):
+    """The rig's four-chamber manipulator; ``s`` = end (x, y) in mm, ``a`` = [a_h, a_v].
+
+    Parameters
+    ----------
+    robot : {1, 2, 3}
+        The inner spring: wire 0.6 mm (Robot 1, default), 0.4 mm (2, softer),
+        0.8 mm (3, stiffer). Sets ``spring_wire``.
+    dt : float
+        Control period, s (0.1 = 10 Hz; the paper also uses 8 and 15 Hz).
+    noise_std : float
+        Tracker noise, mm (default 0.1).
+    seed : int, optional
+    **params
+        Any parameter of the module docstring, by name.
+    """
+
+    name = "pneumatic"
+
+    def __init__(self, robot: int = 1, *, dt: float = 0.1, noise_std: float = 0.1,
+                 seed: int | None = None, method: str = "radau", **params):
+        if robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}")
+        params.setdefault("spring_wire", ROBOTS[robot])
+        super().__init__(_model(), dt=dt, noise_std=noise_std, seed=seed, method=method, **params)
+        self.robot = robot
+
+    @property
+    def chamber_function(self) -> ca.Function:
+        """Eq. 3.2: ``[a_h, a_v] -> [a_I, a_II, a_III, a_IV]``."""
+        return chamber_setpoints()

@@ -1,0 +1,99 @@
+"""The simulated pneumatic manipulator: eq. 3.2, workspace, robots, hysteresis, obstacle, rates."""
+
+import numpy as np
+import pytest
+
+import softctl
+from softctl.models import PneumaticManipulator
+from softctl.models.pneumatic import chamber_setpoints
+
+
+def settle(plant, a, steps=100):
+    plant.reset()
+    for _ in range(steps):
+        s = plant.step(a)
+    return s
+
+
+@pytest.mark.parametrize("a, expected", [((0.3, -0.6), (0.3, 0, 0, 0.6)), ((-1, 1), (0, 1, 1, 0)),
+                                         ((0, 0), (0, 0, 0, 0))])
+def test_eq_3_2_chamber_mapping(a, expected):
+    assert np.allclose(chamber_setpoints()(a).full().ravel(), expected)
+
+
+def test_robot_1_workspace_is_the_papers():
+    plant = PneumaticManipulator(noise_std=0)
+    x_span = settle(plant, [1, 0])[0] - settle(plant, [-1, 0])[0]
+    y_span = settle(plant, [0, 1])[1] - settle(plant, [0, -1])[1]
+    assert x_span == pytest.approx(71.69, rel=0.10)
+    assert y_span == pytest.approx(71.69, rel=0.10)
+
+
+def test_softer_robot_2_reaches_further_stiffer_robot_3_less():
+    reach = {r: np.linalg.norm(settle(PneumaticManipulator(r, noise_std=0), [0.7, 0.4])) for r in (1, 2, 3)}
+    assert reach[2] > reach[1] > reach[3]
+
+
+def test_hysteresis_gives_two_branches():
+    plant = PneumaticManipulator(noise_std=0)
+    plant.reset()
+    levels = np.linspace(-1, 1, 21)
+    branches = []
+    for sweep in (levels, levels[::-1]):
+        xs = []
+        for a in sweep:
+            for _ in range(15):
+                s = plant.step([a, 0])
+            xs.append(s[0])
+        branches.append(np.array(xs))
+    up, down = branches[0], branches[1][::-1]
+    assert down[10] - up[10] > 5.0          # at a_h = 0: mm apart, coming down above going up
+    assert np.all(np.diff(up) > 0) and np.all(np.diff(down) > 0)
+
+
+def test_obstacle_limits_motion_on_its_side_only():
+    free, blocked = PneumaticManipulator(noise_std=0), PneumaticManipulator(noise_std=0, obstacle=1.0)
+    assert settle(blocked, [0, 1])[1] < settle(free, [0, 1])[1] - 3.0         # +y: chamber III's side
+    assert settle(blocked, [0, -1])[1] == pytest.approx(settle(free, [0, -1])[1], abs=1e-4)
+    assert settle(blocked, [1, 0])[0] == pytest.approx(settle(free, [1, 0])[0], abs=1e-3)
+    blocked.set_params(obstacle=0.0)                                           # removed mid-run
+    assert settle(blocked, [0, 1])[1] == pytest.approx(settle(free, [0, 1])[1], abs=1e-6)
+
+
+def test_control_rate_changes_only_the_period():
+    plants = {hz: PneumaticManipulator(dt=1 / hz, noise_std=0) for hz in (8, 10, 15)}
+    assert len({id(p.step_function) for p in plants.values()}) == 1          # one model
+    # the same 2 s of action gives the same state whatever the period
+    finals = []
+    for hz, plant in plants.items():
+        plant.reset()
+        for _ in range(2 * hz):
+            plant.step([0.6, -0.3])
+        finals.append(plant.state)
+    assert np.allclose(finals[0], finals[1], atol=1e-4) and np.allclose(finals[1], finals[2], atol=1e-4)
+    assert {p.params["spring_wire"] for p in plants.values()} == {0.6}
+
+
+def test_disturbance_moves_the_end():
+    plant = PneumaticManipulator(noise_std=0)
+    quiet = settle(plant, [0.2, 0.2])
+    plant.set_params(disturbance_x=0.005)
+    assert settle(plant, [0.2, 0.2])[0] > quiet[0] + 2.0
+
+
+def test_tracker_noise_is_seeded_and_sized():
+    a, b = PneumaticManipulator(seed=4), PneumaticManipulator(seed=4)
+    xs = np.array([a.step([0.1, 0.1]) for _ in range(300)])
+    ys = np.array([b.step([0.1, 0.1]) for _ in range(300)])
+    assert np.array_equal(xs, ys)
+    clean = PneumaticManipulator(noise_std=0)
+    zs = np.array([clean.step([0.1, 0.1]) for _ in range(300)])
+    assert np.std(xs - zs) == pytest.approx(0.1, rel=0.2)
+
+
+@pytest.mark.parametrize("make", [softctl.tasks.spiral, softctl.tasks.star, softctl.tasks.lissajous,
+                                  softctl.tasks.tuning_2d])
+def test_2d_tasks_stay_inside_the_workspace(make):
+    task = make()
+    assert task.sd.shape[1] == 2 and np.abs(task.sd).max() < 35.0
+    assert np.allclose(task.sd[0], 0.0, atol=1e-9) or make is softctl.tasks.tuning_2d
