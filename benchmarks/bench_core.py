@@ -9,6 +9,8 @@
   <= 200 us; paper 1.89 ms), RNN and IFC (goal <= 100 us; paper 0.25 ms).
   The networks are trained for a few epochs only: inference time does not
   depend on how well they were trained;
+- per-step ``act`` time in 2-D on the pneumatic manipulator's spiral: AdapJ
+  (goal <= 10 us; paper 0.35 ms) and MPC (goal <= 300 us; paper 7.03 ms);
 - the finger's simulation time for 500 s at 10 Hz step by step (goal <= 0.5 s),
   Radau (the default) against the CVODES reference.
 
@@ -24,7 +26,8 @@ import numpy as np
 
 import softctl
 from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
-from softctl.models import PseudoRigidFinger
+from softctl.experiment import make_controller
+from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 
 def act_times(controller, s, sd, steps: int = 10000) -> np.ndarray:
@@ -84,6 +87,15 @@ def main() -> None:
         base = base or median
         print(f"{name:>20} {median:8.2f} {np.percentile(t, 99):8.2f} "
               f"{(f'<={goal}' if goal else '-'):>6} {median / base:8.1f}")
+    print()
+    print("act + online update, 2-D, on the pneumatic manipulator's spiral (us per step)")
+    rig = PneumaticManipulator()
+    spiral = softctl.tasks.spiral()
+    recorded = softctl.run(rig, make_controller("adapj", rig), spiral)
+    print(f"{'controller':>20} {'median':>8} {'p99':>8} {'goal':>6}")
+    for name, goal in (("adapj", 10), ("mpc", 300)):
+        t = act_times(make_controller(name, rig), recorded.s, recorded.sd) * 1e6
+        print(f"{name:>20} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} {f'<={goal}':>6}")
     print()
     print("Finger simulation, 500 s at 10 Hz step by step (s)")
     radau = finger_seconds("radau")

@@ -114,6 +114,35 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    try:
+        import tomllib
+    except ImportError:   # Python 3.10
+        import tomli as tomllib
+    from .sweep import cases_from_config, run_sweep
+
+    config = tomllib.loads(args.config.read_text())
+    cases = cases_from_config(config)
+    print(f"{len(cases)} cases -> {args.out / 'cases'}"
+          + (f" on {args.scheduler}" if args.scheduler else f" on {args.n_jobs} local worker(s)"), flush=True)
+    results = run_sweep(cases, args.out, n_jobs=args.n_jobs, scheduler=args.scheduler,
+                        progress=not args.no_progress)
+    rows = []
+    for r in results:
+        case = r["case"]
+        params = ", ".join(f"{k}={v:g}" for k, v in case["params"].items())
+        rows.append({"controller": case["controller"], "params": params, "seed": case["seed"],
+                     "status": r["status"],
+                     "MAE ± std (mm)": f"{r['mae_mm']:.3f} ± {r['std_mm']:.3f}" if r["status"] == "ok"
+                     else r["error"][:60]})
+    import json
+    summary = args.out / "sweep.json"
+    summary.write_text(json.dumps(results, indent=1, default=float) + "\n")
+    print(_table(rows))
+    print(f"wrote {summary}")
+    return 0 if all(r["status"] == "ok" for r in results) else 1
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -156,6 +185,20 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
     reproduce.set_defaults(handler=_cmd_reproduce)
+
+    sweep = sub.add_parser(
+        "sweep", help="run a user-defined sweep (TOML): plant parameters x controllers x seeds",
+        description="Run every case of a sweep configuration (see examples/sweep_finger.toml) "
+                    "on local processes or a Dask cluster. Each finished case is written to "
+                    "OUT/cases/ at once; running the same command again resumes.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sweep.add_argument("config", type=Path, help="the sweep's TOML file")
+    sweep.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output folder")
+    sweep.add_argument("--n-jobs", type=int, default=-1, help="local worker processes (-1: all cores)")
+    sweep.add_argument("--scheduler", default=None,
+                       help="a Dask distributed scheduler address, tcp://host:port, instead of local workers")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.set_defaults(handler=_cmd_sweep)
 
     from .tuning import SEARCH_SPACES
     tune = sub.add_parser(

@@ -1,0 +1,74 @@
+"""Sweeps: local workers and a Dask cluster agree; a killed sweep resumes; failures are recorded."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from softctl.sweep import Case, grid_cases, run_sweep
+
+FIGURES = ("mae_mm", "std_mm", "matrices_initial", "matrices_final", "parameters_mean", "n_params")
+
+
+def small_cases(n_stiffness=3):
+    values = [0.3 + 0.1 * i for i in range(n_stiffness)]
+    return grid_cases(plant="finger", grid={"bending_stiffness": values},
+                      controllers=["adapj", "jacobian"], task="tuning", seeds=[0, 1])
+
+
+def figures(results):
+    return [{k: r.get(k) for k in FIGURES} | {"id": r["id"]} for r in results]
+
+
+def test_local_workers_and_a_dask_cluster_give_identical_results(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cases = small_cases(2)
+    local = run_sweep(cases, tmp_path / "local", n_jobs=2, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, host="127.0.0.1") as cluster:
+        remote = run_sweep(cases, tmp_path / "dask", scheduler=cluster.scheduler_address,
+                           progress=False)
+    assert [r["status"] for r in local] == ["ok"] * len(cases)
+    assert figures(local) == figures(remote)
+
+
+def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
+    cases = small_cases(1)[:2] + [Case("finger", {"no_such_parameter": 1.0}, "adapj", "tuning")]
+    results = run_sweep(cases, tmp_path, n_jobs=1, progress=False)
+    assert [r["status"] for r in results] == ["ok", "ok", "failed"]
+    assert "no_such_parameter" in results[2]["error"]
+    # the failure is tried again next time; the successes are not
+    before = (tmp_path / "cases" / f"{cases[0].id}.json").read_text()
+    again = run_sweep(cases, tmp_path, n_jobs=1, progress=False)
+    assert again[2]["status"] == "failed"
+    assert (tmp_path / "cases" / f"{cases[0].id}.json").read_text() == before
+
+
+def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path):
+    config = tmp_path / "sweep.toml"
+    config.write_text('plant = "finger"\ntask = "tuning"\ncontrollers = ["adapj", "jacobian"]\n'
+                      'seeds = [0, 1, 2]\n[grid]\nbending_stiffness = [0.3, 0.4, 0.5, 0.6]\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "softctl.cli", "sweep", str(config), "--out", str(out),
+                             "--n-jobs", "1", "--no-progress"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    folder = out / "cases"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(folder.glob("*.json"))) < 4:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = {p.name: p.read_text() for p in folder.glob("*.json")}
+    assert 4 <= len(finished) < 24
+    from softctl.sweep import cases_from_config
+    import tomllib
+    cases = cases_from_config(tomllib.loads(config.read_text()))
+    results = run_sweep(cases, out, n_jobs=1, progress=False)
+    assert len(results) == 24 and all(r["status"] == "ok" for r in results)
+    for name, text in finished.items():   # nothing that had finished ran again
+        assert (folder / name).read_text() == text
+    assert not list(folder.glob("*.tmp*"))
