@@ -68,8 +68,9 @@ def _ifc(plant, seed, n_samples, *, gain=1e-3, **options):
 
 # The hyperparameters softctl.tuning chose for each controller, per plant, on
 # that plant's tuning task (`softctl tune --plant P --controller all`
-# regenerates them, with every trial, into runs/tuning/P/tuning_NAME.json).
-# make_controller applies them unless the caller overrides them.
+# regenerates them, with every trial, into runs/tuning/P/tuning_NAME.json; the
+# records of the runs that chose these are docs/tuning/P/). make_controller
+# applies them unless the caller overrides them.
 TUNED = {
     "finger": {
         "adapj": {"rule": "lm", "trust_radius": 1e-4},
@@ -82,6 +83,8 @@ TUNED = {
     "pneumatic": {
         "adapj": {"rule": "lm", "trust_radius": 1e-3},
         "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
+        "ifc": {"gain": 2.25e-3},
     },
 }
 

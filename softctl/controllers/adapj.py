@@ -33,7 +33,7 @@ from ._common import check_bounds, read_inputs
 
 __all__ = ["AdapJ"]
 
-# The values softctl.tuning chose on the tuning task (softctl.experiment.TUNED["adapj"]).
+# The values softctl.tuning chose on the tuning task (softctl.experiment.TUNED[plant]["adapj"]).
 DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
 
 

@@ -37,7 +37,7 @@ from ._common import check_bounds, read_inputs
 __all__ = ["Jacobian"]
 
 # Generic defaults; the values the tuning chose for the paper's comparison are
-# softctl.experiment.TUNED["jacobian"].
+# softctl.experiment.TUNED[plant]["jacobian"].
 DEFAULTS = {"form": "qp", "beta": (1.0, 1e-2), "rate_limit": 1.0}
 
 

@@ -35,7 +35,7 @@ from ._common import check_bounds, read_inputs
 __all__ = ["IterativeMPC"]
 
 # Generic defaults; the values the tuning chose for the paper's comparison are
-# softctl.experiment.TUNED["mpc"].
+# softctl.experiment.TUNED[plant]["mpc"].
 DEFAULTS = {"horizon": 5, "r_weight": 1.0, "window": 10}
 
 

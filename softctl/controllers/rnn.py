@@ -36,7 +36,7 @@ __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
 
 SEQUENCE_LENGTH = 5
 # Generic defaults (the paper's architecture); the values the tuning chose for
-# the paper's comparison are softctl.experiment.TUNED["rnn"], ["rnn_100"], ["ifc"].
+# the paper's comparison are softctl.experiment.TUNED[plant]["rnn"], ["rnn_100"], ["ifc"].
 DEFAULTS = {"learning_rate": 1e-3, "batch_size": 32, "hidden": 32, "layers": 2}
 IFC_DEFAULTS = {"gain": 1e-3}
 
