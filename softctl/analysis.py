@@ -222,16 +222,20 @@ def closed_loop(adapj, plant: ct.StateSpace, steps: int = 60) -> ClosedLoop:
     """
     dt = plant.dt
     K = controller_system(adapj, dt)
-    ds = plant.noutputs
+    ds, da = plant.noutputs, plant.ninputs
+    if (da, ds) != (K.noutputs, K.ninputs // 2):
+        raise ValueError(f"the plant is {da} in, {ds} out; the controller is {K.noutputs} out, "
+                         f"{K.ninputs // 2} measurements")
+    plant = ct.ss(plant.A, plant.B, plant.C, plant.D, dt, inputs=_names("a", da),
+                  outputs=_names("s", ds), name="plant")
     system = ct.interconnect([K, plant], inplist=_names("sd_next", ds), outlist=_names("s", ds),
                              name="closed_loop")
     system = ct.ss(system.A, system.B, system.C, system.D, dt, inputs=_names("sd_next", ds),
                    outputs=_names("s", ds))
     poles = system.poles()
     # the loop at the plant input: a = K_sd sd + K_s s; with negative feedback L = -K_s P
-    K_s = K[:, ds:]
-    loop = -K_s * plant if hasattr(K_s, "__mul__") else None
-    loop = ct.ss(loop)
+    K_s = ct.ss(K.A, K.B[:, ds:], K.C, K.D[:, ds:], dt)
+    loop = ct.ss(-K_s * ct.ss(plant.A, plant.B, plant.C, plant.D, dt))
     identity = ct.ss([], [], [], np.eye(loop.ninputs), dt)
     sensitivity = ct.feedback(identity, loop)
     margins = None
@@ -241,8 +245,27 @@ def closed_loop(adapj, plant: ct.StateSpace, steps: int = 60) -> ClosedLoop:
                    "phase_crossover_rad_s": float(wcg), "gain_crossover_rad_s": float(wcp)}
     T = np.arange(steps + 1) * dt
     step = ct.step_response(system, T)
-    info = ct.step_info(system, T) if is_stable_poles(poles) else {}
+    info = _step_info(system, T) if is_stable_poles(poles) else {}
     return ClosedLoop(system, poles, is_stable_poles(poles), step, info, loop, sensitivity, margins)
+
+
+def _step_info(system, T):
+    """``control.step_info`` per channel: a dict for SISO, else a list of lists.
+
+    A channel whose step settles at (numerically) zero, such as an
+    off-diagonal one of a decoupled loop, has no rise time: ``None`` there
+    (python-control 0.10 raises on it).
+    """
+    def one(i, j):
+        sub = ct.ss(system.A, system.B[:, j:j + 1], system.C[i:i + 1], system.D[i:i + 1, j:j + 1],
+                    system.dt)
+        if abs(ct.dcgain(sub)) < 1e-9:
+            return None
+        return ct.step_info(sub, T)
+
+    if system.ninputs == system.noutputs == 1:
+        return one(0, 0)
+    return [[one(i, j) for j in range(system.ninputs)] for i in range(system.noutputs)]
 
 
 def is_stable_poles(poles) -> bool:

@@ -94,6 +94,9 @@ def _cmd_reproduce(args) -> int:
         print(f"reproducing {name} -> {out}", flush=True)
         outcome = REPRODUCTIONS[name](out, progress=not args.no_progress)
         paper = {(r["scenario"], r["controller"]): r for r in outcome["paper"]}
+        if not outcome["rows"] or "mae_mm" not in outcome["rows"][0]:
+            print("wrote " + ", ".join(outcome["files"]))
+            continue
         table = []
         for row in outcome["rows"]:
             ref = paper.get((row["scenario"], row["controller"]), {})
@@ -143,6 +146,15 @@ def _cmd_sweep(args) -> int:
     return 0 if all(r["status"] == "ok" for r in results) else 1
 
 
+def _cmd_analyze(args) -> int:
+    from .report_analysis import analyze_run
+
+    report = analyze_run(args.run_dir, args.out)
+    print((args.out / "analysis.md").read_text())
+    print(f"wrote {args.out / 'analysis.json'}, analysis.md, pole_zero.png, closed_loop.png, parameters.png")
+    return 0 if report else 1
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -185,6 +197,17 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
     reproduce.set_defaults(handler=_cmd_reproduce)
+
+    analyze = sub.add_parser(
+        "analyze", help="linear-systems report of an AdapJ run (poles, implied model, ARX, closed loop)",
+        description="Read a run written by `softctl run` (AdapJ), identify an ARX model of its "
+                    "plant from fresh babbling, and write OUT/analysis.json, OUT/analysis.md and "
+                    "plots: pole-zero map, closed-loop step response and loop/sensitivity, "
+                    "parameter trajectories.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    analyze.add_argument("run_dir", type=Path, help="a folder written by softctl run")
+    analyze.add_argument("--out", type=Path, default=Path("runs/analysis"), help="output folder")
+    analyze.set_defaults(handler=_cmd_analyze)
 
     sweep = sub.add_parser(
         "sweep", help="run a user-defined sweep (TOML): plant parameters x controllers x seeds",

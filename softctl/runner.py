@@ -157,6 +157,8 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
             "task": task.name, "n_params": int(controller.n_params),
             "fit_time_ms": float(getattr(controller, "fit_time_ms", 0.0)),
             "n_fit_samples": int(getattr(controller, "n_fit_samples", 0))}
+    if hasattr(controller, "state_order"):
+        info["orders"] = [controller.state_order, controller.action_order]
     initial = _matrices(controller)
     steps = range(T)
     if progress:
