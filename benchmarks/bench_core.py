@@ -30,22 +30,26 @@ from softctl.experiment import make_controller
 from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 
-def act_times(controller, s, sd, steps: int = 10000) -> np.ndarray:
-    """Per-call wall time of ``controller.act`` (s) over a replayed trajectory, learning on."""
+def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.ndarray:
+    """Per-call wall time of ``controller.act`` (s) over a replayed trajectory, learning on.
+
+    The first ``warm_up`` calls are not recorded (caches, branch predictors
+    and the CPU's clock settle there).
+    """
     controller.reset(s[0])
     if hasattr(controller, "preview"):
         controller.preview(sd)
     T = sd.shape[0] - 1
-    times = np.empty(steps)
+    times = np.empty(warm_up + steps)
     clock = time.perf_counter_ns
-    for i in range(steps):
+    for i in range(warm_up + steps):
         t = i % T
         if t == 0:
             controller.reset(s[0])
         start = clock()
         controller.act(s[t], sd[t + 1])
         times[i] = clock() - start
-    return times * 1e-9
+    return times[warm_up:] * 1e-9
 
 
 def finger_seconds(method: str, repeats: int = 3) -> float:

@@ -17,12 +17,13 @@ def read_inputs(s, sd_next, ds: int):
     or a non-finite target, raises ``ValueError``.
     """
     sd_next = as_vector(sd_next, ds, "sd_next")
+    if s is not None:
+        s = as_vector(s, ds, "s")
+        if math.isfinite(s @ s + sd_next @ sd_next):    # the common case: one test for both
+            return s, sd_next
     if not math.isfinite(sd_next @ sd_next):
         raise ValueError(f"sd_next must be finite, got {sd_next}")
-    if s is None:
-        return None, sd_next
-    s = as_vector(s, ds, "s")
-    return (s if math.isfinite(s @ s) else None), sd_next
+    return None, sd_next
 
 
 def check_bounds(action_bounds) -> tuple[float, float]:
