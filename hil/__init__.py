@@ -1,8 +1,13 @@
 """Hardware-in-the-loop adapter for the pneumatic rig (``softctl.hil``).
 
-The rig (Arduino MEGA valves over pyserial, Vicon tracking) becomes a
-:class:`softctl.Plant`. Not built yet: this package holds its place in the
-layout; see the project's HIL issue for what it will contain.
+The rig becomes a :class:`softctl.Plant` (:class:`RigPlant`): valves on an
+Arduino MEGA over a serial line (:mod:`~softctl.hil.valves`, protocol in
+:mod:`~softctl.hil.protocol`, firmware in ``hil/firmware/``), the end position
+from a tracker (:mod:`~softctl.hil.tracker`: Vicon, UDP, simulated), a
+fixed-rate clock with jitter and overrun accounting, safety limits and a
+crash-safe sample log (:mod:`~softctl.hil.log`). :mod:`~softctl.hil.emulator`
+plays the rig (firmware protocol and tracker) so all of it runs without
+hardware.
 """
 
 __all__: list[str] = []

@@ -8,6 +8,7 @@ Every command that produces numbers also writes them as JSON under ``--out``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -155,6 +156,57 @@ def _cmd_analyze(args) -> int:
     return 0 if report else 1
 
 
+def _cmd_hil_emulate(args) -> int:
+    import signal
+    import time
+
+    from .hil.emulator import RigEmulator
+
+    def interrupt(signum, frame):   # SIGTERM stops the emulator as Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    emulator = RigEmulator(args.serial, args.tracker, robot=args.robot, time_scale=args.time_scale,
+                           tracker_rate=args.tracker_rate,
+                           drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
+                           latency=args.latency_ms / 1e3, seed=args.seed).start()
+    print(f"serial: {emulator.serial_address}", flush=True)
+    print(f"tracker: streaming to {args.tracker}", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emulator.stop()
+        print(json.dumps(emulator.state()), flush=True)
+    return 0
+
+
+def _cmd_hil_run(args) -> int:
+    from .hil.session import hil_run
+
+    outcome = hil_run(args.serial, args.tracker, args.controller, args.task, args.rate, args.out,
+                      babble_samples=args.babble, seed=args.seed, settle=args.settle,
+                      progress=not args.no_progress, time_scale=args.time_scale)
+    summary, timing = outcome["result"].summary(), outcome["timing"]
+    print(_table([{"controller": summary["controller"], "task": summary["task"],
+                   "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
+                   "jitter p99 (us)": f"{timing['jitter_us_p99']:.0f}", "overruns": timing["overruns"],
+                   "dropouts": timing["tracker_dropouts"], "serial retries": timing["serial_retries"]}]))
+    print(f"wrote {args.out}/result.json, result.npz, tracking.png, timing.json, log.jsonl")
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    from .hil.replay import replay
+
+    summary = replay(args.log, args.out)
+    print(_table([summary["table"]]))
+    print(f"wrote {summary['figure']}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -208,6 +260,62 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument("run_dir", type=Path, help="a folder written by softctl run")
     analyze.add_argument("--out", type=Path, default=Path("runs/analysis"), help="output folder")
     analyze.set_defaults(handler=_cmd_analyze)
+
+    hil = sub.add_parser("hil", help="hardware in the loop: run on the rig, or emulate it",
+                         description="Run a controller on the pneumatic rig, or emulate the rig "
+                                     "(firmware protocol + tracker) for tests without hardware.")
+    hil_sub = hil.add_subparsers(dest="hil_command", metavar="HIL_COMMAND", required=True)
+    emulate = hil_sub.add_parser(
+        "emulate", help="emulate the rig: the firmware on a pty or TCP port, the tracker on UDP",
+        description="Speak the valve firmware's protocol on a pseudo-terminal (--serial pty) or a "
+                    "TCP port (--serial tcp://127.0.0.1:PORT), with the simulated manipulator behind "
+                    "it, and stream its end position over UDP. Prints the serial address to connect to.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    emulate.add_argument("--serial", default="pty", help="pty, or tcp://host:port")
+    emulate.add_argument("--tracker", default="udp://127.0.0.1:9000", help="where to send tracker frames")
+    emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3))
+    emulate.add_argument("--time-scale", type=float, default=1.0,
+                         help="simulated seconds per wall-clock second")
+    emulate.add_argument("--tracker-rate", type=float, default=100.0,
+                         help="tracker frames per simulated second")
+    emulate.add_argument("--drop", type=float, default=0.0, help="probability a command is lost")
+    emulate.add_argument("--corrupt", type=float, default=0.0, help="probability a reply is corrupted")
+    emulate.add_argument("--tracker-drop", type=float, default=0.0, help="probability a tracker frame is lost")
+    emulate.add_argument("--latency-ms", type=float, default=0.0, help="added reply latency, ms")
+    emulate.add_argument("--seed", type=int, default=0)
+    emulate.set_defaults(handler=_cmd_hil_emulate)
+    hil_run_parser = hil_sub.add_parser(
+        "run", help="babble, initialise and run a controller on the rig",
+        description="Open the valve board (--serial: /dev/ttyACM0, socket://..., a pty) and the "
+                    "tracker (--tracker udp://host:port or vicon://host/subject), babble on the rig, "
+                    "initialise the controller, run the task at --rate Hz, and write the result "
+                    "files of `softctl run` plus timing.json and the sample log log.jsonl. "
+                    "Every chamber is vented on any exit (end, error, Ctrl-C, SIGTERM).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    hil_run_parser.add_argument("--serial", required=True, help="the valve board's serial URL")
+    hil_run_parser.add_argument("--tracker", required=True, help="udp://host:port or vicon://host/subject")
+    hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS))
+    hil_run_parser.add_argument("--task", default="spiral", choices=sorted(TASKS))
+    hil_run_parser.add_argument("--rate", type=float, default=10.0, help="control rate, Hz (of plant time)")
+    hil_run_parser.add_argument("--time-scale", type=float, default=1.0,
+                                help="plant seconds per wall second: 1 on the rig; match an emulator's")
+    hil_run_parser.add_argument("--out", type=Path, default=Path("runs/rig"), help="output folder")
+    hil_run_parser.add_argument("--babble", type=int, default=None,
+                                help="babbling samples (default: the paper's for the controller)")
+    hil_run_parser.add_argument("--settle", type=float, default=1.0, help="seconds vented before the run")
+    hil_run_parser.add_argument("--seed", type=int, default=0)
+    hil_run_parser.add_argument("--no-progress", action="store_true")
+    hil_run_parser.set_defaults(handler=_cmd_hil_run)
+
+    replay_parser = sub.add_parser(
+        "replay", help="summarise and plot a rig run's sample log",
+        description="Read a log.jsonl written by `softctl hil run` (complete or cut short by a "
+                    "crash), print its summary and draw its plots.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    replay_parser.add_argument("log", type=Path)
+    replay_parser.add_argument("--out", type=Path, default=None,
+                               help="folder for the plot (default: next to the log)")
+    replay_parser.set_defaults(handler=_cmd_replay)
 
     sweep = sub.add_parser(
         "sweep", help="run a user-defined sweep (TOML): plant parameters x controllers x seeds",

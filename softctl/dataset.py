@@ -63,7 +63,9 @@ def babble(plant, n: int, seed: int = 0, *, hold_steps: tuple[int, int] = (1, 5)
     Each level is drawn uniformly from ``[-1, 1]^da`` and held for a number of
     control periods drawn uniformly from ``hold_steps`` (inclusive), until
     ``n`` actions have been applied. Holding a level for a few steps lets the
-    data show the plant's delayed response as well as its range.
+    data show the plant's delayed response as well as its range. A plant
+    that limits what it applies (the rig's slew limit) and says so in
+    ``applied_action`` has that recorded instead of the level asked for.
 
     Parameters
     ----------
@@ -86,6 +88,6 @@ def babble(plant, n: int, seed: int = 0, *, hold_steps: tuple[int, int] = (1, 5)
     while len(a) < n:
         level = rng.uniform(-1.0, 1.0, size=plant.action_dim)
         for _ in range(min(int(rng.integers(lo, hi + 1)), n - len(a))):
-            a.append(level)
             s.append(plant.step(level))
+            a.append(np.array(getattr(plant, "applied_action", level), dtype=float))
     return Dataset(np.array(s), np.array(a), plant.dt)

@@ -28,19 +28,19 @@ def _pneumatic(robot=1, **kw):
 PLANTS = {"finger": _finger, "pneumatic": _pneumatic}
 
 
-def _adapj(plant, seed, n_samples, **options):
+def _adapj(plant, seed, n_samples, data, **options):
     from softctl.controllers import AdapJ
-    return AdapJ.fit(babble(plant, n_samples, seed=seed), n_samples, **options)
+    return AdapJ.fit(data(), n_samples, **options)
 
 
-def _jacobian(plant, seed, n_samples, *, increment=0.1, settle_steps=1, **options):
+def _jacobian(plant, seed, n_samples, data, *, increment=0.1, settle_steps=1, **options):
     from softctl.controllers import Jacobian
     return Jacobian.initialise(plant, increment=increment, settle_steps=settle_steps, **options)
 
 
-def _mpc(plant, seed, n_samples, **options):
+def _mpc(plant, seed, n_samples, data, **options):
     from softctl.controllers import IterativeMPC
-    return IterativeMPC.fit(babble(plant, n_samples, seed=seed), n_samples, **options)
+    return IterativeMPC.fit(data(), n_samples, **options)
 
 
 # Trained networks, by everything that determines them (training is seeded
@@ -48,22 +48,22 @@ def _mpc(plant, seed, n_samples, **options):
 _TRAINED: dict = {}
 
 
-def _rnn(plant, seed, n_samples, **options):
+def _rnn(plant, seed, n_samples, data, **options):
     from softctl.controllers import RNN
     key = (type(plant).__name__, tuple(plant.params.items()) if hasattr(plant, "params") else id(plant),
            plant.dt, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
-        _TRAINED[key] = RNN.fit(babble(plant, n_samples, seed=seed), n_samples, seed=seed, **options)
+        _TRAINED[key] = RNN.fit(data(), n_samples, seed=seed, **options)
     controller = _TRAINED[key]
     controller.name = "rnn" if n_samples == 5000 else f"rnn_{n_samples}"
     return controller
 
 
-def _ifc(plant, seed, n_samples, *, gain=1e-3, **options):
+def _ifc(plant, seed, n_samples, data, *, gain=1e-3, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
     rnn_options = {**tuned(getattr(plant, "name", ""), "rnn"), **options}
-    return IFC(_rnn(plant, seed, n_samples, **rnn_options), gain=gain)
+    return IFC(_rnn(plant, seed, n_samples, data, **rnn_options), gain=gain)
 
 
 # The hyperparameters softctl.tuning chose for each controller, per plant, on
@@ -90,7 +90,11 @@ TUNED = {
 
 
 def tuned(plant_name: str, controller: str) -> dict:
-    """The tuned options of ``controller`` on ``plant_name`` ({} if never tuned there)."""
+    """The tuned options of ``controller`` on ``plant_name`` ({} if never tuned there).
+
+    The real rig (``"rig"``) takes the simulated manipulator's.
+    """
+    plant_name = "pneumatic" if plant_name == "rig" else plant_name
     return dict(TUNED.get(plant_name, {}).get(controller, {}))
 
 # name -> (builder, the paper's number of babbling samples); Jacobian babbles
@@ -121,13 +125,17 @@ def make_task(name: str, dt: float):
     return _pick(TASKS, name, "task")(dt=dt)
 
 
-def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = None, **options):
+def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = None,
+                    data=None, **options):
     """A controller by name, initialised the paper's way on babbling data from ``plant``.
 
     ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100);
-    ``options`` override the tuned hyperparameters (``TUNED``).
+    ``data``, a :class:`~softctl.Dataset` already recorded (on the rig, say),
+    replaces the babbling; ``options`` override the tuned hyperparameters (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
     options = {**tuned(getattr(plant, "name", ""), name), **options}
-    return builder(plant, seed, n_samples or paper_samples, **options)
+    n = n_samples or paper_samples
+    source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed))
+    return builder(plant, seed, n, source, **options)
 

@@ -56,13 +56,18 @@ class Result:
 
     @property
     def mae(self) -> float:
-        """Mean absolute (Euclidean) tracking error, mm; NaN if a measurement was missing."""
-        return float(np.mean(self.error))
+        """Mean absolute (Euclidean) tracking error, mm, over the steps with a measurement."""
+        return float(np.nanmean(self.error)) if np.isfinite(self.error).any() else float("nan")
 
     @property
     def std(self) -> float:
-        """Standard deviation of the tracking error, mm."""
-        return float(np.std(self.error))
+        """Standard deviation of the tracking error, mm, over the steps with a measurement."""
+        return float(np.nanstd(self.error)) if np.isfinite(self.error).any() else float("nan")
+
+    @property
+    def missing(self) -> int:
+        """Steps whose measurement was missing (NaN: a tracker dropout on the rig)."""
+        return int((~np.isfinite(self.error)).sum())
 
     def summary(self) -> dict:
         """The figures of ``result.json`` (see DESIGN.md, "Result files")."""
@@ -77,6 +82,7 @@ class Result:
             fit_time_ms=self.info.get("fit_time_ms"),
             n_fit_samples=self.info.get("n_fit_samples"),
             steps=int(self.a.shape[0]),
+            missing_measurements=self.missing,
             dt_s=self.dt,
         )
         for key in ("matrices_initial", "matrices_final"):

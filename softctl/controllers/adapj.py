@@ -33,6 +33,15 @@ from ._common import check_bounds, read_inputs
 
 __all__ = ["AdapJ"]
 
+
+def _finite_rows(Phi: np.ndarray, target: np.ndarray):
+    """The regression rows without a non-finite entry; ValueError if too few remain."""
+    keep = np.isfinite(Phi).all(axis=1) & np.isfinite(target).all(axis=1)
+    if keep.sum() < Phi.shape[1]:
+        raise ValueError(f"only {int(keep.sum())} of {len(keep)} regression rows are finite: "
+                         f"too few for {Phi.shape[1]} unknowns")
+    return Phi[keep], target[keep]
+
 # The values softctl.tuning chose on the tuning task (softctl.experiment.TUNED[plant]["adapj"]).
 DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
 
@@ -106,7 +115,8 @@ class AdapJ:
         Solves ``min || A0 s_{t+1} + A1 s_t + B0 a_{t-1} - a_t ||^2`` over every
         ``t`` the data allow (eq. 2.10 with its ``B0 s_{t-1}`` read as the
         ``B0 a_{t-1}`` of eq. 2.9), and returns ``AdapJ(A0, A1, B0, **options)``
-        with ``fit_time_ms`` and ``n_fit_samples`` set.
+        with ``fit_time_ms`` and ``n_fit_samples`` set. Rows that hold a missing
+        (NaN) measurement -- a tracker dropout on the rig -- are left out.
         """
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
@@ -122,8 +132,8 @@ class AdapJ:
         t = np.arange(first, n)
         columns = [s[t + 1]] + [s[t - k] for k in range(state_order)] \
             + [a[t - 1 - k] for k in range(action_order)]
-        Phi = np.hstack(columns)
-        W, _, rank, _ = np.linalg.lstsq(Phi, a[t], rcond=None)
+        Phi, target = _finite_rows(np.hstack(columns), a[t])
+        W, _, rank, _ = np.linalg.lstsq(Phi, target, rcond=None)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         if rank < Phi.shape[1]:
             warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "

@@ -31,6 +31,7 @@ import numpy as np
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
 from ._common import check_bounds, read_inputs
+from .adapj import _finite_rows
 
 __all__ = ["IterativeMPC"]
 
@@ -106,15 +107,16 @@ class IterativeMPC:
 
     @classmethod
     def fit(cls, dataset, n_samples: int = 5000, **options) -> IterativeMPC:
-        """Least squares of the forward model on the first ``n_samples`` of ``dataset``."""
+        """Least squares of the forward model on the first ``n_samples`` of ``dataset``
+        (rows holding a missing, NaN, measurement are left out)."""
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
         start = time.perf_counter()
         data = dataset.head(n_samples)
         s, a = data.s, data.a
         t = np.arange(1, len(data))
-        Phi = np.hstack([s[t], s[t - 1], a[t], a[t - 1]])
-        W = np.linalg.lstsq(Phi, s[t + 1], rcond=None)[0]
+        Phi, target = _finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
+        W = np.linalg.lstsq(Phi, target, rcond=None)[0]
         elapsed_ms = (time.perf_counter() - start) * 1e3
         ds, da = s.shape[1], a.shape[1]
         Th = (W[:ds].T, W[ds: 2 * ds].T, W[2 * ds: 2 * ds + da].T, W[2 * ds + da:].T)

@@ -187,8 +187,12 @@ class RNN:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
         start = time.perf_counter()
         data = dataset.head(n_samples)
-        s_low, s_high = data.s.min(axis=0), data.s.max(axis=0)
+        s_low, s_high = np.nanmin(data.s, axis=0), np.nanmax(data.s, axis=0)
         X, Y = sequences(data.s, data.a)
+        keep = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(Y).all(axis=1)   # rig dropouts
+        X, Y = X[keep], Y[keep]
+        if len(X) < 10:
+            raise ValueError(f"only {len(X)} finite training sequences")
         ds, da = data.s.shape[1], data.a.shape[1]
         model = make_network(ds + da, da, hidden, layers, seed)
         scale = _Scaler(s_low, s_high, action_bounds)

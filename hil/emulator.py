@@ -1,0 +1,243 @@
+"""A rig emulator: the firmware's protocol on a pseudo-terminal or TCP port, a tracker on UDP.
+
+    softctl hil emulate --serial pty --tracker udp://127.0.0.1:9000
+
+It behaves as ``hil/firmware`` does -- the same frames, replies with the
+command's sequence number, rejected bad frames counted, the 250 ms command
+watchdog that vents, ``VENT`` -- with the simulated
+:class:`~softctl.models.PneumaticManipulator` behind the valves: its physics
+advance with the wall clock times ``time_scale`` (1 = real time; 10 = ten
+simulated seconds per second, for fast tests), in steps of about
+``physics_dt`` simulated seconds, each covering exactly the time since the
+last, and every ``1 / tracker_rate`` simulated seconds
+(100 Hz, Vicon's rate) the end position goes out as a UDP datagram of
+:mod:`softctl.hil.tracker` stamped with simulated time.
+The chamber set-points drive the model through the inverse of eq. 3.2,
+``a = [a_I - a_II, a_III - a_IV]``, exact for commands built by eq. 3.2.
+
+Fault injection (each a probability per frame, seeded): ``drop`` (a command
+is lost: no reply), ``corrupt`` (one byte of a reply flipped: the driver must
+reject it), ``tracker_drop`` (a tracker frame not sent), ``occlude`` (sent
+flagged occluded), and ``latency`` (s, before each reply).
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import time
+import tty
+from urllib.parse import urlparse
+
+import numpy as np
+
+from . import protocol as p
+from .tracker import pack_datagram
+
+__all__ = ["RigEmulator"]
+
+FIRMWARE_VERSION = (1, 0, 0)
+WATCHDOG_S = 0.250
+
+
+class RigEmulator:
+    """See the module docstring. ``start()`` runs it in background threads; ``stop()`` ends it."""
+
+    def __init__(self, serial: str = "pty", tracker: str = "udp://127.0.0.1:9000", *, robot: int = 1,
+                 physics_dt: float = 0.01, time_scale: float = 1.0, tracker_rate: float = 100.0,
+                 noise_std: float = 0.1,
+                 drop: float = 0.0, corrupt: float = 0.0, tracker_drop: float = 0.0,
+                 occlude: float = 0.0, latency: float = 0.0, seed: int = 0, **plant_params):
+        from softctl.models import PneumaticManipulator
+
+        self.plant = PneumaticManipulator(robot, dt=physics_dt, noise_std=noise_std, seed=seed,
+                                          **plant_params)
+        self.plant.reset(seed=seed)
+        self.time_scale = float(time_scale)
+        self._frame_interval = 1.0 / tracker_rate        # simulated seconds between frames
+        self.faults = {"drop": drop, "corrupt": corrupt, "tracker_drop": tracker_drop,
+                       "occlude": occlude}
+        self.latency = float(latency)
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
+        self.setpoints = np.zeros(4)
+        self.flags = 0
+        self.reader = p.FrameReader()
+        self.n_replies = self.n_dropped = self.n_corrupted = 0
+        self.n_watchdog_vents = self.n_vent_commands = 0
+        self.n_tracker_frames = self.n_tracker_dropped = 0
+        self._last_command = time.monotonic()
+        self._stop = threading.Event()
+        self._threads = []
+        target = urlparse(tracker)
+        if target.scheme != "udp":
+            raise ValueError(f"the tracker stream goes to udp://host:port, got {tracker!r}")
+        self._tracker_to = (target.hostname or "127.0.0.1", target.port or 9000)
+        self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._open_serial(serial)
+
+    # -- endpoints ------------------------------------------------------------------------
+    def _open_serial(self, serial: str) -> None:
+        self._server = self._conn = None
+        if serial == "pty":
+            self._master, slave = os.openpty()
+            tty.setraw(slave)
+            self._slave = slave                      # kept open so the pty stays up
+            self.serial_address = os.ttyname(slave)
+            self._read_fd = self._write_fd = self._master
+        elif serial.startswith("tcp://"):
+            target = urlparse(serial)
+            self._server = socket.create_server((target.hostname or "127.0.0.1", target.port or 0))
+            host, port = self._server.getsockname()[:2]
+            self.serial_address = f"socket://{host}:{port}"
+        else:
+            raise ValueError(f"serial endpoint must be 'pty' or tcp://host:port, got {serial!r}")
+
+    def _serial_io(self):
+        """(readable fd or socket, write function), waiting for a TCP client if needed."""
+        if self._server is None:
+            return self._read_fd, lambda data: os.write(self._write_fd, data)
+        if self._conn is None:
+            ready, _, _ = select.select([self._server], [], [], 0.05)
+            if not ready:
+                return None, None
+            self._conn, _ = self._server.accept()
+            self._conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return self._conn, self._conn.sendall
+
+    # -- the board ------------------------------------------------------------------------
+    def _serial_loop(self) -> None:
+        while not self._stop.is_set():
+            source, write = self._serial_io()
+            if source is None:
+                continue
+            ready, _, _ = select.select([source], [], [], 0.01)
+            if not ready:
+                continue
+            try:
+                data = os.read(source, 4096) if isinstance(source, int) else source.recv(4096)
+            except OSError:
+                data = b""
+            if not data:
+                if self._conn is not None:           # the client went away: wait for the next
+                    self._conn.close()
+                    self._conn = None
+                continue
+            before = self.reader.n_rejected
+            frames = self.reader.feed(data)
+            if self.reader.n_rejected > before:
+                with self._lock:
+                    self.flags |= p.FAULT_BAD_FRAME
+            for frame in frames:
+                reply = self._handle(frame)
+                if reply is None:
+                    continue
+                if self.latency > 0:
+                    time.sleep(self.latency)
+                if self._rng.random() < self.faults["corrupt"]:
+                    reply = bytearray(reply)
+                    i = int(self._rng.integers(0, len(reply) - 1))
+                    reply[i] = (reply[i] ^ 0x5A) or 0x01
+                    reply = bytes(reply)
+                    self.n_corrupted += 1
+                try:
+                    write(reply)
+                    self.n_replies += 1
+                except OSError:
+                    break
+
+    def _handle(self, frame: p.Frame) -> bytes | None:
+        if frame.type not in (p.HELLO, p.SETPOINTS, p.VENT, p.STATUS):
+            return None
+        if self._rng.random() < self.faults["drop"]:
+            self.n_dropped += 1
+            return None
+        with self._lock:
+            self._last_command = time.monotonic()
+            if frame.type == p.HELLO:
+                return p.encode_frame(p.HELLO_REPLY, frame.seq,
+                                      p.pack_hello(FIRMWARE_VERSION, 4, int(WATCHDOG_S * 1000)))
+            if frame.type == p.SETPOINTS:
+                # the firmware's 10-bit PWM: what it applies is s >> 6 << 6
+                raw = np.frombuffer(frame.payload, dtype="<u2").astype(int)
+                self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
+                self.flags &= ~(p.FAULT_WATCHDOG | p.FAULT_VENTED)
+            elif frame.type == p.VENT:
+                self.setpoints = np.zeros(4)
+                self.flags |= p.FAULT_VENTED
+                self.n_vent_commands += 1
+            reply = p.encode_frame(p.STATUS_REPLY, frame.seq,
+                                   p.pack_status(self.setpoints, self.flags, self.reader.n_rejected))
+            self.flags &= ~p.FAULT_BAD_FRAME
+            return reply
+
+    # -- the manipulator and the tracker ---------------------------------------------------
+    def _physics_loop(self) -> None:
+        """Advance the model with the wall clock: each step covers the (scaled) time since the
+        last, so a late wake-up of this thread is one longer step, not a distortion of time."""
+        nominal = self.plant.dt
+        period = nominal / self.time_scale
+        last = time.monotonic()
+        sim_time, next_frame_at, frame = 0.0, 0.0, 0
+        while not self._stop.is_set():
+            time.sleep(max(0.0, last + period - time.monotonic()))
+            now = time.monotonic()
+            h = min(max((now - last) * self.time_scale, 1e-4), 10 * nominal)
+            last = now
+            with self._lock:
+                if now - self._last_command > WATCHDOG_S and self.setpoints.any():
+                    self.setpoints = np.zeros(4)
+                    self.flags |= p.FAULT_WATCHDOG
+                    self.n_watchdog_vents += 1
+                sp = self.setpoints.copy()
+            self.plant.dt = h
+            s = self.plant.step(np.clip([sp[0] - sp[1], sp[2] - sp[3]], -1, 1))
+            sim_time += h
+            if sim_time + 1e-9 < next_frame_at:
+                continue
+            next_frame_at += self._frame_interval
+            frame += 1
+            if self._rng.random() < self.faults["tracker_drop"]:
+                self.n_tracker_dropped += 1
+                continue
+            occluded = self._rng.random() < self.faults["occlude"]
+            self._udp.sendto(pack_datagram(frame, sim_time, s[0], s[1], occluded), self._tracker_to)
+            self.n_tracker_frames += 1
+
+    # -- running ---------------------------------------------------------------------------
+    def start(self) -> RigEmulator:
+        import gc
+        gc.collect()
+        gc.freeze()     # no full collections over the setup's heap while serving (see RigPlant.reset)
+        for target in (self._serial_loop, self._physics_loop):
+            thread = threading.Thread(target=target, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2)
+        for closer in (getattr(self, "_conn", None), self._server, self._udp):
+            if closer is not None:
+                closer.close()
+        if self._server is None:
+            os.close(self._master)
+            os.close(self._slave)
+
+    def __enter__(self) -> RigEmulator:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def state(self) -> dict:
+        with self._lock:
+            return {"setpoints": self.setpoints.tolist(), "flags": self.flags,
+                    "rejected": self.reader.n_rejected, "replies": self.n_replies,
+                    "dropped": self.n_dropped, "corrupted": self.n_corrupted,
+                    "watchdog_vents": self.n_watchdog_vents, "vent_commands": self.n_vent_commands,
+                    "tracker_frames": self.n_tracker_frames, "tracker_dropped": self.n_tracker_dropped}

@@ -1,0 +1,91 @@
+"""The rig's sample log: one JSON object per line, appended and flushed as it happens.
+
+Each line is complete before the next begins and is flushed (and, with
+``fsync=True``, synced) when written, so a crash -- even SIGKILL -- loses at
+most the line being written; :func:`read_log` skips a truncated last line.
+The first line is a header (``"kind": "header"``), then one ``"kind":
+"sample"`` per control step, then, if the run ended normally, a
+``"kind": "summary"``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SampleLog", "read_log"]
+
+
+def _clean(value):
+    """JSON-ready: arrays to lists, NaN to null."""
+    if isinstance(value, np.ndarray):
+        return [_clean(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (float, np.floating)):
+        return None if not math.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+class SampleLog:
+    """Append-only JSON Lines log of a rig run."""
+
+    def __init__(self, path, header: dict, *, fsync: bool = False):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a", encoding="utf-8", buffering=1)
+        self._fsync = fsync
+        self.n_samples = 0
+        self.write({"kind": "header", **header})
+
+    def write(self, record: dict) -> None:
+        self._file.write(json.dumps(_clean(record), separators=(",", ":")) + "\n")
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+
+    def sample(self, **fields) -> None:
+        self.write({"kind": "sample", **fields})
+        self.n_samples += 1
+
+    def close(self, summary: dict | None = None) -> None:
+        if self._file.closed:
+            return
+        if summary is not None:
+            self.write({"kind": "summary", **summary})
+        self._file.close()
+
+
+def read_log(path) -> dict:
+    """``{"header": {...}, "samples": [...], "summary": {...} or None, "truncated": bool}``."""
+    header, samples, summary, truncated = None, [], None, False
+    with open(path, encoding="utf-8") as f:
+        lines = f.read().split("\n")
+    for i, line in enumerate(lines):
+        if not line:
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if i >= len(lines) - 2:     # the last line, cut by a crash
+                truncated = True
+                continue
+            raise ValueError(f"{path}: line {i + 1} is not JSON (the log is damaged there)")
+        kind = record.get("kind")
+        if kind == "header":
+            header = record
+        elif kind == "sample":
+            samples.append(record)
+        elif kind == "summary":
+            summary = record
+    if header is None:
+        raise ValueError(f"{path} has no header line: not a softctl rig log")
+    return {"header": header, "samples": samples, "summary": summary, "truncated": truncated}

@@ -1,0 +1,61 @@
+"""``softctl hil run``: babble on the rig, initialise a controller, run a task, write everything.
+
+The same result files as ``softctl run`` (result.json, result.npz,
+tracking.png) plus ``timing.json`` and the sample log ``log.jsonl``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from softctl.dataset import babble
+from softctl.experiment import CONTROLLERS, make_controller, make_task
+from softctl.runner import run
+
+from .rig import RigPlant, vent_on_signals
+from .tracker import open_tracker
+from .valves import ValveBoard
+
+__all__ = ["hil_run"]
+
+
+def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, out, *,
+            babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
+            progress: bool = True, slew_limit: float = 1.0, max_dropouts: int = 5,
+            time_scale: float = 1.0) -> dict:
+    """``rate`` is in control steps per *plant* second; with an emulator at
+    ``time_scale`` k the loop ticks k times as often on the wall clock."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n_samples = babble_samples or CONTROLLERS[controller][1]
+    source = open_tracker(tracker)
+    valves = ValveBoard(serial)
+    rig = RigPlant(valves, source, dt=1.0 / rate, time_scale=time_scale, settle=settle,
+                   slew_limit=slew_limit,
+                   max_dropouts=max_dropouts, log=out / "log.jsonl",
+                   log_header={"controller": controller, "task": task, "serial": serial,
+                               "tracker": tracker, "firmware": list(valves.hello.version)})
+    vent_on_signals(rig)
+    try:
+        with rig:
+            if progress:
+                print(f"babbling {n_samples} samples on the rig at {rate:g} Hz "
+                      f"(x{time_scale:g} of real time)", flush=True)
+            data = babble(rig, n_samples, seed=seed) if n_samples else None
+            ctrl = make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data)
+            rig.controller = ctrl
+            reference = make_task(task, rig.dt)
+
+            def log_reference(t, plant):
+                plant.reference = reference.sd[t + 1]
+
+            result = run(rig, ctrl, reference, seed=seed, progress=progress, before_step=log_reference)
+            timing = rig.timing()
+    finally:
+        source.close()
+    result.save(out)
+    from softctl.plots import tracking_figure
+    tracking_figure(result, out / "tracking.png", title=f"{controller} on the rig, task {task}")
+    (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+    return {"result": result, "timing": timing}

@@ -1,0 +1,197 @@
+"""The HIL path end to end: the rig emulator (a subprocess, over TCP and UDP on loopback), the
+serial driver, the tracker, RigPlant, the log, and `softctl hil run` / `softctl replay`."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import softctl
+from softctl.experiment import make_controller
+from softctl.hil import protocol as p
+from softctl.hil.log import read_log
+from softctl.hil.valves import ValveBoard, ValveBoardError
+from softctl.models import PneumaticManipulator
+
+
+class SlewLimited:
+    """The same scenario in pure simulation: the simulated manipulator behind RigPlant's slew limit."""
+
+    def __init__(self, plant, limit):
+        self.plant, self.limit = plant, limit
+        self.dt, self.state_dim, self.action_dim, self.name = plant.dt, 2, 2, "pneumatic"
+
+    def reset(self, seed=None):
+        self.a = np.zeros(2)
+        return self.plant.reset(seed)
+
+    def step(self, a):
+        self.a = self.a + np.clip(np.asarray(a) - self.a, -self.limit, self.limit)
+        self.applied_action = self.a
+        return self.plant.step(self.a)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Emulator:
+    """`softctl hil emulate` in a subprocess; ``serial`` is its socket:// address."""
+
+    def __init__(self, *args):
+        self.tracker_port = free_udp_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "softctl.cli", "hil", "emulate", "--serial", "tcp://127.0.0.1:0",
+             "--tracker", f"udp://127.0.0.1:{self.tracker_port}", *args],
+            stdout=subprocess.PIPE, text=True)
+        self.serial = self.proc.stdout.readline().split()[-1]
+        self.proc.stdout.readline()
+        self.tracker = f"udp://127.0.0.1:{self.tracker_port}"
+
+    def stop(self) -> dict:
+        self.proc.send_signal(signal.SIGTERM)
+        out, _ = self.proc.communicate(timeout=10)
+        return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.fixture
+def emulator(request):
+    emulators = []
+
+    def start(*args):
+        emulators.append(Emulator(*args))
+        return emulators[-1]
+
+    yield start
+    for e in emulators:
+        if e.proc.poll() is None:
+            e.proc.kill()
+
+
+def hil_run(emu, out, *extra, wait=True):
+    cmd = [sys.executable, "-m", "softctl.cli", "hil", "run", "--serial", emu.serial, "--tracker",
+           emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", "10", "--time-scale", "5",
+           "--settle", "0.2", "--out", str(out), "--no-progress", *extra]
+    if wait:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def test_adapj_on_the_emulated_rig_tracks_like_the_simulation(emulator, tmp_path):
+    emu = emulator("--time-scale", "5")      # 10 Hz of plant time = 50 Hz of wall clock
+    done = hil_run(emu, tmp_path)
+    assert done.returncode == 0, done.stderr
+    hil = json.loads((tmp_path / "result.json").read_text())
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    plant = SlewLimited(PneumaticManipulator(dt=0.1), 1.0)   # the rig's default slew limit
+    sim = softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral())
+    assert hil["mae_mm"] <= 1.3 * sim.mae, (hil["mae_mm"], sim.mae, timing)
+    assert timing["steps"] == 100 + 600 and timing["serial_timeouts"] == 0
+    for name in ("tracking.png", "log.jsonl", "result.npz"):
+        assert (tmp_path / name).exists()
+
+
+def test_corrupted_frames_are_rejected_counted_and_the_loop_goes_on(emulator):
+    emu = emulator("--corrupt", "0.2")
+    board = ValveBoard(emu.serial, timeout=0.05, retries=4)
+    for i in range(60):
+        status = board.send([0.1 * (i % 5), 0, 0, 0.2])
+    assert board.n_rejected > 0 and board.n_retries >= board.n_rejected
+    assert np.allclose(status.setpoints, [0.4, 0, 0, 0.2], atol=1e-3)
+    # a corrupted command is rejected by the board, counted, and flagged in its next reply
+    raw = bytearray(p.encode_frame(p.SETPOINTS, 77, p.pack_setpoints([1, 1, 1, 1])))
+    raw[3] ^= 0x21
+    board._port.write(bytes(raw))
+    time.sleep(0.05)
+    emu_state = emu.stop()
+    assert emu_state["rejected"] >= 1 and emu_state["corrupted"] > 0
+    assert emu_state["setpoints"] != [1, 1, 1, 1]
+
+
+def test_the_watchdog_vents_when_commands_stop(emulator):
+    emu = emulator()
+    board = ValveBoard(emu.serial)
+    assert board.hello.watchdog_ms == 250
+    status = board.send([0.6, 0, 0.3, 0])
+    assert status.setpoints[0] > 0.59 and not status.watchdog_vented
+    time.sleep(0.45)
+    status = board.status()
+    assert status.watchdog_vented and np.all(status.setpoints == 0)
+    assert not board.send([0.2, 0, 0, 0]).watchdog_vented      # a command clears it
+    state = emu.stop()
+    assert state["watchdog_vents"] == 1
+
+
+def test_a_vanished_port_raises_a_clear_error(emulator):
+    emu = emulator()
+    board = ValveBoard(emu.serial, timeout=0.05, retries=1)
+    board.send([0.1, 0, 0, 0])
+    emu.proc.kill()
+    emu.proc.wait()
+    with pytest.raises(ValveBoardError, match="vanished|no valid reply"):
+        for _ in range(5):
+            board.send([0.1, 0, 0, 0])
+
+
+def test_tracker_dropouts_are_counted_and_the_run_finishes(emulator, tmp_path):
+    # one tracker frame per control period, 5 % of them dropped
+    emu = emulator("--time-scale", "5", "--tracker-rate", "10", "--tracker-drop", "0.05")
+    done = hil_run(emu, tmp_path)
+    assert done.returncode == 0, done.stderr
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert 0.01 * timing["steps"] < timing["tracker_dropouts"] < 0.15 * timing["steps"]
+    result = softctl.Result.load(tmp_path)
+    assert np.isfinite(result.parameters).all()
+    assert np.isnan(result.s).any(axis=1).sum() == timing["tracker_dropouts"] - _babble_dropouts(tmp_path)
+
+
+def _babble_dropouts(out):
+    log = read_log(out / "log.jsonl")
+    steps = len(log["samples"])
+    run_steps = softctl.Result.load(out).a.shape[0]
+    return sum(1 for s in log["samples"][: steps - run_steps] if not s["valid"])
+
+
+def wait_for_samples(log, n, proc, timeout=60):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if log.exists() and log.read_text().count('"kind":"sample"') >= n:
+            return
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.05)
+    raise AssertionError("the run produced no samples")
+
+
+def test_sigkill_leaves_a_log_readable_to_its_last_sample(emulator, tmp_path):
+    emu = emulator("--time-scale", "5")
+    proc = hil_run(emu, tmp_path, wait=False)
+    wait_for_samples(tmp_path / "log.jsonl", 150, proc)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    log = read_log(tmp_path / "log.jsonl")
+    assert log["summary"] is None and len(log["samples"]) >= 150
+    assert [s["t"] for s in log["samples"][:5]] == [0, 1, 2, 3, 4]
+    replay = subprocess.run([sys.executable, "-m", "softctl.cli", "replay", str(tmp_path / "log.jsonl")],
+                            capture_output=True, text=True)
+    assert replay.returncode == 0 and "cut short" in replay.stdout
+
+
+def test_sigint_vents_the_chambers(emulator, tmp_path):
+    emu = emulator("--time-scale", "5")
+    proc = hil_run(emu, tmp_path, wait=False)
+    wait_for_samples(tmp_path / "log.jsonl", 150, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(timeout=20)
+    state = emu.stop()
+    assert state["vent_commands"] >= 1 and state["setpoints"] == [0, 0, 0, 0]
+    log = read_log(tmp_path / "log.jsonl")
+    assert log["summary"] is not None and log["summary"]["steps"] >= 150
