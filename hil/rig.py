@@ -59,7 +59,12 @@ class RigPlant:
     dt : float
         Control period, s.
     slew_limit : float
-        Largest change of each action component per step.
+        Largest change of each action component per step. The default, 2,
+        limits nothing inside [-1, 1]: AdapJ's fitted B0 is near -0.9 on the
+        manipulator, so its actions alternate from step to step, and a
+        tighter limit clips them and changes the closed loop (in simulation
+        a limit of 1 raises its spiral MAE from 0.39 to 1.3 mm). Set the
+        limit your valves need; babbling then records the applied actions.
     workspace : (float, float)
         Bounds of each coordinate of the end position, mm.
     max_dropouts : int
@@ -85,7 +90,7 @@ class RigPlant:
     state_dim = 2
     action_dim = 2
 
-    def __init__(self, valves, tracker, *, dt: float = 0.1, slew_limit: float = 1.0,
+    def __init__(self, valves, tracker, *, dt: float = 0.1, slew_limit: float = 2.0,
                  workspace=(-50.0, 50.0), max_dropouts: int = 5, settle: float = 1.0,
                  log=None, log_header: dict | None = None, spin: float = 0.0015,
                  time_scale: float = 1.0):

@@ -22,7 +22,7 @@ __all__ = ["hil_run"]
 
 def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, out, *,
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
-            progress: bool = True, slew_limit: float = 1.0, max_dropouts: int = 5,
+            progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
             time_scale: float = 1.0) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
     ``time_scale`` k the loop ticks k times as often on the wall clock."""

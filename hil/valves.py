@@ -55,6 +55,10 @@ class ValveBoard:
             self._port = serial.serial_for_url(url, baudrate=baudrate, timeout=0.0)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise ValveBoardError(f"cannot open the valve board at {url}: {exc}") from exc
+        sock = getattr(self._port, "_socket", None)   # socket:// : send each frame at once
+        if sock is not None:                          # (Nagle + delayed ACK would hold it ~40 ms)
+            import socket
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         if reset_wait is None:
             reset_wait = 0.0 if "://" in url else 2.0
         time.sleep(reset_wait)

@@ -188,7 +188,8 @@ def _cmd_hil_run(args) -> int:
 
     outcome = hil_run(args.serial, args.tracker, args.controller, args.task, args.rate, args.out,
                       babble_samples=args.babble, seed=args.seed, settle=args.settle,
-                      progress=not args.no_progress, time_scale=args.time_scale)
+                      progress=not args.no_progress, time_scale=args.time_scale,
+                      slew_limit=args.slew_limit)
     summary, timing = outcome["result"].summary(), outcome["timing"]
     print(_table([{"controller": summary["controller"], "task": summary["task"],
                    "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -303,6 +304,8 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--babble", type=int, default=None,
                                 help="babbling samples (default: the paper's for the controller)")
     hil_run_parser.add_argument("--settle", type=float, default=1.0, help="seconds vented before the run")
+    hil_run_parser.add_argument("--slew-limit", type=float, default=2.0,
+                                help="largest action change per step (2: none inside [-1, 1])")
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)

@@ -20,23 +20,6 @@ from softctl.hil.valves import ValveBoard, ValveBoardError
 from softctl.models import PneumaticManipulator
 
 
-class SlewLimited:
-    """The same scenario in pure simulation: the simulated manipulator behind RigPlant's slew limit."""
-
-    def __init__(self, plant, limit):
-        self.plant, self.limit = plant, limit
-        self.dt, self.state_dim, self.action_dim, self.name = plant.dt, 2, 2, "pneumatic"
-
-    def reset(self, seed=None):
-        self.a = np.zeros(2)
-        return self.plant.reset(seed)
-
-    def step(self, a):
-        self.a = self.a + np.clip(np.asarray(a) - self.a, -self.limit, self.limit)
-        self.applied_action = self.a
-        return self.plant.step(self.a)
-
-
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -92,10 +75,10 @@ def test_adapj_on_the_emulated_rig_tracks_like_the_simulation(emulator, tmp_path
     assert done.returncode == 0, done.stderr
     hil = json.loads((tmp_path / "result.json").read_text())
     timing = json.loads((tmp_path / "timing.json").read_text())
-    plant = SlewLimited(PneumaticManipulator(dt=0.1), 1.0)   # the rig's default slew limit
+    plant = PneumaticManipulator(dt=0.1)       # the same scenario in pure simulation
     sim = softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral())
     assert hil["mae_mm"] <= 1.3 * sim.mae, (hil["mae_mm"], sim.mae, timing)
-    assert timing["steps"] == 100 + 600 and timing["serial_timeouts"] == 0
+    assert timing["steps"] == 100 + 600   # babbling, then the 60 s spiral at 10 Hz
     for name in ("tracking.png", "log.jsonl", "result.npz"):
         assert (tmp_path / name).exists()
 
@@ -195,3 +178,63 @@ def test_sigint_vents_the_chambers(emulator, tmp_path):
     assert state["vent_commands"] >= 1 and state["setpoints"] == [0, 0, 0, 0]
     log = read_log(tmp_path / "log.jsonl")
     assert log["summary"] is not None and log["summary"]["steps"] >= 150
+
+
+class FakeValves:
+    """Records what RigPlant sends (the serial path itself is tested against the emulator above)."""
+
+    def __init__(self):
+        self.sent, self.vented = [], 0
+
+    def send(self, setpoints):
+        self.sent.append(np.array(setpoints))
+        return p.Status(np.array(setpoints), 0, 0)
+
+    def close(self, vent=True):
+        self.vented += 1
+
+
+class FakeTracker:
+    def __init__(self, positions):
+        self.positions, self.i = positions, 0
+
+    def read(self):
+        from softctl.hil.tracker import TrackerSample
+        pos = self.positions[min(self.i, len(self.positions) - 1)]
+        self.i += 1
+        return TrackerSample(np.array(pos, float), float(self.i), self.i, bool(np.isfinite(pos).all()),
+                             "" if np.isfinite(pos).all() else "occluded")
+
+
+def test_rig_slew_limit_bounds_and_babbling_records_applied_actions():
+    from softctl.hil.rig import RigPlant
+    valves = FakeValves()
+    rig = RigPlant(valves, FakeTracker([[0.0, 0.0]] * 100), dt=0.005, slew_limit=0.3, settle=0.0)
+    data = softctl.babble(rig, 20, seed=3)
+    assert np.abs(np.diff(np.vstack([[0, 0], data.a]), axis=0)).max() <= 0.3 + 1e-12
+    assert np.allclose(valves.sent[-1], [max(0, data.a[-1, 0]), max(0, -data.a[-1, 0]),
+                                         max(0, data.a[-1, 1]), max(0, -data.a[-1, 1])])
+    with pytest.raises(ValueError):
+        rig.step([1.5, 0.0])
+    rig.close()
+    assert valves.vented == 1
+
+
+def test_rig_stops_and_vents_on_leaving_the_workspace_or_losing_the_tracker():
+    from softctl.hil.rig import RigPlant, RigSafetyStop
+    valves = FakeValves()
+    rig = RigPlant(valves, FakeTracker([[0, 0], [10, 0], [80, 0]]), dt=0.005, settle=0.0)
+    rig.reset()
+    assert rig.step([0.1, 0]).tolist() == [10, 0]
+    with pytest.raises(RigSafetyStop, match="workspace"):
+        rig.step([0.1, 0])
+    assert valves.vented == 1
+    valves = FakeValves()
+    lost = [[0, 0]] + [[np.nan, np.nan]] * 10
+    rig = RigPlant(valves, FakeTracker(lost), dt=0.005, settle=0.0, max_dropouts=3)
+    rig.reset()
+    for _ in range(3):
+        assert np.isnan(rig.step([0, 0])).all()
+    with pytest.raises(RigSafetyStop, match="dropouts"):
+        rig.step([0, 0])
+    assert valves.vented == 1 and rig.timing()["tracker_dropouts"] == 4

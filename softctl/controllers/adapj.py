@@ -34,6 +34,11 @@ from ._common import check_bounds, read_inputs
 __all__ = ["AdapJ"]
 
 
+def _split(W: np.ndarray, ds: int, state_order: int) -> tuple:
+    """omega = ``[A0 A1 B0]^T`` (eq. 2.12) -> (A0, A1, B0)."""
+    return W[:ds].T, W[ds: ds * (1 + state_order)].T, W[ds * (1 + state_order):].T
+
+
 def _finite_rows(Phi: np.ndarray, target: np.ndarray):
     """The regression rows without a non-finite entry; ValueError if too few remain."""
     keep = np.isfinite(Phi).all(axis=1) & np.isfinite(target).all(axis=1)
@@ -138,11 +143,7 @@ class AdapJ:
         if rank < Phi.shape[1]:
             warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "
                           "the fit is the minimum-norm one", stacklevel=2)
-        ds = s.shape[1]
-        A0 = W[:ds].T
-        A1 = W[ds: ds * (1 + state_order)].T
-        B0 = W[ds * (1 + state_order):].T
-        controller = cls(A0, A1, B0, **options)
+        controller = cls(*_split(W, s.shape[1], state_order), **options)
         controller.fit_time_ms = elapsed_ms
         controller.n_fit_samples = n
         return controller
@@ -159,10 +160,7 @@ class AdapJ:
 
     def matrices(self) -> dict:
         """Current ``{"A0", "A1", "B0"}`` (shapes in the class docstring); copies."""
-        W = self._reg.weights
-        ds = self.state_dim
-        return {"A0": W[:ds].T, "A1": W[ds: ds * (1 + self.state_order)].T,
-                "B0": W[ds * (1 + self.state_order):].T}
+        return dict(zip(("A0", "A1", "B0"), _split(self._reg.weights, self.state_dim, self.state_order)))
 
     @property
     def A0(self) -> np.ndarray:

@@ -40,6 +40,11 @@ __all__ = ["IterativeMPC"]
 DEFAULTS = {"horizon": 5, "r_weight": 1.0, "window": 10}
 
 
+def _split(W: np.ndarray, ds: int, da: int) -> tuple:
+    """The regression's weights ``[Th1 Th2 Th3 Th4]^T`` -> (Th1, Th2, Th3, Th4)."""
+    return W[:ds].T, W[ds: 2 * ds].T, W[2 * ds: 2 * ds + da].T, W[2 * ds + da:].T
+
+
 class IterativeMPC:
     """Iterative-learning MPC with an online-updated linear model.
 
@@ -118,9 +123,7 @@ class IterativeMPC:
         Phi, target = _finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
         W = np.linalg.lstsq(Phi, target, rcond=None)[0]
         elapsed_ms = (time.perf_counter() - start) * 1e3
-        ds, da = s.shape[1], a.shape[1]
-        Th = (W[:ds].T, W[ds: 2 * ds].T, W[2 * ds: 2 * ds + da].T, W[2 * ds + da:].T)
-        controller = cls(*Th, **options)
+        controller = cls(*_split(W, s.shape[1], a.shape[1]), **options)
         controller.fit_time_ms = elapsed_ms
         controller.n_fit_samples = len(data)
         return controller
@@ -135,9 +138,8 @@ class IterativeMPC:
 
     def model(self) -> dict:
         """The current forward model ``{"Th1", "Th2", "Th3", "Th4"}``; copies."""
-        W, ds, da = self._model.weights, self.state_dim, self.action_dim
-        return {"Th1": W[:ds].T, "Th2": W[ds: 2 * ds].T, "Th3": W[2 * ds: 2 * ds + da].T,
-                "Th4": W[2 * ds + da:].T}
+        return dict(zip(("Th1", "Th2", "Th3", "Th4"),
+                        _split(self._model.weights, self.state_dim, self.action_dim)))
 
     def preview(self, sd) -> None:
         """Give the whole reference ``sd`` (T + 1, ds) of the coming run; ``act`` then plans on it."""
