@@ -59,9 +59,15 @@ def emulator(request):
             e.proc.kill()
 
 
-def hil_run(emu, out, *extra, wait=True):
+# The emulated rig runs this many times faster than real time. A stall of the
+# (shared, noisy) machine is stretched by the same factor in plant time, so
+# the tracking comparison uses a small one.
+FAST, TRACKING = "5", "2"
+
+
+def hil_run(emu, out, *extra, wait=True, time_scale=FAST):
     cmd = [sys.executable, "-m", "softctl.cli", "hil", "run", "--serial", emu.serial, "--tracker",
-           emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", "10", "--time-scale", "5",
+           emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", "10", "--time-scale", time_scale,
            "--settle", "0.2", "--out", str(out), "--no-progress", *extra]
     if wait:
         return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
@@ -70,8 +76,8 @@ def hil_run(emu, out, *extra, wait=True):
 
 
 def test_adapj_on_the_emulated_rig_tracks_like_the_simulation(emulator, tmp_path):
-    emu = emulator("--time-scale", "5")      # 10 Hz of plant time = 50 Hz of wall clock
-    done = hil_run(emu, tmp_path)
+    emu = emulator("--time-scale", TRACKING)     # 10 Hz of plant time = 20 Hz of wall clock
+    done = hil_run(emu, tmp_path, time_scale=TRACKING)
     assert done.returncode == 0, done.stderr
     hil = json.loads((tmp_path / "result.json").read_text())
     timing = json.loads((tmp_path / "timing.json").read_text())
@@ -127,7 +133,7 @@ def test_a_vanished_port_raises_a_clear_error(emulator):
 
 def test_tracker_dropouts_are_counted_and_the_run_finishes(emulator, tmp_path):
     # one tracker frame per control period, 5 % of them dropped
-    emu = emulator("--time-scale", "5", "--tracker-rate", "10", "--tracker-drop", "0.05")
+    emu = emulator("--time-scale", FAST, "--tracker-rate", "10", "--tracker-drop", "0.05")
     done = hil_run(emu, tmp_path)
     assert done.returncode == 0, done.stderr
     timing = json.loads((tmp_path / "timing.json").read_text())
@@ -155,7 +161,7 @@ def wait_for_samples(log, n, proc, timeout=60):
 
 
 def test_sigkill_leaves_a_log_readable_to_its_last_sample(emulator, tmp_path):
-    emu = emulator("--time-scale", "5")
+    emu = emulator("--time-scale", FAST)
     proc = hil_run(emu, tmp_path, wait=False)
     wait_for_samples(tmp_path / "log.jsonl", 150, proc)
     os.killpg(proc.pid, signal.SIGKILL)
@@ -169,7 +175,7 @@ def test_sigkill_leaves_a_log_readable_to_its_last_sample(emulator, tmp_path):
 
 
 def test_sigint_vents_the_chambers(emulator, tmp_path):
-    emu = emulator("--time-scale", "5")
+    emu = emulator("--time-scale", FAST)
     proc = hil_run(emu, tmp_path, wait=False)
     wait_for_samples(tmp_path / "log.jsonl", 150, proc)
     os.killpg(proc.pid, signal.SIGINT)
