@@ -40,6 +40,10 @@ def test_wheel_holds_only_the_softctl_namespace(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names}
     assert tops == {"softctl", next(t for t in tops if t.endswith(".dist-info"))}
-    for module in ("softctl/models/finger.py", "softctl/solvers/online_regression.py",
-                   "softctl/hil/__init__.py", "softctl/controllers/adapj.py"):
-        assert module in names
+    # every module of the source tree is in the wheel, under softctl/
+    folders = {"softctl": "softctl", "models": "softctl/models", "solvers": "softctl/solvers",
+               "hil": "softctl/hil"}
+    for folder, installed in folders.items():
+        for source in (ROOT / folder).rglob("*.py"):
+            relative = source.relative_to(ROOT / folder).as_posix()
+            assert f"{installed}/{relative}" in names, f"{folder}/{relative} is missing from the wheel"
