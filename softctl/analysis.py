@@ -93,8 +93,8 @@ def is_stable(system) -> bool:
 def implied_plant(adapj, dt: float) -> ct.StateSpace:
     """The forward model AdapJ implies, ``s_{t+1} = A0^-1 (a_t - A1 s_t - B0 a_{t-1})``.
 
-    State ``[s_t, a_{t-1}]`` (default orders; higher orders extend both
-    histories), input ``a``, output ``s``. A singular ``A0`` raises
+    An ARX system (:func:`arx_system`): state ``[s_t, a_{t-1}]`` (default
+    orders; higher orders extend both histories), input ``a``, output ``s``. A singular ``A0`` raises
     ``numpy.linalg.LinAlgError``; a non-square one uses the pseudo-inverse,
     with a warning.
     """
@@ -107,24 +107,12 @@ def implied_plant(adapj, dt: float) -> ct.StateSpace:
     else:
         warnings.warn(f"A0 is {da}x{ds}, not square: using its pseudo-inverse", stacklevel=2)
         A0inv = np.linalg.pinv(A0)
-    ns, na = len(A1s), len(B0s)
-    # x_t = [s_t .. s_{t-ns+1}, a_{t-1} .. a_{t-na}]
-    n = ds * ns + da * na
-    A = np.zeros((n, n))
-    B = np.zeros((n, da))
-    A[:ds, :ds * ns] = -A0inv @ np.hstack(A1s)
-    A[:ds, ds * ns:] = -A0inv @ np.hstack(B0s)
-    B[:ds] = A0inv
-    for k in range(1, ns):
-        A[k * ds:(k + 1) * ds, (k - 1) * ds:k * ds] = np.eye(ds)
-    off = ds * ns
-    B[off:off + da] = np.eye(da)
-    for k in range(1, na):
-        A[off + k * da: off + (k + 1) * da, off + (k - 1) * da: off + k * da] = np.eye(da)
-    C = np.zeros((ds, n))
-    C[:, :ds] = np.eye(ds)
-    return ct.ss(A, B, C, np.zeros((ds, da)), dt, inputs=_names("a", da), outputs=_names("s", ds),
-                 states=n, name="implied_plant")
+    # an ARX model: s_{t+1} = sum_i (-A0^-1 A1_i) s_{t-i+1} + A0^-1 a_t + sum_j (-A0^-1 B0_j) a_{t-j}
+    Theta = [-A0inv @ A1 for A1 in A1s]
+    Psi = [A0inv] + [-A0inv @ B0 for B0 in B0s]
+    system = arx_system(Theta, Psi, dt)
+    return ct.ss(system.A, system.B, system.C, system.D, dt, inputs=_names("a", da),
+                 outputs=_names("s", ds), states=system.nstates, name="implied_plant")
 
 
 @dataclass
