@@ -20,6 +20,8 @@ from .solvers import UPDATE_RULES
 
 __all__ = ["main"]
 
+DEFAULT_TASKS = {"finger": "sine-steps", "pneumatic": "spiral"}
+
 
 def _table(rows: list[dict]) -> str:
     """A plain-text table of ``rows`` (same keys), columns padded."""
@@ -31,8 +33,10 @@ def _table(rows: list[dict]) -> str:
 
 
 def _cmd_run(args) -> int:
-    plant = make_plant(args.plant, dt=args.dt, noise_std=args.noise_std, seed=args.seed)
-    task = make_task(args.task, plant.dt)
+    options = {} if args.noise_std is None else {"noise_std": args.noise_std}
+    plant = make_plant(args.plant, dt=args.dt, seed=args.seed, **options)
+    task_name = args.task or DEFAULT_TASKS[args.plant]
+    task = make_task(task_name, plant.dt)
     options = {}
     if args.controller == "adapj":
         for key in ("rule", "trust_radius"):
@@ -226,11 +230,13 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     run.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
     run.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS), help="controller")
-    run.add_argument("--task", default="sine-steps", choices=sorted(TASKS), help="reference trajectory")
+    run.add_argument("--task", default=None, choices=sorted(TASKS),
+                     help="reference trajectory (default: sine-steps on the finger, spiral on the pneumatic plant)")
     run.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder")
     run.add_argument("--seed", type=int, default=0, help="seeds babbling and measurement noise")
     run.add_argument("--dt", type=float, default=0.1, help="control period, s")
-    run.add_argument("--noise-std", type=float, default=0.0, help="measurement noise, mm")
+    run.add_argument("--noise-std", type=float, default=None,
+                     help="measurement noise, mm (default: the plant's: 0 finger, 0.1 pneumatic)")
     run.add_argument("--fit-samples", type=int, default=None,
                      help="babbling samples for the fit (default: the paper's, 100 for adapj)")
     run.add_argument("--rule", choices=UPDATE_RULES, default=None,
@@ -357,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.handler(args)
+    except BrokenPipeError:          # `softctl ... | head`: the reader left; nothing to report
+        sys.stderr.close()
+        return 0
     except (ValueError, KeyError) as exc:
         print(f"softctl {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -29,8 +29,13 @@ def tracking_figure(result, path, title: str | None = None) -> Path:
         ax.grid(alpha=0.3)
     err = axes[-1]
     err.plot(t[1:], result.error, color="tab:blue", lw=0.8)
-    err.set_yscale("symlog", linthresh=1.0)
-    err.set_ylabel("|error| (mm)")
+    if np.nanmax(result.error, initial=0.0) > 20.0:
+        # steps give errors of 100 mm next to a steady state of 0.01 mm: show both
+        err.set_yscale("symlog", linthresh=1.0)
+        err.set_ylabel("|error| (mm, log above 1)")
+    else:
+        err.set_ylim(bottom=0.0)
+        err.set_ylabel("|error| (mm)")
     err.set_xlabel("time (s)")
     err.grid(alpha=0.3)
     err.set_title(f"MAE {result.mae:.2f} ± {result.std:.2f} mm", fontsize=9, loc="left")
