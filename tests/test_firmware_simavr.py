@@ -1,0 +1,72 @@
+"""The real firmware, run in simavr (real time, USART0 on a pty), against the Python driver.
+
+Needs gcc-avr, avr-libc, libsimavr-dev and libelf-dev (.ci/run installs them); skipped without.
+"""
+
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softctl.hil import protocol as p
+from softctl.hil.valves import ValveBoard
+
+FIRMWARE = Path(__file__).resolve().parents[1] / "hil" / "firmware"
+
+
+@pytest.fixture(scope="module")
+def board_path(tmp_path_factory):
+    if shutil.which("avr-gcc") is None or subprocess.run(
+            ["pkg-config", "--exists", "simavr", "simavrparts"]).returncode != 0:
+        pytest.skip("needs gcc-avr and libsimavr-dev")
+    build = tmp_path_factory.mktemp("fw")
+    subprocess.run(["make", "-C", str(FIRMWARE), f"BUILD={build}", "sim"], check=True,
+                   capture_output=True)
+    proc = subprocess.Popen([str(build / "run_firmware"), str(build / "firmware.elf")],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    path = ""
+    while not path.startswith("/dev/"):       # simavr prints its own lines first
+        path = proc.stdout.readline().strip()
+        assert path or proc.poll() is None, "run_firmware exited"
+    yield path
+    proc.kill()
+    proc.wait()
+
+
+def test_the_firmware_handshakes_applies_and_echoes(board_path):
+    board = ValveBoard(board_path, reset_wait=0.3, timeout=0.2)
+    assert board.hello.version == (1, 0, 0) and board.hello.watchdog_ms == 250
+    status = board.send([0.5, 0.0, 0.25, 1.0])
+    # the 10-bit PWM applies s >> 6; the status echoes the set-points received
+    assert np.allclose(status.setpoints, [0.5, 0.0, 0.25, 1.0], atol=1e-4) and status.faults == 0
+    board.close(vent=False)
+
+
+def test_the_firmware_rejects_a_bad_frame_and_counts_it(board_path):
+    board = ValveBoard(board_path, reset_wait=0.1, timeout=0.2)
+    before = board.status().rejected
+    raw = bytearray(p.encode_frame(p.SETPOINTS, 9, p.pack_setpoints([1, 1, 1, 1])))
+    raw[4] ^= 0x40
+    board._port.write(bytes(raw))
+    time.sleep(0.05)
+    status = board.status()
+    assert status.rejected == before + 1 and status.faults & p.FAULT_BAD_FRAME
+    assert not np.allclose(status.setpoints, 1.0)
+    board.close(vent=False)
+
+
+def test_the_firmware_watchdog_and_vent(board_path):
+    board = ValveBoard(board_path, reset_wait=0.1, timeout=0.2)
+    board.send([0.7, 0, 0.3, 0])
+    # no command for longer than 250 ms of the board's time: simavr may run slower
+    # than real time on a loaded machine, so wait well past it
+    time.sleep(1.5)
+    status = board.status()
+    assert status.watchdog_vented and np.all(status.setpoints == 0)
+    board.send([0.2, 0, 0, 0])
+    status = board.vent()
+    assert status.vented and np.all(status.setpoints == 0)
+    board.close(vent=False)
