@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import time
 from dataclasses import dataclass
 from urllib.parse import urlparse
 
@@ -139,7 +140,8 @@ class ViconTracker:
 
 
 class SimulatedTracker:
-    """Reads ``plant``'s current measurement in the same process (no latency, no drops)."""
+    """Reads ``plant``'s current measurement in the same process (no latency, no drops);
+    the timestamp is the monotonic clock's."""
 
     def __init__(self, plant):
         self.plant, self._frame = plant, 0
@@ -147,7 +149,7 @@ class SimulatedTracker:
     def read(self) -> TrackerSample:
         self._frame += 1
         s = self.plant.output_function(self.plant.state, self.plant._p).full().ravel()
-        return TrackerSample(s.copy(), self._frame * 0.0, self._frame, True)
+        return TrackerSample(s.copy(), time.monotonic(), self._frame, True)
 
     def close(self) -> None:
         pass

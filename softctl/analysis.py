@@ -86,8 +86,7 @@ def controller_system(adapj, dt: float) -> ct.StateSpace:
 
 def is_stable(system) -> bool:
     """All poles strictly inside the unit circle (discrete time)."""
-    poles = system.poles()
-    return bool(np.all(np.abs(poles) < 1)) if poles.size else True
+    return is_stable_poles(system.poles())
 
 
 def implied_plant(adapj, dt: float) -> ct.StateSpace:

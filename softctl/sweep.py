@@ -31,7 +31,6 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 __all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results"]
 

@@ -10,7 +10,6 @@ from softctl import analysis
 from softctl.controllers import AdapJ, Jacobian
 from softctl.models import PseudoRigidFinger
 
-from conftest import ArxPlant
 
 
 def plant_as_system(plant):

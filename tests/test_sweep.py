@@ -1,6 +1,5 @@
 """Sweeps: local workers and a Dask cluster agree; a killed sweep resumes; failures are recorded."""
 
-import json
 import os
 import signal
 import subprocess

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
+import time
 
-import numpy as np
 
 from softctl._checks import as_vector
 
@@ -31,3 +31,11 @@ def check_bounds(action_bounds) -> tuple[float, float]:
     if not low < high:
         raise ValueError(f"action_bounds must be (low, high) with low < high, got {action_bounds}")
     return low, high
+
+
+def fitted(controller, start: float, n_samples: int):
+    """Record on a freshly built ``controller`` its initialisation time (since the
+    ``time.perf_counter()`` value ``start``, in ``fit_time_ms``) and ``n_fit_samples``."""
+    controller.fit_time_ms = (time.perf_counter() - start) * 1e3
+    controller.n_fit_samples = int(n_samples)
+    return controller

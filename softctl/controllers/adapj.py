@@ -29,7 +29,7 @@ import numpy as np
 from softctl._checks import as_vector
 from softctl.solvers import OnlineLinearRegression
 
-from ._common import check_bounds, read_inputs
+from ._common import check_bounds, fitted, read_inputs
 
 __all__ = ["AdapJ"]
 
@@ -139,14 +139,10 @@ class AdapJ:
             + [a[t - 1 - k] for k in range(action_order)]
         Phi, target = _finite_rows(np.hstack(columns), a[t])
         W, _, rank, _ = np.linalg.lstsq(Phi, target, rcond=None)
-        elapsed_ms = (time.perf_counter() - start) * 1e3
         if rank < Phi.shape[1]:
             warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "
                           "the fit is the minimum-norm one", stacklevel=2)
-        controller = cls(*_split(W, s.shape[1], state_order), **options)
-        controller.fit_time_ms = elapsed_ms
-        controller.n_fit_samples = n
-        return controller
+        return fitted(cls(*_split(W, s.shape[1], state_order), **options), start, n)
 
     # -- what it has learned ---------------------------------------------------------------
     @property

@@ -32,7 +32,7 @@ import numpy as np
 
 from softctl.solvers import ParametricQP
 
-from ._common import check_bounds, read_inputs
+from ._common import check_bounds, fitted, read_inputs
 
 __all__ = ["Jacobian"]
 
@@ -125,11 +125,7 @@ class Jacobian:
             for _ in range(settle_steps):
                 s = plant.step(a)
             J[:, i] = (s - s0) / increment
-        elapsed_ms = (time.perf_counter() - start) * 1e3
-        controller = cls(J, **options)
-        controller.fit_time_ms = elapsed_ms
-        controller.n_fit_samples = plant.action_dim * settle_steps
-        return controller
+        return fitted(cls(J, **options), start, plant.action_dim * settle_steps)
 
     @property
     def n_params(self) -> int:

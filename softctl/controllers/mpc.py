@@ -30,7 +30,7 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
-from ._common import check_bounds, read_inputs
+from ._common import check_bounds, fitted, read_inputs
 from .adapj import _finite_rows
 
 __all__ = ["IterativeMPC"]
@@ -122,11 +122,7 @@ class IterativeMPC:
         t = np.arange(1, len(data))
         Phi, target = _finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
         W = np.linalg.lstsq(Phi, target, rcond=None)[0]
-        elapsed_ms = (time.perf_counter() - start) * 1e3
-        controller = cls(*_split(W, s.shape[1], a.shape[1]), **options)
-        controller.fit_time_ms = elapsed_ms
-        controller.n_fit_samples = len(data)
-        return controller
+        return fitted(cls(*_split(W, s.shape[1], a.shape[1]), **options), start, len(data))
 
     @property
     def n_params(self) -> int:

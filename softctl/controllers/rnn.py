@@ -292,7 +292,7 @@ class RNN:
         s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
         if s0 is None:
             raise ValueError("s0 must be finite")
-        L, ds = SEQUENCE_LENGTH, self.state_dim
+        L = SEQUENCE_LENGTH
         self._states = np.tile(s0, (L, 1))                 # s_{t-3} .. s_t, then the target
         self._actions = np.zeros((L, self.action_dim))    # a_{t-5} .. a_{t-1}
         self._a_prev = np.zeros(self.action_dim)
