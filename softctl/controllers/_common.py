@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 
 from softctl._checks import as_vector
 
@@ -24,6 +25,14 @@ def read_inputs(s, sd_next, ds: int):
     if not math.isfinite(sd_next @ sd_next):
         raise ValueError(f"sd_next must be finite, got {sd_next}")
     return None, sd_next
+
+
+def read_start(s0, ds: int) -> np.ndarray:
+    """The measurement a run starts from, (ds,); it must be finite (ValueError otherwise)."""
+    s0 = as_vector(s0, ds, "s0")
+    if not math.isfinite(s0 @ s0):
+        raise ValueError(f"s0 must be finite, got {s0}")
+    return s0
 
 
 def check_bounds(action_bounds) -> tuple[float, float]:

@@ -26,10 +26,9 @@ import warnings
 
 import numpy as np
 
-from softctl._checks import as_vector
 from softctl.solvers import OnlineLinearRegression
 
-from ._common import check_bounds, fitted, read_inputs
+from ._common import check_bounds, fitted, read_inputs, read_start
 
 __all__ = ["AdapJ"]
 
@@ -178,9 +177,7 @@ class AdapJ:
     # -- the control loop ------------------------------------------------------------------
     def reset(self, s0) -> None:
         """Start a run at measurement ``s0`` (ds,), from the initial matrices; ``a_{-1} = 0``."""
-        s0 = as_vector(s0, self.state_dim, "s0")
-        if not np.isfinite(s0).all():
-            raise ValueError(f"s0 must be finite, got {s0}")
+        s0 = read_start(s0, self.state_dim)
         ds, da = self.state_dim, self.action_dim
         self._reg = OnlineLinearRegression(self._W0, **self.update_options)
         # phi = [target | s_t .. s_{t-ns+1} | a_{t-1} .. a_{t-na}], rebuilt in place.

@@ -32,7 +32,7 @@ import numpy as np
 
 from softctl.solvers import ParametricQP
 
-from ._common import check_bounds, fitted, read_inputs
+from ._common import check_bounds, fitted, read_inputs, read_start
 
 __all__ = ["Jacobian"]
 
@@ -142,9 +142,7 @@ class Jacobian:
 
     def reset(self, s0) -> None:
         """Start a run at ``s0`` from the initial ``J``, at rest (``a_{-1} = a_{-2} = 0``)."""
-        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
-        if s0 is None:
-            raise ValueError("s0 must be finite")
+        s0 = read_start(s0, self.state_dim)
         self._J = self._J0.copy()
         self._s_prev = s0.copy()
         self._a_prev = np.zeros(self.action_dim)

@@ -30,7 +30,7 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
-from ._common import check_bounds, fitted, read_inputs
+from ._common import check_bounds, fitted, read_inputs, read_start
 from .adapj import _finite_rows
 
 __all__ = ["IterativeMPC"]
@@ -146,9 +146,7 @@ class IterativeMPC:
 
     def reset(self, s0) -> None:
         """Start a run at ``s0`` from the fitted model, at rest; the preview is kept."""
-        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
-        if s0 is None:
-            raise ValueError("s0 must be finite")
+        s0 = read_start(s0, self.state_dim)
         self._model = OnlineLinearRegression(self._W0, **self._update_options)
         self._s, self._s_prev = s0.copy(), s0.copy()
         self._a_prev, self._a_prev2 = np.zeros(self.action_dim), np.zeros(self.action_dim)

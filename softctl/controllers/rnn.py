@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._common import check_bounds, read_inputs
+from ._common import check_bounds, read_inputs, read_start
 
 __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
 
@@ -289,9 +289,7 @@ class RNN:
 
     def reset(self, s0) -> None:
         """Start at rest at ``s0``: past states ``s0``, past actions 0."""
-        s0, _ = read_inputs(s0, np.zeros(self.state_dim), self.state_dim)
-        if s0 is None:
-            raise ValueError("s0 must be finite")
+        s0 = read_start(s0, self.state_dim)
         L = SEQUENCE_LENGTH
         self._states = np.tile(s0, (L, 1))                 # s_{t-3} .. s_t, then the target
         self._actions = np.zeros((L, self.action_dim))    # a_{t-5} .. a_{t-1}
