@@ -9,9 +9,20 @@ watchdog that vents, ``VENT`` -- with the simulated
 advance with the wall clock times ``time_scale`` (1 = real time; 10 = ten
 simulated seconds per second, for fast tests), in steps of about
 ``physics_dt`` simulated seconds, each covering exactly the time since the
-last, and every ``1 / tracker_rate`` simulated seconds
-(100 Hz, Vicon's rate) the end position goes out as a UDP datagram of
-:mod:`softctl.hil.tracker` stamped with simulated time.
+last. A new set-point takes effect when the command arrives: the physics
+thread is woken, integrates up to that instant with the old set-points, then
+switches (a zero-order hold, as real valves see it).
+
+The tracker captures the end position every ``1 / tracker_rate`` simulated
+seconds (100 Hz, Vicon's rate, by default), the first capture at a random,
+seeded phase in ``[0, 1 / tracker_rate)``, so that tests meet every phase
+between the tracker's clock and the loop's. The physics lands exactly on each
+capture instant. Each frame goes out as a UDP datagram of
+:mod:`softctl.hil.tracker` ``tracker_latency`` simulated seconds after its
+capture (``tracker_latency / time_scale`` of the wall clock), stamped with the tracker's own clock:
+``tracker_clock_offset + (1 + tracker_clock_drift) * time.monotonic()`` at
+capture (offset in s, drift as a fraction; a real tracker's clock is not the
+loop's). Tests map stamps back to capture instants with :meth:`capture_instant`.
 The chamber set-points drive the model through the inverse of eq. 3.2,
 ``a = [a_I - a_II, a_III - a_IV]``, exact for commands built by eq. 3.2.
 
@@ -23,6 +34,7 @@ flagged occluded), and ``latency`` (s, before each reply).
 
 from __future__ import annotations
 
+import collections
 import os
 import select
 import socket
@@ -47,9 +59,12 @@ class RigEmulator:
 
     def __init__(self, serial: str = "pty", tracker: str = "udp://127.0.0.1:9000", *, robot: int = 1,
                  physics_dt: float = 0.01, time_scale: float = 1.0, tracker_rate: float = 100.0,
-                 noise_std: float = 0.1,
+                 noise_std: float = 0.1, tracker_latency: float = 0.0,
+                 tracker_clock_offset: float = 0.0, tracker_clock_drift: float = 0.0,
                  drop: float = 0.0, corrupt: float = 0.0, tracker_drop: float = 0.0,
                  occlude: float = 0.0, latency: float = 0.0, seed: int = 0, **plant_params):
+        if not tracker_rate > 0 or not time_scale > 0 or not tracker_latency >= 0:
+            raise ValueError("tracker_rate and time_scale must be > 0 and tracker_latency >= 0")
         from softctl.models import PneumaticManipulator
 
         self.plant = PneumaticManipulator(robot, dt=physics_dt, noise_std=noise_std, seed=seed,
@@ -60,7 +75,13 @@ class RigEmulator:
         self.faults = {"drop": drop, "corrupt": corrupt, "tracker_drop": tracker_drop,
                        "occlude": occlude}
         self.latency = float(latency)
+        self.tracker_latency = float(tracker_latency)
+        self.clock_offset, self.clock_drift = float(tracker_clock_offset), float(tracker_clock_drift)
         self._rng = np.random.default_rng(seed)
+        self.tracker_phase = float(self._rng.uniform(0.0, self._frame_interval))   # simulated s
+        self._wake = threading.Event()                  # a command arrived: integrate up to now
+        self._outbox = collections.deque()              # (due, datagram): the tracker's latency
+        self._outbox_ready = threading.Condition()
         self._lock = threading.Lock()
         self.setpoints = np.zeros(4)
         self.flags = 0
@@ -164,54 +185,90 @@ class RigEmulator:
                 raw = np.frombuffer(frame.payload, dtype="<u2").astype(int)
                 self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
                 self.flags &= ~(p.FAULT_WATCHDOG | p.FAULT_VENTED)
+                self._wake.set()
             elif frame.type == p.VENT:
                 self.setpoints = np.zeros(4)
                 self.flags |= p.FAULT_VENTED
                 self.n_vent_commands += 1
+                self._wake.set()
             reply = p.encode_frame(p.STATUS_REPLY, frame.seq,
                                    p.pack_status(self.setpoints, self.flags, self.reader.n_rejected))
             self.flags &= ~p.FAULT_BAD_FRAME
             return reply
 
     # -- the manipulator and the tracker ---------------------------------------------------
+    def tracker_clock(self, monotonic: float) -> float:
+        """The tracker's own clock at a monotonic instant (what the datagrams are stamped with)."""
+        return self.clock_offset + (1.0 + self.clock_drift) * monotonic
+
+    def capture_instant(self, stamp: float) -> float:
+        """The monotonic instant of a capture whose datagram is stamped ``stamp``."""
+        return (stamp - self.clock_offset) / (1.0 + self.clock_drift)
+
     def _physics_loop(self) -> None:
         """Advance the model with the wall clock: each step covers the (scaled) time since the
-        last, so a late wake-up of this thread is one longer step, not a distortion of time."""
+        last, so a late wake-up of this thread is one longer step, not a distortion of time.
+        A step ends early at the next tracker capture, or when a command arrives."""
         nominal = self.plant.dt
-        period = nominal / self.time_scale
         last = time.monotonic()
-        sim_time, next_frame_at, frame = 0.0, 0.0, 0
+        sim_time, next_frame_at, frame = 0.0, self.tracker_phase, 0
+        applied = np.zeros(4)
         while not self._stop.is_set():
-            time.sleep(max(0.0, last + period - time.monotonic()))
+            until = min(nominal, next_frame_at - sim_time) / self.time_scale
+            self._wake.wait(max(0.0, last + until - time.monotonic()))
+            self._wake.clear()
             now = time.monotonic()
-            h = min(max((now - last) * self.time_scale, 1e-4), 10 * nominal)
+            h = min(max((now - last) * self.time_scale, 1e-6), 10 * nominal)
             last = now
+            self.plant.dt = h
+            s = self.plant.step(np.clip([applied[0] - applied[1], applied[2] - applied[3]], -1, 1))
+            sim_time += h
             with self._lock:
                 if now - self._last_command > WATCHDOG_S and self.setpoints.any():
                     self.setpoints = np.zeros(4)
                     self.flags |= p.FAULT_WATCHDOG
                     self.n_watchdog_vents += 1
-                sp = self.setpoints.copy()
-            self.plant.dt = h
-            s = self.plant.step(np.clip([sp[0] - sp[1], sp[2] - sp[3]], -1, 1))
-            sim_time += h
+                applied = self.setpoints.copy()      # from now on
             if sim_time + 1e-9 < next_frame_at:
                 continue
-            next_frame_at += self._frame_interval
+            while next_frame_at <= sim_time + 1e-9:
+                next_frame_at += self._frame_interval
             frame += 1
             if self._rng.random() < self.faults["tracker_drop"]:
                 self.n_tracker_dropped += 1
                 continue
             occluded = self._rng.random() < self.faults["occlude"]
-            self._udp.sendto(pack_datagram(frame, sim_time, s[0], s[1], occluded), self._tracker_to)
+            datagram = pack_datagram(frame, self.tracker_clock(now), s[0], s[1], occluded)
+            if self.tracker_latency > 0:
+                with self._outbox_ready:
+                    self._outbox.append((now + self.tracker_latency / self.time_scale, datagram))
+                    self._outbox_ready.notify()
+            else:
+                self._udp.sendto(datagram, self._tracker_to)
             self.n_tracker_frames += 1
+
+    def _tracker_sender(self) -> None:
+        """Delivers each queued frame ``tracker_latency`` after its capture."""
+        while not self._stop.is_set():
+            with self._outbox_ready:
+                if not self._outbox:
+                    self._outbox_ready.wait(0.05)
+                    continue
+                due, datagram = self._outbox[0]
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(min(delay, 0.05))
+                continue
+            with self._outbox_ready:
+                self._outbox.popleft()
+            self._udp.sendto(datagram, self._tracker_to)
 
     # -- running ---------------------------------------------------------------------------
     def start(self) -> RigEmulator:
         import gc
         gc.collect()
         gc.freeze()     # no full collections over the setup's heap while serving (see RigPlant.reset)
-        for target in (self._serial_loop, self._physics_loop):
+        for target in (self._serial_loop, self._physics_loop, self._tracker_sender):
             thread = threading.Thread(target=target, daemon=True)
             thread.start()
             self._threads.append(thread)
@@ -240,4 +297,6 @@ class RigEmulator:
                     "rejected": self.reader.n_rejected, "replies": self.n_replies,
                     "dropped": self.n_dropped, "corrupted": self.n_corrupted,
                     "watchdog_vents": self.n_watchdog_vents, "vent_commands": self.n_vent_commands,
-                    "tracker_frames": self.n_tracker_frames, "tracker_dropped": self.n_tracker_dropped}
+                    "tracker_frames": self.n_tracker_frames, "tracker_dropped": self.n_tracker_dropped,
+                    "tracker_phase_s": self.tracker_phase, "tracker_clock_offset_s": self.clock_offset,
+                    "tracker_clock_drift": self.clock_drift}

@@ -1,23 +1,57 @@
-"""The pneumatic rig as a :class:`softctl.Plant`: valves + tracker + a fixed-rate clock + safety.
+"""The pneumatic rig as a :class:`softctl.Plant`: valves + tracker + a paced loop + safety.
 
 >>> with RigPlant(ValveBoard(url), UdpTracker(port=9000), dt=0.1, log="runs/rig/log.jsonl") as rig:
 ...     result = softctl.run(rig, controller, task)
->>> rig.timing()            # jitter, overruns, dropouts, serial retries
+>>> rig.timing()            # jitter, overruns, dropouts, measurement age, serial retries
 
-Timing. Tick ``k`` is at ``t0 + k dt`` on the monotonic clock (``t0`` is set
-by ``reset``). ``step(a_t)``, called after tick ``t``, sends ``a_t`` at once,
-waits for tick ``t + 1`` (sleeping, then spinning the last ``spin`` seconds
-for sub-millisecond accuracy) and reads the tracker: that is ``s_{t+1}``.
-Jitter is the wake-up's lateness after its tick. **Overrun policy**: if
-``step`` is entered after its tick has already passed (the controller took
-longer than a period), the action is sent and the tracker read at once, the
-overrun is counted, and the schedule re-anchors one period later: missed ticks
-are skipped, never made up in a burst.
+Sampling semantics (the rule every step enforces). ``step(a_t)`` sends
+``a_t`` at once, at ``sent_t`` on the monotonic clock, and returns
+``s_{t+1}``: a tracker frame whose capture time (see
+:mod:`softctl.hil.tracker`) is **at or after** ``sent_t``. A frame captured
+before ``sent_t`` is never passed off as the response to ``a_t``: if no
+fresh frame comes within the step's bounded wait, ``s_{t+1}`` is NaN and
+the step counts as a dropout with reason ``"stale"`` (frames came, all
+older than the action) or ``"no data"``/``"occluded"``. For every step the
+log records the frame's capture time, its age when used (capture to use)
+and the delay from the action's send to the capture.
+
+Pacing: what sets the instant of ``s_{t+1}``.
+
+- ``"tracker"``: the loop is paced by the tracker's frames, every ``k``-th
+  frame, ``k = tracker rate / control rate`` (a whole number, else a clear
+  error). ``s_{t+1}`` is the first fresh frame captured at least
+  ``(k - 1/2)`` frame periods after ``s_t``'s, so the measurement instants
+  are one control period apart and the action goes out right after each.
+  The usual way with motion capture; the only correct one when the tracker
+  runs at (or at a small multiple of) the control rate, where the phase
+  between two free-running clocks would otherwise decide whether a frame
+  predates the action. Jitter is the pick-up's lateness after the frame's
+  arrival; an overrun is a step entered after its frame had arrived.
+- ``"clock"``: fixed-rate ticks at ``t0 + k dt`` on the monotonic clock
+  (sleep, then spin the last ``spin`` s). ``s_{t+1}`` is the newest frame at
+  tick ``t + 1`` if it is fresh, else the first fresh one within
+  ``frame_wait`` (0.3 dt) after the tick. For a tracker much faster than the
+  loop that does not divide its rate (a 100 Hz Vicon and 8 or 15 Hz
+  control), where a frame's age at the tick is below one tracker period.
+  The ticks are phase-locked to the tracker at ``reset``: the first falls
+  just after a frame's arrival (``phase_margin``, 3 ms, or a quarter of a
+  tracker period if less: more than the arrival jitter), so each frame's age
+  at its tick is as small as the two rates allow and does not depend on the
+  phase the two clocks happened to start in.
+  Jitter is the wake-up's lateness after its tick. An overrun (``step``
+  entered after its tick: the controller took longer than a period) sends
+  at once, reads at once, and re-anchors the schedule one period later:
+  missed ticks are skipped, never made up in a burst.
+- ``"auto"`` (the default): ``reset`` measures the tracker's rate from the
+  capture times of the frames it sees while settling, and takes
+  ``"tracker"`` when that rate is within 2 % of a whole multiple of the
+  control rate, ``"clock"`` otherwise. A tracker slower than the loop is an
+  error in every mode: no step could have a fresh measurement.
 
 Safety. Actions outside [-1, 1] raise ``ValueError`` (as a simulated plant's
 do); each step moves every actuator by at most ``slew_limit``; chambers follow
-eq. 3.2. A tracker frame that is missing or occluded gives ``s = NaN`` (the
-controllers hold their action and learn nothing); more than
+eq. 3.2. A tracker frame that is missing, stale or occluded gives ``s = NaN``
+(the controllers hold their action and learn nothing); more than
 ``max_dropouts`` in a row, or a valid position outside ``workspace`` (mm),
 vents the chambers and raises :class:`RigSafetyStop`. Every chamber is
 vented on any exit: ``close()``, the ``with`` block ending normally or by an
@@ -27,6 +61,7 @@ exception (Ctrl-C included), and -- with :func:`vent_on_signals` -- SIGTERM.
 from __future__ import annotations
 
 import gc
+import math
 import signal
 import time
 
@@ -35,9 +70,10 @@ import numpy as np
 from softctl._checks import as_vector
 
 from .log import SampleLog
+from .tracker import TrackerSample
 from .valves import ValveBoardError
 
-__all__ = ["RigPlant", "RigSafetyStop", "chamber_setpoints", "vent_on_signals"]
+__all__ = ["PACINGS", "RigPlant", "RigSafetyStop", "chamber_setpoints", "vent_on_signals"]
 
 
 class RigSafetyStop(RuntimeError):
@@ -49,15 +85,23 @@ def chamber_setpoints(a: np.ndarray) -> np.ndarray:
     return np.array([max(0.0, a[0]), max(0.0, -a[0]), max(0.0, a[1]), max(0.0, -a[1])])
 
 
+PACINGS = ("auto", "clock", "tracker")
+# Clock pacing: the first tick falls ``phase_margin`` after a frame's arrival, at most this
+# fraction of a tracker period, so that arrival jitter does not toss ticks to either side of a frame.
+LOCK_FRACTION = 0.25
+
+
 class RigPlant:
     """The rig; see the module docstring.
 
     Parameters
     ----------
     valves : ValveBoard
-    tracker : a tracker source (``read() -> TrackerSample``)
+    tracker : a tracker source (``read() -> TrackerSample``, optionally ``wait(timeout)``)
     dt : float
         Control period, s.
+    pacing : {"auto", "clock", "tracker"}
+        What sets each measurement's instant (module docstring).
     slew_limit : float
         Largest change of each action component per step. The default, 2,
         limits nothing inside [-1, 1]: AdapJ's fitted B0 is near -0.9 on the
@@ -70,7 +114,8 @@ class RigPlant:
     max_dropouts : int
         Consecutive tracker dropouts tolerated.
     settle : float
-        Seconds ``reset`` waits vented before the run starts.
+        Seconds ``reset`` waits vented before the run starts (and measures
+        the tracker's rate).
     time_scale : float
         Plant seconds per wall-clock second: 1 on the rig; an emulator that
         runs its physics k times faster than real time needs k, so that ``dt``
@@ -79,45 +124,53 @@ class RigPlant:
     log : path, optional
         The JSON Lines sample log (see :mod:`softctl.hil.log`).
     spin : float
-        The last part of each wait, s, spent spinning instead of sleeping.
-
-    A step's measurement is the newest tracker frame at its tick, or, if none
-    arrived during the period, the first to arrive within ``frame_wait``
-    (0.3 dt) after it; after that the frame counts as dropped.
+        The last part of each clock wait, s, spent spinning instead of sleeping.
+    phase_margin : float
+        Clock pacing: how long after a frame's arrival the ticks fall, s
+        (wall clock; at most a quarter of a tracker period).
     """
 
     name = "rig"
     state_dim = 2
     action_dim = 2
 
-    def __init__(self, valves, tracker, *, dt: float = 0.1, slew_limit: float = 2.0,
-                 workspace=(-50.0, 50.0), max_dropouts: int = 5, settle: float = 1.0,
-                 log=None, log_header: dict | None = None, spin: float = 0.0015,
-                 time_scale: float = 1.0):
+    def __init__(self, valves, tracker, *, dt: float = 0.1, pacing: str = "auto",
+                 slew_limit: float = 2.0, workspace=(-50.0, 50.0), max_dropouts: int = 5,
+                 settle: float = 1.0, log=None, log_header: dict | None = None,
+                 spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003):
         if not dt > 0 or not time_scale > 0:
             raise ValueError(f"dt and time_scale must be > 0, got {dt}, {time_scale}")
+        if pacing not in PACINGS:
+            raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
         self.valves, self.tracker = valves, tracker
         self.dt, self.slew_limit = float(dt), float(slew_limit)
         self.time_scale = float(time_scale)
         self.period = self.dt / self.time_scale      # wall-clock seconds per step
+        self.requested_pacing, self.pacing = pacing, None
         self.workspace, self.max_dropouts = tuple(workspace), int(max_dropouts)
-        self.settle, self.spin = float(settle), float(spin)
+        self.settle, self.spin, self.phase_margin = float(settle), float(spin), float(phase_margin)
         self.frame_wait = 0.3 * self.period
+        self.tracker_rate = None        # frames per wall-clock second, measured by reset
+        self.frames_per_step = None     # k, with tracker pacing
         self._log = SampleLog(log, {"dt_s": dt, "time_scale": time_scale, "slew_limit": slew_limit,
-                                    "workspace_mm": workspace, **(log_header or {})}) if log else None
+                                    "pacing": pacing, "workspace_mm": workspace,
+                                    **(log_header or {})}) if log else None
         self.controller = None          # set by the caller to log its parameters
         self.reference = None           # set by the caller to log sd_{t+1} with each step
         self._a = np.zeros(2)
         self.applied_action = np.zeros(2)
-        self._next = None
+        self._next = None               # clock: the next tick; tracker: the last capture
         self._t = 0
-        self._jitter, self._exec, self._overruns = [], [], 0
+        self._jitter, self._exec, self._age, self._delay = [], [], [], []
+        self._overruns = 0
+        self.dropouts = {}              # reason -> count
         self.n_dropouts = self._consecutive = self.max_consecutive_dropouts = 0
         self._closed = False
 
     # -- the Plant protocol -------------------------------------------------------------
     def reset(self, seed: int | None = None) -> np.ndarray:
-        """Vent, wait ``settle`` s, read the end position (waiting up to 1 s for a frame): ``s_0``.
+        """Vent, wait ``settle`` s watching the tracker (its rate decides ``"auto"`` pacing),
+        then return the next valid frame to arrive (waiting up to 1 s for it): ``s_0``.
 
         From here to ``close`` Python's cyclic garbage collector is off and
         the objects alive now are frozen out of it: a full collection over
@@ -127,18 +180,23 @@ class RigPlant:
         gc.collect()
         gc.freeze()
         gc.disable()
+        vented = time.monotonic()
         self._send(np.zeros(2))
         self._a = np.zeros(2)
-        time.sleep(self.settle)
-        deadline = time.monotonic() + 1.0
-        while True:
-            sample = self.tracker.read()
-            if sample.valid:
-                break
-            if time.monotonic() > deadline:
+        captures, sample = self._watch(vented + self.settle)
+        self._choose_pacing(captures)
+        deadline = time.monotonic() + 1.0           # s_0: a frame that has just arrived
+        sample = _NO_FRAME
+        while not sample.valid:
+            _, sample = self._watch(time.monotonic() + 0.02, need_frame=True)
+            if not sample.valid and time.monotonic() > deadline:
                 self._stop("no tracker frame within 1 s of reset")
-            time.sleep(0.001)
-        self._next = time.monotonic() + self.period
+        now = time.monotonic()
+        if self.pacing == "clock":     # ticks just after a frame's arrival (s_0's: it has just come)
+            margin = min(LOCK_FRACTION / self.tracker_rate, self.phase_margin) if self.tracker_rate else 0.0
+            self._next = now + margin + self.period
+        else:
+            self._next = self._capture(sample, now)
         self._t = 0
         self._consecutive = 0
         return sample.position.copy()
@@ -152,32 +210,144 @@ class RigPlant:
             raise RuntimeError("call reset() before step()")
         a = self._a + np.clip(np.clip(a, -1, 1) - self._a, -self.slew_limit, self.slew_limit)
         status = self._send(a)
+        sent = time.monotonic()
         self._a = a
         self.applied_action = a.copy()     # what babbling records (softctl.babble)
+        if self.pacing == "clock":
+            sample, overrun, jitter = self._clock_sample(entered, sent)
+        else:
+            sample, overrun, jitter = self._tracker_sample(entered, sent)
+        used = time.monotonic()
+        self._overruns += overrun
+        self._jitter.append(jitter)
+        s = self._measure(sample)
+        captured = self._capture(sample, used) if sample.is_frame else math.nan
+        age, delay = (used - captured, captured - sent) if sample.valid else (None, None)
+        if sample.valid:
+            self._age.append(age)
+            self._delay.append(delay)
+        self._exec.append(used - entered)
+        if self._log is not None:
+            params = getattr(self.controller, "parameters", None)
+            self._log.sample(t=self._t, time_s=used, sd=self.reference, a=a,
+                             setpoints=chamber_setpoints(a), s=s, sent_time=sent,
+                             frame=sample.frame, tracker_time=sample.timestamp,
+                             capture_time=captured if sample.is_frame else None,
+                             age_ms=None if age is None else age * 1e3,
+                             delay_ms=None if delay is None else delay * 1e3,
+                             valid=sample.valid, reason=sample.reason or None,
+                             jitter_us=jitter * 1e6, exec_us=self._exec[-1] * 1e6,
+                             overrun=overrun, board_faults=status.faults if status else None,
+                             params=params)
+        self._t += 1
+        return s
+
+    # -- pacing ---------------------------------------------------------------------------
+    def _watch(self, until: float, need_frame: bool = False):
+        """Read every frame until ``until`` (or the first valid one, with ``need_frame``):
+        (their capture times, the newest valid sample, or a no-data one)."""
+        captures, newest = [], _NO_FRAME
+        while time.monotonic() < until:
+            sample = self.tracker.read()
+            if sample.is_frame:
+                captures.append(self._capture(sample, time.monotonic()))
+                if sample.valid:
+                    newest = sample
+                    if need_frame:
+                        break
+                continue
+            self._tracker_wait(min(until - time.monotonic(), 0.05))
+        return captures, newest
+
+    @staticmethod
+    def _capture(sample, now: float) -> float:
+        """The sample's capture time; a source that gives none is stamped when read."""
+        return sample.capture_time if math.isfinite(sample.capture_time) else now
+
+    def _tracker_wait(self, timeout: float) -> None:
+        wait = getattr(self.tracker, "wait", None)
+        if wait is not None:
+            wait(timeout)
+        else:
+            time.sleep(min(timeout, 0.0002))
+
+    def _choose_pacing(self, captures: list) -> None:
+        intervals = np.diff(captures)
+        intervals = intervals[intervals > 0]
+        self.tracker_rate = 1.0 / float(np.median(intervals)) if intervals.size >= 3 else None
+        pacing, per_step = self.requested_pacing, None
+        if self.tracker_rate is not None:
+            per_step = self.tracker_rate * self.period            # frames per control step
+            if per_step < 0.98:
+                self._stop(f"the tracker's rate ({self.tracker_rate / self.time_scale:.3g} Hz) is "
+                           f"below the control rate ({1 / self.dt:.3g} Hz): no step could have a "
+                           "fresh measurement; lower --rate")
+        whole = per_step is not None and round(per_step) >= 1 and \
+            abs(per_step / round(per_step) - 1) <= 0.02
+        if pacing == "auto":
+            pacing = "tracker" if whole else "clock"
+        elif pacing == "tracker" and not whole:
+            rate = "unmeasured (fewer than 4 frames while settling)" if per_step is None else \
+                f"{self.tracker_rate / self.time_scale:.4g} Hz"
+            self._stop(f"tracker pacing needs the control rate to divide the tracker's rate, "
+                       f"which is {rate}; the control rate is {1 / self.dt:.4g} Hz. Use a rate of "
+                       "tracker rate / k for a whole k, or pacing 'clock'")
+        self.pacing = pacing
+        self.frames_per_step = int(round(per_step)) if pacing == "tracker" else None
+        if self._log is not None:
+            self._log.write({"kind": "pacing", "pacing": pacing,
+                             "tracker_rate_hz": None if self.tracker_rate is None
+                             else self.tracker_rate / self.time_scale,
+                             "frames_per_step": self.frames_per_step})
+
+    def _clock_sample(self, entered: float, sent: float):
+        """Fixed ticks: the newest frame at the tick if captured after ``sent``, else the first
+        such frame within ``frame_wait``."""
         overrun = entered > self._next
         if overrun:
-            self._overruns += 1
             self._next = time.monotonic()
         else:
             self._wait(self._next)
         woke = time.monotonic()
-        self._jitter.append(woke - self._next)
-        sample = self._fresh_sample()
-        s = self._measure(sample)
-        self._exec.append(time.monotonic() - entered)
-        if self._log is not None:
-            params = getattr(self.controller, "parameters", None)
-            self._log.sample(t=self._t, time_s=woke, sd=self.reference, a=a,
-                             setpoints=chamber_setpoints(a), s=s,
-                             frame=sample.frame, tracker_time=sample.timestamp, valid=sample.valid,
-                             jitter_us=self._jitter[-1] * 1e6, exec_us=self._exec[-1] * 1e6,
-                             overrun=overrun, board_faults=status.faults if status else None,
-                             params=params)
-        self._t += 1
+        jitter = woke - self._next
+        sample = self._fresh(sent, sent, woke + self.frame_wait)
         self._next += self.period
-        return s
+        return sample, overrun, jitter
 
-    # -- the parts ----------------------------------------------------------------------
+    def _tracker_sample(self, entered: float, sent: float):
+        """Frame pacing: the first frame captured after ``sent`` and at least ``k - 1/2`` frame
+        periods after the last measurement's (``self._next``)."""
+        frame_period = 1.0 / self.tracker_rate
+        due = self._next + self.frames_per_step * frame_period     # expected capture
+        overrun = entered > due
+        earliest = max(self._next + (self.frames_per_step - 0.5) * frame_period, sent)
+        deadline = max(due, sent + frame_period) + max(0.5 * frame_period, self.frame_wait)
+        sample = self._fresh(sent, earliest, deadline)
+        now = time.monotonic()
+        if sample.valid or sample.is_frame:
+            self._next = self._capture(sample, now)
+            jitter = max(0.0, now - self._next - getattr(self.tracker, "latency", 0.0))
+        else:      # nothing usable: keep the grid, one control period on
+            self._next = due
+            jitter = 0.0
+        return sample, overrun, jitter
+
+    def _fresh(self, sent: float, earliest: float, deadline: float):
+        """The newest frame captured at or after ``earliest`` (itself >= ``sent``), waiting until
+        ``deadline`` for one; else a dropout, ``"stale"`` when a frame older than the action came."""
+        stale = False
+        while True:
+            sample = self.tracker.read()
+            if sample.is_frame:
+                captured = self._capture(sample, time.monotonic())
+                if captured >= earliest:
+                    return sample
+                stale |= captured < sent
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return _no_frame("stale" if stale else "no data")
+            self._tracker_wait(min(remaining, 0.05))
+
     def _wait(self, until: float) -> None:
         remaining = until - time.monotonic()
         if remaining > self.spin:
@@ -185,16 +355,7 @@ class RigPlant:
         while time.monotonic() < until:
             pass
 
-    def _fresh_sample(self):
-        """The newest tracker frame; if none arrived since the last step, wait up to
-        ``frame_wait`` for one (a tracker as fast as the loop beats with it)."""
-        sample = self.tracker.read()
-        until = time.monotonic() + self.frame_wait
-        while not sample.valid and sample.reason == "no data" and time.monotonic() < until:
-            time.sleep(0.0001)
-            sample = self.tracker.read()
-        return sample
-
+    # -- the parts ----------------------------------------------------------------------
     def _send(self, a: np.ndarray):
         try:
             return self.valves.send(chamber_setpoints(a))
@@ -205,10 +366,12 @@ class RigPlant:
     def _measure(self, sample) -> np.ndarray:
         if not sample.valid:
             self.n_dropouts += 1
+            reason = sample.reason or "no data"
+            self.dropouts[reason] = self.dropouts.get(reason, 0) + 1
             self._consecutive += 1
             self.max_consecutive_dropouts = max(self.max_consecutive_dropouts, self._consecutive)
             if self._consecutive > self.max_dropouts:
-                self._stop(f"{self._consecutive} tracker dropouts in a row ({sample.reason})")
+                self._stop(f"{self._consecutive} tracker dropouts in a row ({reason})")
             return np.full(2, np.nan)
         self._consecutive = 0
         lo, hi = self.workspace
@@ -221,18 +384,26 @@ class RigPlant:
         raise RigSafetyStop(f"rig stopped and vented: {why}")
 
     def timing(self) -> dict:
-        """Per-step timing and fault counts so far."""
+        """Per-step timing, measurement age and fault counts so far (us, ms as named)."""
         jitter = np.array(self._jitter) * 1e6
         execution = np.array(self._exec) * 1e6
+        age, delay = np.array(self._age) * 1e3, np.array(self._delay) * 1e3
         stat = lambda x, f: float(f(x)) if x.size else None
+        p99 = lambda x: np.percentile(x, 99)
         return {"steps": len(self._jitter), "dt_s": self.dt, "period_s": self.period,
+                "pacing": self.pacing, "frames_per_step": self.frames_per_step,
+                "tracker_rate_hz": None if self.tracker_rate is None
+                else self.tracker_rate / self.time_scale,
                 "overruns": self._overruns,
                 "jitter_us_median": stat(jitter, np.median),
-                "jitter_us_p99": stat(jitter, lambda x: np.percentile(x, 99)),
+                "jitter_us_p99": stat(jitter, p99),
                 "jitter_us_max": stat(jitter, np.max),
                 "exec_us_median": stat(execution, np.median),
-                "exec_us_p99": stat(execution, lambda x: np.percentile(x, 99)),
+                "exec_us_p99": stat(execution, p99),
+                "age_ms_median": stat(age, np.median), "age_ms_p99": stat(age, p99),
+                "delay_ms_min": stat(delay, np.min), "delay_ms_median": stat(delay, np.median),
                 "tracker_dropouts": self.n_dropouts,
+                "tracker_dropouts_by_reason": dict(self.dropouts),
                 "tracker_max_consecutive_dropouts": self.max_consecutive_dropouts,
                 "serial_commands": getattr(self.valves, "n_commands", None),
                 "serial_retries": getattr(self.valves, "n_retries", None),
@@ -256,6 +427,13 @@ class RigPlant:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _no_frame(reason: str) -> TrackerSample:
+    return TrackerSample(np.full(2, np.nan), math.nan, -1, False, reason)
+
+
+_NO_FRAME = _no_frame("no data")
 
 
 def vent_on_signals(rig: RigPlant, signals=(signal.SIGTERM,)) -> None:

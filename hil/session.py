@@ -13,6 +13,7 @@ from softctl.dataset import babble
 from softctl.experiment import CONTROLLERS, make_controller, make_task
 from softctl.runner import run
 
+from .realtime import enable_realtime
 from .rig import RigPlant, vent_on_signals
 from .tracker import open_tracker
 from .valves import ValveBoard
@@ -23,16 +24,23 @@ __all__ = ["hil_run"]
 def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, out, *,
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
-            time_scale: float = 1.0) -> dict:
+            time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
-    ``time_scale`` k the loop ticks k times as often on the wall clock."""
+    ``time_scale`` k the loop ticks k times as often on the wall clock.
+    ``pacing``: see :mod:`softctl.hil.rig`. ``realtime``: ask for SCHED_FIFO,
+    mlockall and a pinned CPU (:mod:`softctl.hil.realtime`); what is refused is
+    printed in one line and the run goes on."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n_samples = babble_samples or CONTROLLERS[controller][1]
+    if realtime:
+        refused = enable_realtime()
+        if refused:
+            print("realtime: not permitted here, running without: " + "; ".join(refused), flush=True)
     source = open_tracker(tracker)
     valves = ValveBoard(serial)
     rig = RigPlant(valves, source, dt=1.0 / rate, time_scale=time_scale, settle=settle,
-                   slew_limit=slew_limit,
+                   slew_limit=slew_limit, pacing=pacing,
                    max_dropouts=max_dropouts, log=out / "log.jsonl",
                    log_header={"controller": controller, "task": task, "serial": serial,
                                "tracker": tracker, "firmware": list(valves.hello.version)})
@@ -43,6 +51,11 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                 print(f"babbling {n_samples} samples on the rig at {rate:g} Hz "
                       f"(x{time_scale:g} of real time)", flush=True)
             data = babble(rig, n_samples, seed=seed) if n_samples else None
+            if progress and rig.pacing is not None:
+                rate_hz = rig.timing()["tracker_rate_hz"]
+                print(f"pacing: {rig.pacing}" + (f", every {rig.frames_per_step} frame(s)"
+                                                 if rig.frames_per_step else "")
+                      + (f"; tracker measured at {rate_hz:.1f} Hz" if rate_hz else ""), flush=True)
             ctrl = make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data)
             rig.controller = ctrl
             reference = make_task(task, rig.dt)

@@ -16,6 +16,8 @@ import numpy as np
 
 from . import __version__
 from .experiment import CONTROLLERS, PLANTS, TASKS, make_controller, make_plant, make_task
+from .hil.rig import PACINGS, RigSafetyStop
+from .hil.valves import ValveBoardError
 from .solvers import UPDATE_RULES
 
 __all__ = ["main"]
@@ -170,8 +172,16 @@ def _cmd_hil_emulate(args) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+    if args.realtime:
+        from .hil.realtime import enable_realtime
+        refused = enable_realtime(priority=60, pin=False)
+        if refused:
+            print("realtime: not permitted here, running without: " + "; ".join(refused),
+                  file=sys.stderr, flush=True)
     emulator = RigEmulator(args.serial, args.tracker, robot=args.robot, time_scale=args.time_scale,
-                           tracker_rate=args.tracker_rate,
+                           tracker_rate=args.tracker_rate, tracker_latency=args.tracker_latency_ms / 1e3,
+                           tracker_clock_offset=args.tracker_clock_offset,
+                           tracker_clock_drift=args.tracker_clock_drift_ppm * 1e-6,
                            drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
                            latency=args.latency_ms / 1e3, seed=args.seed).start()
     print(f"serial: {emulator.serial_address}", flush=True)
@@ -193,11 +203,13 @@ def _cmd_hil_run(args) -> int:
     outcome = hil_run(args.serial, args.tracker, args.controller, args.task, args.rate, args.out,
                       babble_samples=args.babble, seed=args.seed, settle=args.settle,
                       progress=not args.no_progress, time_scale=args.time_scale,
-                      slew_limit=args.slew_limit)
+                      slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime)
     summary, timing = outcome["result"].summary(), outcome["timing"]
     print(_table([{"controller": summary["controller"], "task": summary["task"],
                    "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
+                   "pacing": timing["pacing"],
                    "jitter p99 (us)": f"{timing['jitter_us_p99']:.0f}", "overruns": timing["overruns"],
+                   "age p99 (ms)": "-" if timing["age_ms_p99"] is None else f"{timing['age_ms_p99']:.1f}",
                    "dropouts": timing["tracker_dropouts"], "serial retries": timing["serial_retries"]}]))
     print(f"wrote {args.out}/result.json, result.npz, tracking.png, timing.json, log.jsonl")
     return 0
@@ -216,7 +228,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
         description="Optimisation-centred control of soft manipulators: AdapJ and its "
-                    "baselines on simulated plants (and, later, the pneumatic rig).",
+                    "baselines on simulated plants and on the pneumatic rig.",
         epilog="Run 'softctl COMMAND --help' for a command's options.")
     parser.add_argument("--version", action="version", version=f"softctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -289,7 +301,17 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--corrupt", type=float, default=0.0, help="probability a reply is corrupted")
     emulate.add_argument("--tracker-drop", type=float, default=0.0, help="probability a tracker frame is lost")
     emulate.add_argument("--latency-ms", type=float, default=0.0, help="added reply latency, ms")
-    emulate.add_argument("--seed", type=int, default=0)
+    emulate.add_argument("--tracker-latency-ms", type=float, default=0.0,
+                         help="tracker frames' capture-to-delivery latency, ms of simulated time")
+    emulate.add_argument("--tracker-clock-offset", type=float, default=0.0,
+                         help="offset of the tracker's clock (its datagram stamps) from the monotonic one, s")
+    emulate.add_argument("--tracker-clock-drift-ppm", type=float, default=0.0,
+                         help="drift of the tracker's clock, parts per million")
+    emulate.add_argument("--realtime", action="store_true",
+                         help="SCHED_FIFO and mlockall where permitted, so that the emulated rig "
+                              "keeps its timing on a loaded machine (it stands for hardware)")
+    emulate.add_argument("--seed", type=int, default=0,
+                         help="seeds the faults, the noise and the tracker's phase against the loop")
     emulate.set_defaults(handler=_cmd_hil_emulate)
     hil_run_parser = hil_sub.add_parser(
         "run", help="babble, initialise and run a controller on the rig",
@@ -312,6 +334,14 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--settle", type=float, default=1.0, help="seconds vented before the run")
     hil_run_parser.add_argument("--slew-limit", type=float, default=2.0,
                                 help="largest action change per step (2: none inside [-1, 1])")
+    hil_run_parser.add_argument("--pacing", choices=PACINGS, default="auto",
+                                help="what times each measurement: 'tracker' = every k-th tracker "
+                                     "frame (the rate must divide the tracker's), 'clock' = fixed "
+                                     "ticks, 'auto' = 'tracker' when the measured tracker rate is a "
+                                     "whole multiple of --rate, else 'clock'")
+    hil_run_parser.add_argument("--realtime", action="store_true",
+                                help="SCHED_FIFO priority, mlockall and a pinned CPU where permitted "
+                                     "(one line says what was refused; the run goes on)")
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)
@@ -369,6 +399,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as exc:
         print(f"softctl {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (RigSafetyStop, ValveBoardError) as exc:     # the rig was vented; the log is complete
+        print(f"softctl {args.command}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -65,28 +65,106 @@ def emulator(request):
 FAST, TRACKING = "5", "2"
 
 
-def hil_run(emu, out, *extra, wait=True, time_scale=FAST):
+def hil_run(emu, out, *extra, wait=True, time_scale=FAST, rate=10):
     cmd = [sys.executable, "-m", "softctl.cli", "hil", "run", "--serial", emu.serial, "--tracker",
-           emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", "10", "--time-scale", time_scale,
-           "--settle", "0.2", "--out", str(out), "--no-progress", *extra]
+           emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", str(rate),
+           "--time-scale", time_scale, "--settle", "0.2", "--out", str(out), "--no-progress", *extra]
     if wait:
         return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
 
 
-def test_adapj_on_the_emulated_rig_tracks_like_the_simulation(emulator, tmp_path):
-    emu = emulator("--time-scale", TRACKING)     # 10 Hz of plant time = 20 Hz of wall clock
-    done = hil_run(emu, tmp_path, time_scale=TRACKING)
-    assert done.returncode == 0, done.stderr
-    hil = json.loads((tmp_path / "result.json").read_text())
-    timing = json.loads((tmp_path / "timing.json").read_text())
-    plant = PneumaticManipulator(dt=0.1)       # the same scenario in pure simulation
-    sim = softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral())
-    assert hil["mae_mm"] <= 1.3 * sim.mae, (hil["mae_mm"], sim.mae, timing)
-    assert timing["steps"] == 100 + 600   # babbling, then the 60 s spiral at 10 Hz
-    for name in ("tracking.png", "log.jsonl", "result.npz"):
-        assert (tmp_path / name).exists()
+class VentedManipulator:
+    """The simulated manipulator as the rig behaves between babbling and the run: ``reset``
+    after the first vents for ``settle`` s and keeps the state (a real manipulator cannot be
+    put back to its initial state: its hysteresis remembers the babbling)."""
+
+    state_dim = action_dim = 2
+    name = "pneumatic"
+
+    def __init__(self, dt, seed, settle, drop=0.0):
+        self.plant, self.dt, self.settle, self.started = PneumaticManipulator(dt=dt, seed=seed), dt, settle, False
+        self.drop, self.rng = drop, np.random.default_rng(seed)
+
+    def reset(self, seed=None):
+        if not self.started:
+            self.started = True
+            return self.plant.reset(seed)
+        for _ in range(max(1, round(self.settle / self.dt))):
+            s = self.plant.step(np.zeros(2))
+        return s
+
+    def step(self, a):
+        s = self.plant.step(a)
+        return np.full(2, np.nan) if self.rng.random() < self.drop else s
+
+
+def simulated_mae(rate, seed, settle, drop=0.0):
+    """The same scenario in pure simulation: babble, vent, run the spiral (losing a fraction
+    ``drop`` of the measurements, as the emulator's tracker does with ``--tracker-drop``)."""
+    plant = VentedManipulator(1 / rate, seed, settle, drop)
+    return softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral(dt=1 / rate), seed=seed).mae
+
+
+# The tracker's own clock, as the emulator stamps its datagrams: far off the loop's and drifting,
+# so that a loop that timed frames by the sender's stamps would fail.
+CLOCK = ("--tracker-clock-offset", "1000", "--tracker-clock-drift-ppm", "50")
+SETTLE = "0.5"
+
+
+def check_fresh(out, offset=1000.0, drift=50e-6):
+    """From the log: every measurement was captured (by the emulator's own stamp) after its
+    action was sent. Returns the log's samples."""
+    samples = read_log(out / "log.jsonl")["samples"]
+    valid = [s for s in samples if s["valid"]]
+    assert len(valid) > 0.9 * len(samples)
+    early = [(s["t"], (s["tracker_time"] - offset) / (1 + drift) - s["sent_time"]) for s in valid
+             if (s["tracker_time"] - offset) / (1 + drift) < s["sent_time"]]
+    assert not early, f"{out.name}: {len(early)} measurements captured before their action was sent: {early[:5]}"
+    assert all(s["delay_ms"] >= 0 and s["age_ms"] >= 0 for s in valid)
+    return samples
+
+
+def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_the_simulation(tmp_path):
+    """AdapJ on the spiral with the default `hil run` options (pacing auto): loop at 10 Hz with
+    trackers at 10, 15, 30 and 100 Hz, each at 4 seeded phases; loops at 8 and 15 Hz with a 100 Hz
+    tracker; a 10 Hz tracker losing 5 % of its frames; a 10 Hz tracker 30 ms late (reported)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    scenarios = [(10, tracker, seed, ()) for tracker in (10, 15, 30, 100) for seed in (1, 2, 3, 4)]
+    scenarios += [(8, 100, 1, ()), (15, 100, 1, ()), (10, 10, 5, ("--tracker-drop", "0.05")),
+                  (10, 10, 6, ("--tracker-latency-ms", "30"))]
+
+    def one(case):
+        rate, tracker, seed, faults = case
+        out = tmp_path / f"r{rate}-t{tracker}-s{seed}{'-f' if faults else ''}"
+        emu = Emulator("--time-scale", TRACKING, "--tracker-rate", str(tracker), "--seed", str(seed),
+                       "--realtime", *CLOCK, *faults)
+        try:
+            done = hil_run(emu, out, "--settle", SETTLE, rate=rate, time_scale=TRACKING)
+        finally:
+            emu.stop()
+        assert done.returncode == 0, (case, done.stderr)
+        samples = check_fresh(out)
+        timing = json.loads((out / "timing.json").read_text())
+        drop = float(faults[1]) if "--tracker-drop" in faults else 0.0
+        sim = simulated_mae(rate, seed, float(SETTLE) * float(TRACKING), drop)
+        return case, json.loads((out / "result.json").read_text())["mae_mm"], sim, timing, len(samples)
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(one, scenarios))
+    table = "\n".join(f"loop {c[0]:>2} Hz tracker {c[1]:>3} Hz seed {c[2]} {' '.join(c[3]):<24} "
+                      f"rig {mae:.3f} sim {sim:.3f} ({mae / sim:.2f}x) pacing {t['pacing']} "
+                      f"dropouts {t['tracker_dropouts_by_reason']} age p99 {t['age_ms_p99']:.2f} ms"
+                      for c, mae, sim, t, _ in results)
+    print("\n" + table)
+    for (rate, tracker, seed, faults), mae, sim, timing, steps in results:
+        assert steps == 100 + round(60 * rate), table        # babbling, then the 60 s spiral
+        limit = 1.5 if "--tracker-drop" in faults else 1.3
+        if "--tracker-latency-ms" not in faults:             # 30 ms late: reported, not bounded
+            assert mae <= limit * sim, table
+        assert timing["pacing"] == ("tracker" if tracker % rate == 0 else "clock"), table
 
 
 def test_corrupted_frames_are_rejected_counted_and_the_loop_goes_on(emulator):
@@ -244,3 +322,68 @@ def test_rig_stops_and_vents_on_leaving_the_workspace_or_losing_the_tracker():
     with pytest.raises(RigSafetyStop, match="dropouts"):
         rig.step([0, 0])
     assert valves.vented == 1 and rig.timing()["tracker_dropouts"] == 4
+
+
+class ClockedTracker:
+    """A tracker written here: frames at ``rate`` Hz of the monotonic clock from a given phase,
+    each captured ``age`` s before it can be read; ``read`` gives the newest since the last."""
+
+    def __init__(self, rate, phase=0.0, age=0.0, position=(1.0, 2.0)):
+        self.rate, self.phase, self.age, self.position = rate, phase, age, np.array(position)
+        self.start, self.last = time.monotonic(), -1
+
+    def read(self):
+        from softctl.hil.tracker import TrackerSample, _no_data
+        n = int((time.monotonic() - self.start - self.age - self.phase) * self.rate)
+        if n <= self.last:
+            return _no_data("no data")
+        self.last = n
+        captured = self.start + self.phase + n / self.rate
+        return TrackerSample(self.position.copy(), captured * 3.0 + 7.0, n, True, "", captured)
+
+    def wait(self, timeout):
+        time.sleep(min(timeout, 0.0005))
+
+
+@pytest.mark.parametrize("tracker_rate, rate, pacing, per_step", [
+    (100, 10, "tracker", 10), (100, 20, "tracker", 5), (50, 50, "tracker", 1),
+    (100, 15, "clock", None), (100, 8, "clock", None), (75, 50, "clock", None)])
+def test_auto_pacing_follows_the_measured_tracker_rate(tracker_rate, rate, pacing, per_step):
+    from softctl.hil.rig import RigPlant
+    rig = RigPlant(FakeValves(), ClockedTracker(tracker_rate, phase=0.0037), dt=1 / rate, settle=0.2)
+    rig.reset()
+    for _ in range(int(rate * 0.3)):
+        s = rig.step([0.1, 0.0])
+    timing = rig.timing()
+    rig.close()
+    assert (rig.pacing, rig.frames_per_step) == (pacing, per_step)
+    assert timing["tracker_rate_hz"] == pytest.approx(tracker_rate, rel=0.02)
+    assert np.allclose(s, [1, 2]) and timing["tracker_dropouts"] == 0
+    assert timing["delay_ms_min"] >= 0      # every measurement was captured after its action
+
+
+def test_tracker_pacing_that_does_not_divide_and_a_slow_tracker_are_clear_errors():
+    from softctl.hil.rig import RigPlant, RigSafetyStop
+    with pytest.raises(RigSafetyStop, match="divide the tracker's rate"):
+        RigPlant(FakeValves(), ClockedTracker(100), dt=1 / 15, settle=0.2, pacing="tracker").reset()
+    with pytest.raises(RigSafetyStop, match="below the control rate"):
+        RigPlant(FakeValves(), ClockedTracker(20), dt=1 / 50, settle=0.3).reset()
+
+
+@pytest.mark.parametrize("pacing", ["clock", "tracker"])
+def test_a_frame_older_than_the_action_is_a_stale_dropout_never_a_measurement(pacing):
+    from softctl.hil.rig import RigPlant
+    from softctl.hil.tracker import TrackerSample
+
+    class Late(ClockedTracker):      # every frame is read 0.5 s after its capture
+        def read(self):
+            sample = super().read()
+            return sample if not sample.valid else TrackerSample(
+                sample.position, sample.timestamp, sample.frame, True, "", sample.capture_time - 0.5)
+
+    rig = RigPlant(FakeValves(), Late(100), dt=0.05, settle=0.2, pacing=pacing, max_dropouts=100)
+    rig.reset()
+    for _ in range(5):
+        assert np.isnan(rig.step([0.0, 0.0])).all()
+    assert rig.timing()["tracker_dropouts_by_reason"] == {"stale": 5}
+    rig.close()

@@ -1,0 +1,54 @@
+"""Real-time scheduling for the rig loop: SCHED_FIFO, locked memory, a pinned CPU.
+
+>>> for line in enable_realtime(priority=50, cpu=1):
+...     print(line)              # what could not be had, one line each
+
+Each part is tried on its own and may be refused (no ``CAP_SYS_NICE`` /
+``CAP_IPC_LOCK``, a container, another OS); the run goes on without it.
+
+- ``SCHED_FIFO`` at ``priority`` (1-99, :func:`os.sched_setscheduler`): the
+  loop runs before every normal process, so CPU-bound work elsewhere cannot
+  delay its wake-ups. A FIFO process that never sleeps starves the CPU it is
+  on; the rig loop sleeps most of each period.
+- ``mlockall(MCL_CURRENT | MCL_FUTURE)`` (libc, through ctypes): no page of
+  the process is swapped out or faulted in lazily mid-run.
+- CPU affinity (:func:`os.sched_setaffinity`) to ``cpu`` (default: the last
+  CPU), away from where the kernel and interrupts usually land.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+
+__all__ = ["enable_realtime"]
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2      # Linux <sys/mman.h>
+
+
+def enable_realtime(priority: int = 50, cpu: int | None = None, *, pin: bool = True) -> list[str]:
+    """Ask for SCHED_FIFO, mlockall and (with ``pin``) CPU affinity; return a message for each
+    refused part. Threads started afterwards inherit the policy."""
+    refused = []
+    if not 1 <= priority <= 99:
+        raise ValueError(f"SCHED_FIFO priority must be 1..99, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        refused.append(f"SCHED_FIFO priority {priority}: {exc}")
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+            refused.append(f"mlockall: {os.strerror(ctypes.get_errno())}")
+    except (AttributeError, OSError) as exc:
+        refused.append(f"mlockall: {exc}")
+    if not pin:
+        return refused
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        chosen = cpus[-1] if cpu is None else int(cpu)
+        os.sched_setaffinity(0, {chosen})
+    except (AttributeError, OSError, ValueError) as exc:
+        refused.append(f"CPU affinity: {exc}")
+    return refused
