@@ -2,7 +2,9 @@
 
 Each line is complete before the next begins and is flushed (and, with
 ``fsync=True``, synced) when written, so a crash -- even SIGKILL -- loses at
-most the line being written; :func:`read_log` skips a truncated last line.
+most the line being written; :func:`read_log` reads every complete record
+and reports what it skipped (a truncated last line, bytes appended by
+something else).
 The first line is a header (``"kind": "header"``), then one ``"kind":
 "sample"`` per control step, then, if the run ended normally, a
 ``"kind": "summary"``.
@@ -65,27 +67,40 @@ class SampleLog:
 
 
 def read_log(path) -> dict:
-    """``{"header": {...}, "samples": [...], "summary": {...} or None, "truncated": bool}``."""
-    header, samples, summary, truncated = None, [], None, False
-    with open(path, encoding="utf-8") as f:
-        lines = f.read().split("\n")
-    for i, line in enumerate(lines):
-        if not line:
+    """``{"header", "samples", "summary" (or None), "truncated", "skipped"}``.
+
+    Reads every complete, valid record, whatever else the file holds: a line
+    that is not UTF-8, not JSON, not an object or has no known ``kind`` is
+    skipped and listed in ``skipped`` as ``(line number, reason)``;
+    ``truncated`` says the last line was cut (a crash mid-write). Raises
+    ``ValueError`` only when there is no header line at all (not a softctl
+    rig log) and ``OSError`` when the file cannot be read.
+    """
+    header, samples, summary, truncated, skipped = None, [], None, False, []
+    with open(path, "rb") as f:
+        lines = f.read().split(b"\n")
+    last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
+    for i, raw in enumerate(lines):
+        if not raw.strip():
             continue
         try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            if i >= len(lines) - 2:     # the last line, cut by a crash
-                truncated = True
+            record = json.loads(raw.decode("utf-8"))
+            kind = record.get("kind") if isinstance(record, dict) else None
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            kind = None
+            if i == last and not raw.endswith(b"}"):
+                truncated = True          # the last line, cut by a crash
+                skipped.append((i + 1, "cut short"))
                 continue
-            raise ValueError(f"{path}: line {i + 1} is not JSON (the log is damaged there)")
-        kind = record.get("kind")
-        if kind == "header":
+        if kind == "header" and header is None:
             header = record
-        elif kind == "sample":
+        elif kind == "sample" and isinstance(record.get("t"), int) and "time_s" in record:
             samples.append(record)
         elif kind == "summary":
             summary = record
+        elif kind not in ("header", "pacing"):
+            skipped.append((i + 1, "not a log record"))
     if header is None:
         raise ValueError(f"{path} has no header line: not a softctl rig log")
-    return {"header": header, "samples": samples, "summary": summary, "truncated": truncated}
+    return {"header": header, "samples": samples, "summary": summary, "truncated": truncated,
+            "skipped": skipped}

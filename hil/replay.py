@@ -33,6 +33,9 @@ def replay(log_path, out=None) -> dict:
              "jitter p99 (us)": f"{np.percentile(jitter, 99):.0f}",
              "ended": "normally" if log["summary"] and "stopped" not in log["summary"]
              else (log["summary"] or {}).get("stopped", "cut short (no summary line)")}
+    if log["skipped"]:
+        lines = ", ".join(f"{n} ({why})" for n, why in log["skipped"][:5])
+        table["skipped lines"] = f"{len(log['skipped'])}: {lines}" + (" ..." if len(log["skipped"]) > 5 else "")
     from softctl.plots import plt
     out = Path(out) if out else Path(log_path).parent
     out.mkdir(parents=True, exist_ok=True)

@@ -62,6 +62,8 @@ def _cmd_run(args) -> int:
         "params": summary["n_params"],
         "fit (ms)": f"{summary['fit_time_ms']:.2f}",
         "fit samples": summary["n_fit_samples"],
+        "QP failures": f"{summary['qp_failures']} / {summary['qp_solves']}" if "qp_solves" in summary else "-",
+        "outliers": summary.get("outliers_rejected", "-"),
     }]))
     if "matrices_final" in summary:
         for when in ("initial", "final"):
@@ -385,6 +387,28 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Paths a command reads: the argument's name -> what it must be.
+_INPUTS = {"config": "file", "log": "file", "run_dir": "folder"}
+
+
+def _check_paths(args) -> None:
+    """Every input exists and the output folder can be made, before any work (ValueError)."""
+    for name, kind in _INPUTS.items():
+        path = getattr(args, name, None)
+        if path is None:
+            continue
+        if not path.exists():
+            raise ValueError(f"{path}: no such {kind}")
+        if (kind == "file") != path.is_file():
+            raise ValueError(f"{path}: not a {kind}")
+    out = getattr(args, "out", None)
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"--out {out}: cannot be made a folder ({exc.strerror or exc})") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -392,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        _check_paths(args)
         return args.handler(args)
     except BrokenPipeError:          # `softctl ... | head`: the reader left; nothing to report
         sys.stderr.close()
@@ -401,6 +426,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except (RigSafetyStop, ValveBoardError) as exc:     # the rig was vented; the log is complete
         print(f"softctl {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:                              # a file or device failed mid-run
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"softctl {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
 
 

@@ -9,6 +9,10 @@ names such as ``finger``, ``sine-steps`` and ``adapj`` into objects:
 
 from __future__ import annotations
 
+import hashlib
+
+import numpy as np
+
 from .dataset import babble
 from .tasks import TASKS
 
@@ -35,7 +39,8 @@ def _adapj(plant, seed, n_samples, data, **options):
 
 def _jacobian(plant, seed, n_samples, data, *, increment=0.1, settle_steps=1, **options):
     from softctl.controllers import Jacobian
-    return Jacobian.initialise(plant, increment=increment, settle_steps=settle_steps, **options)
+    return Jacobian.initialise(plant, increment=increment, settle_steps=settle_steps,
+                               **{"seed": seed, **options})
 
 
 def _mpc(plant, seed, n_samples, data, **options):
@@ -43,27 +48,33 @@ def _mpc(plant, seed, n_samples, data, **options):
     return IterativeMPC.fit(data(), n_samples, **options)
 
 
-# Trained networks, by everything that determines them (training is seeded
-# and deterministic): IFC and RNN share one, and tuning IFC's gain trains once.
+# Trained networks' weights (RNN.export), by everything that determines them (training
+# is seeded and deterministic): IFC and RNN share one, and tuning IFC's gain trains once.
+# Each call builds a new controller from them: no two controllers share a history.
 _TRAINED: dict = {}
 
 
-def _rnn(plant, seed, n_samples, data, **options):
+def _rnn(plant, seed, n_samples, data, recorded=None, **options):
     from softctl.controllers import RNN
-    key = (type(plant).__name__, tuple(plant.params.items()) if hasattr(plant, "params") else id(plant),
-           plant.dt, seed, n_samples, tuple(sorted(options.items())))
+    if recorded is not None:    # data recorded elsewhere: the data themselves are the key
+        source = hashlib.sha1(np.ascontiguousarray(recorded.s).tobytes()
+                              + np.ascontiguousarray(recorded.a).tobytes()).hexdigest()
+    else:
+        source = (type(plant).__name__, tuple(plant.params.items()) if hasattr(plant, "params")
+                  else None, plant.dt)
+    key = (source, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
-        _TRAINED[key] = RNN.fit(data(), n_samples, seed=seed, **options)
-    controller = _TRAINED[key]
+        _TRAINED[key] = RNN.fit(data(), n_samples, seed=seed, **options).export()
+    controller = RNN.from_export(_TRAINED[key])
     controller.name = "rnn" if n_samples == 5000 else f"rnn_{n_samples}"
     return controller
 
 
-def _ifc(plant, seed, n_samples, data, *, gain=1e-3, **options):
+def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=1e-3, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
     rnn_options = {**tuned(getattr(plant, "name", ""), "rnn"), **options}
-    return IFC(_rnn(plant, seed, n_samples, data, **rnn_options), gain=gain)
+    return IFC(_rnn(plant, seed, n_samples, data, recorded, **rnn_options), gain=gain)
 
 
 # The hyperparameters softctl.tuning chose for each controller, per plant, on
@@ -137,5 +148,7 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     options = {**tuned(getattr(plant, "name", ""), name), **options}
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed))
+    if builder in (_rnn, _ifc):
+        return builder(plant, seed, n, source, data, **options)
     return builder(plant, seed, n, source, **options)
 

@@ -33,7 +33,10 @@ class Result:
         controllers that expose ``parameters`` (AdapJ: ``[A0 A1 B0]^T`` flat).
     info : dict
         ``controller``, ``plant``, ``task``, ``n_params``, ``fit_time_ms``,
-        ``n_fit_samples`` and, for AdapJ, ``matrices_initial`` / ``matrices_final``.
+        ``n_fit_samples``; for AdapJ, ``matrices_initial`` / ``matrices_final``;
+        this run's ``qp_solves`` and ``qp_failures`` (each failure a fallback to
+        the controller's safe action) for QP controllers, and
+        ``outliers_rejected`` (measurements the outlier gate refused).
     """
 
     s: np.ndarray
@@ -85,6 +88,9 @@ class Result:
             missing_measurements=self.missing,
             dt_s=self.dt,
         )
+        for key in ("qp_solves", "qp_failures", "outliers_rejected"):
+            if key in self.info:
+                out[key] = self.info[key]
         for key in ("matrices_initial", "matrices_final"):
             if key in self.info:
                 out[key] = self.info[key]
@@ -109,6 +115,19 @@ class Result:
         with np.load(out / "result.npz") as f:
             params = f["parameters"] if "parameters" in f else None
             return cls(f["s"], f["a"], f["sd"], float(f["dt"]), f["step_time"], params, info)
+
+
+def _fault_counts(controller) -> dict:
+    """What the controller counts of its failures so far: QP solves and failed solves (each a
+    fallback to its documented safe action), and measurements its outlier gate rejected."""
+    counts = {}
+    qp = getattr(controller, "qp", None)
+    if qp is not None:
+        counts.update(qp_solves=qp.n_solves, qp_failures=qp.n_failures)
+    gate = getattr(controller, "gate", None)
+    if gate is not None:
+        counts["outliers_rejected"] = gate.n_rejected
+    return counts
 
 
 def _matrices(controller) -> dict | None:
@@ -166,6 +185,7 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
     if hasattr(controller, "state_order"):
         info["orders"] = [controller.state_order, controller.action_order]
     initial = _matrices(controller)
+    counted = _fault_counts(controller)
     steps = range(T)
     if progress:
         from tqdm import tqdm
@@ -185,4 +205,5 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
     if initial is not None:
         info["matrices_initial"] = initial
         info["matrices_final"] = _matrices(controller)
+    info.update({k: v - counted[k] for k, v in _fault_counts(controller).items()})   # this run's
     return Result(s, a, sd.copy(), plant.dt, step_time, params, info)

@@ -26,6 +26,7 @@ import hashlib
 import itertools
 import json
 import os
+import sys
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -102,6 +103,18 @@ def cases_from_config(config: dict) -> list[Case]:
     for key in ("plant", "task", "controllers", "grid"):
         if key not in config:
             raise ValueError(f"the sweep configuration needs '{key}'")
+    kinds = {"plant": (str, "a string"), "task": (str, "a string"),
+             "controllers": (list, "a list of names"), "seeds": (list, "a list of integers"),
+             "grid": (dict, "a table"), "plant_options": (dict, "a table"),
+             "controller_options": (dict, "a table")}
+    for key, (kind, what) in kinds.items():
+        if key in config and not isinstance(config[key], kind):
+            raise ValueError(f"'{key}' must be {what}, got {config[key]!r}")
+    if not all(isinstance(c, str) for c in config["controllers"]):
+        raise ValueError(f"'controllers' must be a list of names, got {config['controllers']!r}")
+    seeds = config.get("seeds", [0])
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise ValueError(f"'seeds' must be a non-empty list of integers, got {seeds!r}")
     plant, task = config["plant"], config["task"]
     if plant not in PLANTS:
         raise ValueError(f"unknown plant {plant!r}; choose from {sorted(PLANTS)}")
@@ -115,13 +128,16 @@ def cases_from_config(config: dict) -> list[Case]:
     for name, values in config["grid"].items():
         if name not in defaults:
             raise ValueError(f"{plant} has no parameter {name!r}; it has {sorted(defaults)}")
-        if isinstance(values, dict):
+        ratio = isinstance(values, dict)
+        if ratio:
             if set(values) != {"ratio"}:
                 raise ValueError(f"grid.{name}: give a list of values or {{ratio = [...]}}")
-            values = [defaults[name] * r for r in values["ratio"]]
-        if not values:
-            raise ValueError(f"grid.{name} is empty")
-        grid[name] = values
+            values = values["ratio"]
+        if not isinstance(values, list) or not values or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise ValueError(f"grid.{name} must be a non-empty list of numbers "
+                             f"(or {{ratio = [...]}}), got {values!r}")
+        grid[name] = [defaults[name] * r for r in values] if ratio else values
     return grid_cases(plant=plant, grid=grid, controllers=config["controllers"], task=task,
                       seeds=config.get("seeds", [0]), plant_options=config.get("plant_options"),
                       controller_options=config.get("controller_options"))
@@ -162,15 +178,45 @@ def _write(folder: Path, result: dict) -> None:
     os.replace(tmp, path)
 
 
-def load_results(out_dir) -> dict:
-    """``case id -> result`` of every case file in ``out_dir/cases``."""
+_OK_FIELDS = ("mae_mm", "std_mm", "steps")
+
+
+def _case_file_problem(path: Path, record) -> str | None:
+    """Why a case file cannot be trusted, or None when it can."""
+    if not isinstance(record, dict):
+        return "not a JSON object"
+    if record.get("id") != path.stem or not isinstance(record.get("case"), dict):
+        return "no matching 'id' and 'case'"
+    status = record.get("status")
+    if status == "ok":
+        missing = [k for k in _OK_FIELDS if not isinstance(record.get(k), (int, float))]
+        return f"'ok' without {missing}" if missing else None
+    if status == "failed":
+        return None if isinstance(record.get("error"), str) else "'failed' without 'error'"
+    return f"unknown status {status!r}"
+
+
+def load_results(out_dir, problems: list | None = None) -> dict:
+    """``case id -> result`` of every valid case file in ``out_dir/cases``.
+
+    A file that cannot be read, is not UTF-8 JSON (cut short by a kill, say) or
+    lacks what a result holds is left out -- its case runs again -- and, when
+    ``problems`` is a list, named there as ``(path, reason)``.
+    """
     folder = Path(out_dir) / "cases"
     results = {}
     for path in sorted(folder.glob("*.json")):
         try:
-            results[path.stem] = json.loads(path.read_text())
-        except json.JSONDecodeError:   # a file cut short by a kill: run the case again
-            continue
+            record = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            reason = f"unreadable ({type(exc).__name__})"
+        else:
+            reason = _case_file_problem(path, record)
+            if reason is None:
+                results[path.stem] = record
+                continue
+        if problems is not None:
+            problems.append((path, reason))
     return results
 
 
@@ -183,7 +229,10 @@ def run_sweep(cases, out_dir, *, n_jobs: int = -1, scheduler: str | None = None,
     """
     folder = Path(out_dir) / "cases"
     folder.mkdir(parents=True, exist_ok=True)
-    done = {k for k, v in load_results(out_dir).items() if v.get("status") == "ok"}
+    problems = []
+    done = {k for k, v in load_results(out_dir, problems).items() if v.get("status") == "ok"}
+    for path, reason in problems:
+        print(f"sweep: {path} is {reason}: its case runs again", file=sys.stderr, flush=True)
     todo = [c for c in cases if c.id not in done]
     bar = None
     if progress:

@@ -7,7 +7,8 @@ trust region (eq. 2.11): a step whose Frobenius norm exceeds
 ``trust_radius`` is scaled back to that length.
 
 >>> reg = OnlineLinearRegression(np.zeros((3, 1)), rule="lm", trust_radius=0.1)
->>> step = reg.update(phi, y)                       # applied step length
+>>> reg.update(np.array([1.0, 0.0, 2.0]), np.array([0.5]))    # the applied step's length
+0.1
 
 Rules (``rule=``):
 
@@ -26,8 +27,9 @@ Rules (``rule=``):
     The covariance is not inflated by ``1/f`` once its trace passes
     ``max_covariance_trace`` (anti-windup while the data are not exciting).
 
-A sample with a non-finite ``phi`` or ``y`` is skipped: ``update`` returns 0
-and ``W`` (and ``P``) are left exactly as they were.
+A sample with a non-finite ``phi`` or ``y``, or one whose step is not finite
+(a finite but huge sample that overflows), is skipped: ``update`` returns 0
+and ``W`` (and ``P``, and the window) are left exactly as they were.
 """
 
 from __future__ import annotations
@@ -155,23 +157,34 @@ class OnlineLinearRegression:
         return 0.0
 
     def _window_step(self, phi, y) -> float:
-        if not math.isfinite(phi @ phi + y @ y):
-            return self._skip()
+        """The LM / NLMS step over the window with the new sample in it. The sample enters the
+        window only if the step is finite: a huge (finite) sample that overflows the normal
+        equations is skipped and leaves no trace."""
+        with np.errstate(over="ignore"):
+            if not math.isfinite(phi @ phi + y @ y):
+                return self._skip()
         i = self.n_updates % self.window
+        old_phi, old_y = self._Phi[i].copy(), self._Y[i].copy()
         self._Phi[i] = phi
         self._Y[i] = y
-        self._filled = min(self._filled + 1, self.window)
-        Phi, Y = self._Phi[: self._filled], self._Y[: self._filled]
-        R = Y - Phi @ self._W
-        if self.rule == "lm":
-            H = Phi.T @ Phi
-            H[np.diag_indices_from(H)] += self.damping
-            step = self.step_size * np.linalg.solve(H, Phi.T @ R)
-        else:  # nlms
-            step = self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
-        length = float(np.sqrt(np.sum(step * step)))
+        filled = min(self._filled + 1, self.window)
+        Phi, Y = self._Phi[:filled], self._Y[:filled]
+        with np.errstate(over="ignore", invalid="ignore"):
+            R = Y - Phi @ self._W
+            try:
+                if self.rule == "lm":
+                    H = Phi.T @ Phi
+                    H[np.diag_indices_from(H)] += self.damping
+                    step = self.step_size * np.linalg.solve(H, Phi.T @ R)
+                else:  # nlms
+                    step = self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
+                length = float(np.sqrt(np.sum(step * step)))
+            except (np.linalg.LinAlgError, ValueError):
+                length = math.nan
         if not math.isfinite(length):
+            self._Phi[i], self._Y[i] = old_phi, old_y
             return self._skip()
+        self._filled = filled
         if length > self.trust_radius:
             step *= self.trust_radius / length
             length = self.trust_radius

@@ -19,21 +19,34 @@ Backends (``backend=``):
 
 ``"osqp"``   the fast path: OSQP set up once, then ``update`` with the new
     ``P``, ``q``, ``A``, ``l``, ``u`` values and ``solve``, warm-started from
-    the last solution, polished.
+    the last solution (not polished: see ``_solve_osqp``). An update OSQP
+    refuses, or a failed solve, is a failure, and the next solve sets OSQP up
+    afresh (its iterates may be anything then).
 ``"cvxpy"``  the problem rebuilt from the numbers and solved by cvxpy with
     Clarabel (an interior-point method: an independent cross-check, slower).
 ``"qpsol"``  CasADi's ``conic`` (qpsol) interface to qpOASES, an active-set
-    method (a third, independent one).
+    method (a third, independent one); after a failed solve it is rebuilt,
+    so that its hot start never starts from an unsolved problem.
 
-:meth:`ParametricQP.solve` never raises: a solve that fails, is infeasible or
-meets non-finite data returns ``ok=False`` with ``x`` set to the ``fallback``
-the caller gave (its documented safe action) and the solver's status.
+Data beyond ``max_magnitude`` (1e10) fail as badly scaled, and bounds beyond
+it are infinite or infeasible (see :class:`ParametricQP`), the same for every
+backend. Caller errors raise at once, with a clear message: an unknown or invalid
+solver setting (checked at construction), a ``theta`` of the wrong size or
+shape (a scalar is not broadcast). Solver failures never raise: a solve that
+fails, is infeasible or meets non-finite data returns ``ok=False`` with
+``x`` set to the ``fallback`` the caller gave (its documented safe action)
+and the solver's status, and is counted (``n_solves``, ``n_failures``).
+:meth:`ParametricQP.reset` forgets the warm start, so that a run started
+again gives the same numbers.
 Every solution reports ``solver_time`` (the solver's own clock) and
 ``wall_time`` (data evaluation + update + solve, as seen from Python) apart.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -73,13 +86,23 @@ class ParametricQP:
         ``lower == upper`` makes an equality.
     backend : {"osqp", "cvxpy", "qpsol"}
     settings : dict, optional
-        Extra solver settings (OSQP's, Clarabel's via cvxpy, or qrqp's).
+        Extra solver settings (OSQP's, Clarabel's via cvxpy, or qpOASES's
+        through CasADi), checked at construction: an unknown name raises.
+    max_magnitude : float
+        The largest |value| of ``P``, ``q``, ``A`` a solve accepts (default
+        1e10): beyond it a double-precision solver's answer cannot be trusted
+        to 1e-4, so the solve fails ("badly scaled data"). A bound beyond it
+        is infinite on its open side (``lower < -max_magnitude``,
+        ``upper > max_magnitude``) and infeasible on the other.
     """
 
     def __init__(self, x, theta, cost, constraints=None, lower=None, upper=None, *,
-                 backend: str = "osqp", settings: dict | None = None):
+                 backend: str = "osqp", settings: dict | None = None, max_magnitude: float = 1e10):
         if backend not in QP_BACKENDS:
             raise ValueError(f"backend must be one of {QP_BACKENDS}, got {backend!r}")
+        if not max_magnitude > 0:
+            raise ValueError(f"max_magnitude must be > 0, got {max_magnitude}")
+        self.max_magnitude = float(max_magnitude)
         if constraints is None:
             constraints, lower, upper = ca.SX(0, 1), ca.SX(0, 1), ca.SX(0, 1)
         constraints = ca.vec(ca.SX(constraints))
@@ -108,19 +131,67 @@ class ParametricQP:
         self._slices = dict(zip(("Px", "Hx", "q", "Ax", "l", "u"),
                                 (slice(a, b) for a, b in zip([0, *ends[:-1]], ends))))
         self._finite_end = int(ends[3])   # P, H, q, A must be finite; l, u may be +-inf
+        self._theta = np.zeros(theta.numel())       # theta, bound to both buffers below
+        # Every backend's answer is checked against the constraints before it is called
+        # solved (Clarabel, through cvxpy, has answered "optimal" 1e31 outside a bound):
+        # constraints - lower and upper - constraints at (x, theta), through one buffer.
+        self._check = ca.Function("qp_check", [x, theta], [ca.vertcat(constraints - lower, upper - constraints)])
+        self._check_x, self._check_out = np.zeros(self.n), np.zeros(2 * m)
+        self._check_buffer, self._check_evaluate = self._check.buffer()
+        self._check_buffer.set_arg(0, memoryview(self._check_x))
+        self._check_buffer.set_arg(1, memoryview(self._theta))
+        self._check_buffer.set_res(0, memoryview(self._check_out))
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
-        self._theta = np.zeros(theta.numel())
         self._values_out = np.zeros(int(ends[-1]))
         self._buffer, self._evaluate = self._data.buffer()
         self._buffer.set_arg(0, memoryview(self._theta))
         self._buffer.set_res(0, memoryview(self._values_out))
         self.settings = dict(settings or {})
+        self.n_theta = int(theta.numel())
         self._solver = None
         self._backend_solve = getattr(self, f"_solve_{backend}")
         self._last_Px = self._last_Ax = None
         self.n_solves = 0
         self.n_failures = 0
+        getattr(self, f"_check_settings_{backend}")()
+
+    # -- settings, checked once ------------------------------------------------------------
+    def _check_settings_osqp(self) -> None:
+        import osqp
+        one = sparse.csc_matrix(np.ones((1, 1)))
+        try:     # OSQP validates names and values in setup: a 1 x 1 problem costs ~50 us
+            osqp.OSQP().setup(one, np.zeros(1), one, -np.ones(1), np.ones(1),
+                              **{"verbose": False, **self.settings})
+        except (ValueError, TypeError, osqp.OSQPException) as exc:
+            raise ValueError(f"invalid OSQP settings {self.settings}: {exc}") from None
+
+    def _check_settings_cvxpy(self) -> None:
+        import clarabel
+        known = {n for n in dir(clarabel.DefaultSettings()) if not n.startswith("_")}
+        known |= {"solver", "verbose", "warm_start"}
+        unknown = sorted(set(self.settings) - known)
+        if unknown:
+            raise ValueError(f"unknown cvxpy/Clarabel settings {unknown}")
+
+    def _check_settings_qpsol(self) -> None:
+        try:
+            self._solver = self._qpsol()
+        except RuntimeError as exc:
+            raise ValueError(f"invalid qpOASES settings {self.settings}: {str(exc).splitlines()[-1]}") from None
+
+    def _qpsol(self):
+        # qpOASES (active set). Not CasADi's own qrqp: it reported success on
+        # a point outside the bounds on one of the tests' random instances.
+        opts = {"printLevel": "none", "error_on_fail": False, **self.settings}
+        with _quiet_stdout():     # qpOASES prints its copyright notice whatever printLevel says
+            return ca.conic("qp", "qpoases", {"h": self._H_sparsity, "a": self._A_sparsity}, opts)
+
+    def reset(self) -> None:
+        """Forget the warm start (and any solver state): the next solve starts cold."""
+        if self.backend == "osqp":
+            self._solver = None
+        self._last_Px = self._last_Ax = None
 
     # -- data ------------------------------------------------------------------------------
     def data(self, theta) -> dict:
@@ -134,7 +205,10 @@ class ParametricQP:
 
     def _values(self, theta) -> dict:
         """Views into one internal buffer, valid until the next call."""
-        self._theta[:] = theta
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.n_theta,) and theta.shape != (self.n_theta, 1):
+            raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
+        self._theta[:] = theta.ravel()
         self._evaluate()
         v = self._values_out
         return {k: v[sl] for k, sl in self._slices.items()}
@@ -143,18 +217,29 @@ class ParametricQP:
     def solve(self, theta, fallback=None) -> QPSolution:
         """Solve at ``theta``; on any failure return ``fallback`` (default zeros) with ``ok=False``."""
         start = time.perf_counter()
+        d = self._values(theta)          # a wrong theta is the caller's error: it raises
         self.n_solves += 1
         try:
-            d = self._values(theta)
             v = self._values_out
+            limit = self.max_magnitude
             if np.isnan(v).any() or not np.isfinite(v[: self._finite_end]).all():
                 x, ok, status, solver_time = None, False, "non-finite data", 0.0
+            elif np.abs(v[: self._finite_end]).max(initial=0.0) > limit:
+                x, ok, status, solver_time = None, False, f"badly scaled data (|value| > {limit:g})", 0.0
+            elif (d["l"] > limit).any() or (d["u"] < -limit).any():
+                x, ok, status, solver_time = None, False, f"infeasible (a bound beyond {limit:g})", 0.0
             elif (d["l"] > d["u"]).any():
                 x, ok, status, solver_time = None, False, "infeasible (lower > upper)", 0.0
             else:
+                d["l"][d["l"] < -limit] = -np.inf      # beyond the limit on the open side: none
+                d["u"][d["u"] > limit] = np.inf
                 x, ok, status, solver_time = self._backend_solve(d)
                 if ok and not np.isfinite(x).all():
                     ok, status = False, f"{status} (non-finite x)"
+                elif ok:
+                    violation = self._violation(x, d)
+                    if violation > 0:
+                        ok, status = False, f"{status}, but a constraint is violated by {violation:.3g}"
         except Exception as exc:  # a solver's own error must not end a control loop
             x, ok, status, solver_time = None, False, f"error: {exc}", 0.0
         if not ok:
@@ -162,9 +247,21 @@ class ParametricQP:
             x = np.zeros(self.n) if fallback is None else np.array(fallback, dtype=float)
         return QPSolution(x, ok, status, solver_time, time.perf_counter() - start)
 
+    def _violation(self, x: np.ndarray, d: dict) -> float:
+        """How far ``x`` lies outside the constraints beyond the tolerance, 1e-6 (1 + |x|_inf)
+        (0 if inside)."""
+        if self.m == 0:
+            return 0.0
+        self._check_x[:] = x
+        self._check_evaluate()
+        excess = -float(self._check_out.min()) - 1e-6 * (1.0 + float(np.abs(x).max()))
+        return excess if excess > 0 else 0.0
+
     def _solve_osqp(self, d):
         import osqp
 
+        inf = float(osqp.constant("OSQP_INFTY"))       # OSQP's own infinity, 1e30
+        l, u = np.maximum(d["l"], -inf), np.minimum(d["u"], inf)
         if self._solver is None:
             # No polishing: in OSQP 1.x it prints on every solve without an
             # active set whatever `verbose` says (osqp/osqp#785), and can accept
@@ -175,27 +272,27 @@ class ParametricQP:
             settings.update(self.settings)
             wrapper = osqp.OSQP()
             wrapper.setup(_csc(self._P_sparsity, d["Px"]), d["q"], _csc(self._A_sparsity, d["Ax"]),
-                          d["l"], d["u"], **settings)
-            # The extension's solver object, which osqp.OSQP wraps: its update
-            # and solve cost ~2 us, the wrapper's ~25 us (a namespace of every
-            # info field per solve, module look-ups per update).
-            self._solver = wrapper._solver
-            self._osqp_infinity = float(osqp.constant("OSQP_INFTY"))
+                          l, u, **settings)
+            self._solver = _osqp_fast_solver(wrapper)
         else:
-            inf = self._osqp_infinity
-            self._solver.update_data_vec(q=d["q"], l=np.maximum(d["l"], -inf),
-                                         u=np.minimum(d["u"], inf))
+            failed = self._solver.update_data_vec(q=d["q"], l=l, u=u)
             # matrices only when they changed: a new P or A costs a refactorisation
             new_P = not np.array_equal(d["Px"], self._last_Px)
             new_A = not np.array_equal(d["Ax"], self._last_Ax)
-            if new_P or new_A:
-                self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
-                                             A_x=d["Ax"] if new_A else None, A_i=None)
+            if not failed and (new_P or new_A):
+                failed = self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
+                                                      A_x=d["Ax"] if new_A else None, A_i=None)
+            if failed:        # OSQP kept its old data: never solve that again as if it were new
+                self.reset()
+                return None, False, f"update refused by OSQP (error {failed})", 0.0
         self._last_Px, self._last_Ax = d["Px"].copy(), d["Ax"].copy()
         self._solver.solve()
         info = self._solver.info
-        ok = info.status_val in (1, 2)  # solved, solved inaccurate
-        return np.array(self._solver.solution.x), ok, info.status, float(info.run_time)
+        ok = info.status_val in _OSQP_SOLVED
+        x = np.array(self._solver.solution.x)
+        if not ok:            # its iterates may be anything: the next solve must not start there
+            self.reset()
+        return x, ok, info.status, float(info.run_time)
 
     def _solve_cvxpy(self, d):
         import cvxpy as cp
@@ -225,18 +322,45 @@ class ParametricQP:
 
     def _solve_qpsol(self, d):
         if self._solver is None:
-            # qpOASES (active set). Not CasADi's own qrqp: it reported success on
-            # a point outside the bounds on one of the tests' random instances.
-            opts = {"printLevel": "none", "error_on_fail": False}
-            opts.update(self.settings)
-            self._solver = ca.conic("qp", "qpoases", {"h": self._H_sparsity, "a": self._A_sparsity}, opts)
+            self._solver = self._qpsol()
         h = ca.DM(self._H_sparsity, d["Hx"])
         a = ca.DM(self._A_sparsity, d["Ax"])
         out = self._solver(h=h, g=d["q"], a=a, lba=d["l"], uba=d["u"])
         stats = self._solver.stats()
         ok = bool(stats.get("success", False))
+        if not ok:        # qpOASES hot-starts from the last problem: never from an unsolved one
+            self._solver = None
         return (out["x"].full().ravel(), ok, str(stats.get("return_status", "unknown")),
                 float(stats.get("t_wall_total", 0.0)))
+
+
+_OSQP_SOLVED = None     # the status values that count as solved, read from osqp.SolverStatus
+
+
+def _osqp_fast_solver(wrapper):
+    """The extension's solver object inside ``osqp.OSQP``: its ``update_data_vec``,
+    ``update_data_mat`` and ``solve`` cost ~2 us, the public wrapper's ~25 us (a namespace of
+    every info field per solve, module look-ups per update). This is the one place that
+    reaches past OSQP's public API; ``tests/test_qp.py`` fails if those internals change."""
+    global _OSQP_SOLVED
+    import osqp
+    if _OSQP_SOLVED is None:
+        _OSQP_SOLVED = (int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
+    return wrapper._solver
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """File descriptor 1 sent to /dev/null for the block (what C code prints there is dropped)."""
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
 
 
 def _column(value) -> ca.SX:

@@ -23,16 +23,41 @@ def figures(results):
     return [{k: r.get(k) for k in FIGURES} | {"id": r["id"]} for r in results]
 
 
-def test_local_workers_and_a_dask_cluster_give_identical_results(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    cases = small_cases(2)
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_real_dask_scheduler_with_workers_gives_what_local_workers_give(tmp_path):
+    """`dask scheduler` and two `dask worker` processes on loopback against joblib, on the noisy
+    finger (where the Jacobian's probing and MPC's warm start once made runs differ)."""
+    pytest.importorskip("distributed")
+    cases = grid_cases(plant="finger", grid={"bending_stiffness": [0.3, 0.5]},
+                       controllers=["adapj", "jacobian", "mpc"], task="tuning", seeds=[0, 1],
+                       plant_options={"noise_std": 0.2})
     local = run_sweep(cases, tmp_path / "local", n_jobs=2, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, host="127.0.0.1") as cluster:
-        remote = run_sweep(cases, tmp_path / "dask", scheduler=cluster.scheduler_address,
-                           progress=False)
+    again = run_sweep(cases, tmp_path / "local-again", n_jobs=1, progress=False)
+    address = f"tcp://127.0.0.1:{free_port()}"
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1],
+                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
+                                           "--host", "127.0.0.1"],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+        remote = run_sweep(cases, tmp_path / "dask", scheduler=address, progress=False)
+    finally:
+        for proc in procs[::-1]:
+            proc.terminate()
+            proc.wait(timeout=30)
     assert [r["status"] for r in local] == ["ok"] * len(cases)
-    assert figures(local) == figures(remote)
+    assert figures(local) == figures(again) == figures(remote)
 
 
 def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):

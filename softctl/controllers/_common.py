@@ -1,4 +1,20 @@
-"""Input handling shared by the controllers (one behaviour for bad input, written once)."""
+"""Input handling shared by the controllers (one behaviour for bad input, written once).
+
+Outlier policy (every controller, :class:`JumpGate`): a measurement that lies
+farther from the last accepted one than the plant could have moved since is a
+tracker glitch, not the plant: it is treated as missing -- the controller
+holds its last action, learns nothing from it and counts it
+(``gate.n_rejected``). "Could have moved" is ``max_jump`` mm (Euclidean) per
+step since the last accepted measurement, and never more than ``max_offset``
+mm in all. From the data a controller is initialised on (its babbling),
+``max_jump`` is ``JUMP_FACTOR`` (3) times the largest step between
+consecutive measurements -- the plant's own top speed -- and ``max_offset``
+twice the diagonal of the box the measurements span -- its reach; a
+controller built directly from matrices has no limit unless given one.
+Because the allowance grows with the steps since the last accepted
+measurement, a real displacement within reach is accepted after a few steps,
+never locked out.
+"""
 
 from __future__ import annotations
 
@@ -35,6 +51,54 @@ def read_start(s0, ds: int) -> np.ndarray:
     return s0
 
 
+JUMP_FACTOR = 3.0
+
+
+def plausible_moves(s) -> tuple[float | None, float | None]:
+    """``(max_jump, max_offset)`` in mm from measurements ``s`` (T + 1, ds): ``JUMP_FACTOR`` x the
+    largest per-step move and twice the diagonal of their bounding box (module docstring);
+    ``(None, None)`` when there is no finite pair of consecutive measurements."""
+    s = np.asarray(s, dtype=float)
+    steps = np.linalg.norm(np.diff(s, axis=0), axis=1)
+    steps = steps[np.isfinite(steps)]
+    if not steps.size or not steps.max() > 0:
+        return None, None
+    span = np.nanmax(s, axis=0) - np.nanmin(s, axis=0)
+    return JUMP_FACTOR * float(steps.max()), 2.0 * float(np.linalg.norm(span))
+
+
+class JumpGate:
+    """The outlier policy of the module docstring: ``gate(s)`` is ``s``, or ``None`` for a
+    missing or implausible measurement. ``max_jump`` None: no limit."""
+
+    def __init__(self, max_jump: float | None = None, max_offset: float | None = None):
+        for name, value in (("max_jump", max_jump), ("max_offset", max_offset)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be > 0 mm (or None), got {value}")
+        self.max_jump, self.max_offset = max_jump, max_offset
+        self.n_rejected = 0
+        self._last, self._steps = None, 1
+
+    def reset(self, s0: np.ndarray) -> None:
+        self._last, self._steps = s0.copy(), 1
+
+    def __call__(self, s):
+        if s is None:
+            self._steps += 1
+            return None
+        if self.max_jump is not None and self._last is not None:
+            d = s - self._last
+            limit = self.max_jump * self._steps
+            if self.max_offset is not None and limit > self.max_offset:
+                limit = self.max_offset
+            if not d @ d <= limit * limit:
+                self.n_rejected += 1
+                self._steps += 1
+                return None
+        self._last, self._steps = s, 1
+        return s
+
+
 def check_bounds(action_bounds) -> tuple[float, float]:
     low, high = (float(v) for v in action_bounds)
     if not low < high:
@@ -42,9 +106,15 @@ def check_bounds(action_bounds) -> tuple[float, float]:
     return low, high
 
 
-def fitted(controller, start: float, n_samples: int):
+def fitted(controller, start: float, n_samples: int, *, s=None, moves=None):
     """Record on a freshly built ``controller`` its initialisation time (since the
-    ``time.perf_counter()`` value ``start``, in ``fit_time_ms``) and ``n_fit_samples``."""
+    ``time.perf_counter()`` value ``start``, in ``fit_time_ms``) and ``n_fit_samples``, and,
+    unless it was given limits, give its outlier gate ``moves`` = ``(max_jump, max_offset)``
+    or those the initialisation measurements ``s`` imply (:func:`plausible_moves`)."""
     controller.fit_time_ms = (time.perf_counter() - start) * 1e3
     controller.n_fit_samples = int(n_samples)
+    gate = controller.gate
+    if gate.max_jump is None:
+        gate.max_jump, gate.max_offset = moves if moves is not None else \
+            (plausible_moves(s) if s is not None else (None, None))
     return controller

@@ -28,7 +28,7 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression
 
-from ._common import check_bounds, fitted, read_inputs, read_start
+from ._common import JumpGate, check_bounds, fitted, read_inputs, read_start
 
 __all__ = ["AdapJ"]
 
@@ -65,6 +65,10 @@ class AdapJ:
         Update the matrices online (default True); False freezes them.
     action_bounds : (float, float)
         Actions are clipped to ``[low, high]`` (the plants' ``[-1, 1]``).
+    max_jump, max_offset : float, optional
+        The outlier gate's limits, mm per step and mm in all
+        (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the
+        babbling when not given.
     **update
         Options of :class:`softctl.solvers.OnlineLinearRegression` (``rule``,
         ``trust_radius``, ``step_size``, ``damping``, ``window``,
@@ -84,7 +88,9 @@ class AdapJ:
 
     name = "adapj"
 
-    def __init__(self, A0, A1, B0, *, learn: bool = True, action_bounds=(-1.0, 1.0), **update):
+    def __init__(self, A0, A1, B0, *, learn: bool = True, action_bounds=(-1.0, 1.0),
+                 max_jump: float | None = None,
+                 max_offset: float | None = None, **update):
         A0, A1, B0 = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A0, A1, B0))
         da, ds = A0.shape
         if A1.shape[0] != da or A1.shape[1] % ds or A1.shape[1] == 0:
@@ -108,6 +114,7 @@ class AdapJ:
         self._high = np.full(da, high)
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
+        self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(ds))
 
     # -- construction from data (eq. 2.10) -----------------------------------------------
@@ -141,7 +148,7 @@ class AdapJ:
         if rank < Phi.shape[1]:
             warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "
                           "the fit is the minimum-norm one", stacklevel=2)
-        return fitted(cls(*_split(W, s.shape[1], state_order), **options), start, n)
+        return fitted(cls(*_split(W, s.shape[1], state_order), **options), start, n, s=s)
 
     # -- what it has learned ---------------------------------------------------------------
     @property
@@ -187,6 +194,7 @@ class AdapJ:
         self._a_prev = np.zeros(da)
         self._valid_states = self.state_order  # consecutive measured states in phi
         self._pending = False                  # phi holds a valid regressor for a_prev
+        self.gate.reset(s0)
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for measurement ``s_t`` (ds,) and target ``sd_{t+1}`` (ds,), mm; shape (da,).
@@ -195,6 +203,7 @@ class AdapJ:
         """
         ds, phi, k = self.state_dim, self._phi, self._actions_at
         s, sd_next = read_inputs(s, sd_next, ds)
+        s = self.gate(s)
         measured = s is not None
         if measured and self._pending and self.learn:
             phi[:ds] = s                     # the state a_{t-1} actually reached

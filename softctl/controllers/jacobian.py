@@ -32,7 +32,7 @@ import numpy as np
 
 from softctl.solvers import ParametricQP
 
-from ._common import check_bounds, fitted, read_inputs, read_start
+from ._common import JUMP_FACTOR, JumpGate, check_bounds, fitted, read_inputs, read_start
 
 __all__ = ["Jacobian"]
 
@@ -61,6 +61,11 @@ class Jacobian:
         No update while |a_{t-1} - a_{t-2}| is at most this.
     backend : str
         QP backend (``"osqp"``, ``"cvxpy"``, ``"qpsol"``).
+    max_jump, max_offset : float, optional
+        The outlier gate's limits, mm per step and mm in all (:mod:`softctl.controllers._common`);
+        :meth:`initialise` sets it, when not given, from the measured ``J``: ``JUMP_FACTOR``
+        x the move of a full rate-limited step per step, twice the reach over the action box
+        in all.
     """
 
     name = "jacobian"
@@ -68,7 +73,8 @@ class Jacobian:
     def __init__(self, J, *, form: str = DEFAULTS["form"], alpha=(1.0, 0.0),
                  beta=DEFAULTS["beta"], rate_limit: float = DEFAULTS["rate_limit"],
                  deadband: float = 1e-3, backend: str = "osqp", learn: bool = True,
-                 action_bounds=(-1.0, 1.0)):
+                 action_bounds=(-1.0, 1.0), max_jump: float | None = None,
+                 max_offset: float | None = None):
         J = np.atleast_2d(np.asarray(J, dtype=float))
         if not np.isfinite(J).all():
             raise ValueError("J must be finite")
@@ -88,6 +94,7 @@ class Jacobian:
         self.n_fit_samples = 0
         self.qp = self._build_qp(backend) if form == "qp" else None
         self.last_solution = None
+        self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(self.state_dim))
 
     def _build_qp(self, backend: str) -> ParametricQP:
@@ -107,25 +114,34 @@ class Jacobian:
         return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend)
 
     @classmethod
-    def initialise(cls, plant, increment: float = 0.1, settle_steps: int = 1, **options) -> Jacobian:
+    def initialise(cls, plant, increment: float = 0.1, settle_steps: int = 1, *, seed: int = 0,
+                   **options) -> Jacobian:
         """Measure ``J`` by moving each actuator alone by ``increment`` from rest.
 
         Column ``i`` is ``(s - s_0) / increment`` after holding ``increment e_i``
         for ``settle_steps`` control periods (1: the step response the update
-        sees; more: closer to the static gain).
+        sees; more: closer to the static gain). Each probe resets the plant with
+        ``seed + i``, so the same seed gives the same ``J`` on a noisy plant.
         """
         if not 0 < abs(increment) <= 1 or settle_steps < 1:
             raise ValueError("increment must be in (0, 1] in magnitude and settle_steps >= 1")
         start = time.perf_counter()
         J = np.empty((plant.state_dim, plant.action_dim))
         for i in range(plant.action_dim):
-            s0 = plant.reset()
+            s0 = plant.reset(seed=seed + i)
             a = np.zeros(plant.action_dim)
             a[i] = increment
             for _ in range(settle_steps):
                 s = plant.step(a)
             J[:, i] = (s - s0) / increment
-        return fitted(cls(J, **options), start, plant.action_dim * settle_steps)
+        controller = cls(J, **options)
+        low, high = controller.action_bounds
+        # the gate (controllers._common): J's move for a full rate-limited step, x JUMP_FACTOR,
+        # per step; twice J's reach over the action box in all
+        columns = float(np.linalg.norm(J, axis=0).sum())
+        moves = (JUMP_FACTOR * controller.rate_limit * columns, 2.0 * (high - low) * columns) \
+            if columns > 0 else None
+        return fitted(controller, start, plant.action_dim * settle_steps, moves=moves)
 
     @property
     def n_params(self) -> int:
@@ -148,6 +164,9 @@ class Jacobian:
         self._a_prev = np.zeros(self.action_dim)
         self._a_prev2 = np.zeros(self.action_dim)
         self._pending = False    # s_prev is a measurement taken after a_prev2 was applied
+        self.gate.reset(s0)
+        if self.qp is not None:
+            self.qp.reset()      # no warm start carried over from the last run
 
     def _update(self, s: np.ndarray) -> None:
         """Eq. 2.3 on ds = s_t - s_{t-1}, da = a_{t-1} - a_{t-2}."""
@@ -169,6 +188,7 @@ class Jacobian:
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
         s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        s = self.gate(s)
         if s is None:
             a = self._a_prev.copy()
             self._pending = False

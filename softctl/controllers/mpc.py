@@ -30,7 +30,7 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
-from ._common import check_bounds, fitted, read_inputs, read_start
+from ._common import JumpGate, check_bounds, fitted, read_inputs, read_start
 from .adapj import _finite_rows
 
 __all__ = ["IterativeMPC"]
@@ -63,6 +63,10 @@ class IterativeMPC:
         Of the model update (see :class:`~softctl.solvers.OnlineLinearRegression`).
     backend : str
         QP backend.
+    max_jump, max_offset : float, optional
+        The outlier gate's limits, mm per step and mm in all
+        (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the
+        babbling when not given.
     """
 
     name = "mpc"
@@ -70,7 +74,8 @@ class IterativeMPC:
     def __init__(self, Th1, Th2, Th3, Th4, *, horizon: int = DEFAULTS["horizon"],
                  r_weight: float = DEFAULTS["r_weight"], window: int = DEFAULTS["window"],
                  damping: float = 1e-3, trust_radius: float = np.inf, backend: str = "osqp",
-                 learn: bool = True, action_bounds=(-1.0, 1.0)):
+                 learn: bool = True, action_bounds=(-1.0, 1.0), max_jump: float | None = None,
+                 max_offset: float | None = None):
         Th = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (Th1, Th2, Th3, Th4)]
         ds, da = Th[0].shape[0], Th[2].shape[1]
         if Th[0].shape != (ds, ds) or Th[1].shape != (ds, ds) or Th[3].shape != (ds, da):
@@ -89,6 +94,7 @@ class IterativeMPC:
         self.n_fit_samples = 0
         self._reference = None
         self.last_solution = None
+        self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(ds))
 
     def _build_qp(self, backend: str) -> ParametricQP:
@@ -122,7 +128,7 @@ class IterativeMPC:
         t = np.arange(1, len(data))
         Phi, target = _finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
         W = np.linalg.lstsq(Phi, target, rcond=None)[0]
-        return fitted(cls(*_split(W, s.shape[1], a.shape[1]), **options), start, len(data))
+        return fitted(cls(*_split(W, s.shape[1], a.shape[1]), **options), start, len(data), s=s)
 
     @property
     def n_params(self) -> int:
@@ -152,6 +158,8 @@ class IterativeMPC:
         self._a_prev, self._a_prev2 = np.zeros(self.action_dim), np.zeros(self.action_dim)
         self._t = 0
         self._pending = False
+        self.gate.reset(s0)
+        self.qp.reset()          # no warm start carried over from the last run
 
     def _references(self, sd_next: np.ndarray) -> np.ndarray:
         """sd_{t+1} .. sd_{t+N}, (ds, N): from the preview when it agrees with ``sd_next``."""
@@ -166,6 +174,7 @@ class IterativeMPC:
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
         s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        s = self.gate(s)
         if s is None:
             a = self._a_prev.copy()
             self._pending = False

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._common import check_bounds, read_inputs, read_start
+from ._common import JumpGate, check_bounds, plausible_moves, read_inputs, read_start
 
 __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
 
@@ -147,7 +147,8 @@ class RNN:
 
     name = "rnn"
 
-    def __init__(self, network, s_low, s_high, *, action_bounds=(-1.0, 1.0)):
+    def __init__(self, network, s_low, s_high, *, action_bounds=(-1.0, 1.0),
+                 max_jump: float | None = None, max_offset: float | None = None):
         torch = _torch()
         self.network = network.eval()
         lstm = network.lstm
@@ -174,6 +175,7 @@ class RNN:
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
         self.report = None
+        self.gate = JumpGate(max_jump, max_offset)   # the outlier policy (controllers._common)
         self.reset(np.zeros(self.state_dim))
 
     @classmethod
@@ -229,7 +231,9 @@ class RNN:
                     break
         model.load_state_dict(best_state)
         elapsed = time.perf_counter() - start
-        controller = cls(model, s_low, s_high, action_bounds=action_bounds)
+        max_jump, max_offset = plausible_moves(data.s)
+        controller = cls(model, s_low, s_high, action_bounds=action_bounds,
+                         max_jump=max_jump, max_offset=max_offset)
         controller.fit_time_ms = elapsed * 1e3
         controller.n_fit_samples = len(data)
         controller.report = TrainingReport(epoch, best_epoch, train_loss, best, elapsed)
@@ -246,8 +250,10 @@ class RNN:
                 "input_size": self.network.lstm.input_size, "output_size": self.action_dim,
                 "hidden": self.hidden, "layers": self.layers,
                 "s_low": self._s_mid - self._s_half, "s_high": self._s_mid + self._s_half,
-                "action_bounds": self.action_bounds, "name": self.name,
-                "fit_time_ms": self.fit_time_ms, "n_fit_samples": self.n_fit_samples}
+                "action_bounds": self.action_bounds, "name": self.name, "max_jump": self.gate.max_jump,
+                "max_offset": self.gate.max_offset,
+                "fit_time_ms": self.fit_time_ms, "n_fit_samples": self.n_fit_samples,
+                "report": self.report}
 
     @classmethod
     def from_export(cls, exported: dict) -> RNN:
@@ -256,7 +262,9 @@ class RNN:
                                exported["hidden"], exported["layers"], seed=0)
         network.load_state_dict({k: torch.tensor(v) for k, v in exported["state"].items()})
         controller = cls(network, exported["s_low"], exported["s_high"],
-                         action_bounds=exported["action_bounds"])
+                         action_bounds=exported["action_bounds"], max_jump=exported.get("max_jump"),
+                         max_offset=exported.get("max_offset"))
+        controller.report = exported.get("report")
         controller.name = exported["name"]
         controller.fit_time_ms = exported["fit_time_ms"]
         controller.n_fit_samples = exported["n_fit_samples"]
@@ -294,11 +302,16 @@ class RNN:
         self._states = np.tile(s0, (L, 1))                 # s_{t-3} .. s_t, then the target
         self._actions = np.zeros((L, self.action_dim))    # a_{t-5} .. a_{t-1}
         self._a_prev = np.zeros(self.action_dim)
+        self.gate.reset(s0)
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
         s, sd_next = read_inputs(s, sd_next, self.state_dim)
-        a = self._a_prev.copy() if s is None else self._infer(s, sd_next)
+        return self.act_on(self.gate(s), sd_next)
+
+    def act_on(self, s, target) -> np.ndarray:
+        """One step on a measurement already read and passed by the gate (``None``: hold)."""
+        a = self._a_prev.copy() if s is None else self._infer(s, target)
         self._actions[:-1] = self._actions[1:]
         self._actions[-1] = a
         self._a_prev = a
@@ -360,6 +373,7 @@ class IFC:
         self.state_dim, self.action_dim = rnn.state_dim, rnn.action_dim
         self.action_bounds = rnn.action_bounds
         self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
+        self.gate = rnn.gate        # one outlier policy: the network's, seen before the integral
         self.reset(np.zeros(self.state_dim))
 
     @property
@@ -378,10 +392,11 @@ class IFC:
 
     def act(self, s, sd_next) -> np.ndarray:
         s, sd_next = read_inputs(s, sd_next, self.state_dim)
+        s = self.gate(s)      # an implausible s must not reach the integral either
         if s is None:
-            return self.rnn.act(None, sd_next)
+            return self.rnn.act_on(None, sd_next)
         if self._sd is not None:
             limit = self.rnn._s_half
             self._c = np.clip(self._c + self.gain * (self._sd - s), -limit, limit)
         self._sd = sd_next
-        return self.rnn.act(s, sd_next + self._c)
+        return self.rnn.act_on(s, sd_next + self._c)
