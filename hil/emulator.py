@@ -23,6 +23,8 @@ capture (``tracker_latency / time_scale`` of the wall clock), stamped with the t
 ``tracker_clock_offset + (1 + tracker_clock_drift) * time.monotonic()`` at
 capture (offset in s, drift as a fraction; a real tracker's clock is not the
 loop's). Tests map stamps back to capture instants with :meth:`capture_instant`.
+Positions are in the tracker's frame: the manipulator's rest position is at
+``tracker_origin`` (mm), as a motion-capture frame puts it anywhere.
 The chamber set-points drive the model through the inverse of eq. 3.2,
 ``a = [a_I - a_II, a_III - a_IV]``, exact for commands built by eq. 3.2.
 
@@ -61,6 +63,7 @@ class RigEmulator:
                  physics_dt: float = 0.01, time_scale: float = 1.0, tracker_rate: float = 100.0,
                  noise_std: float = 0.1, tracker_latency: float = 0.0,
                  tracker_clock_offset: float = 0.0, tracker_clock_drift: float = 0.0,
+                 tracker_origin=(0.0, 0.0),
                  drop: float = 0.0, corrupt: float = 0.0, tracker_drop: float = 0.0,
                  occlude: float = 0.0, latency: float = 0.0, seed: int = 0, **plant_params):
         if not tracker_rate > 0 or not time_scale > 0 or not tracker_latency >= 0:
@@ -77,6 +80,7 @@ class RigEmulator:
         self.latency = float(latency)
         self.tracker_latency = float(tracker_latency)
         self.clock_offset, self.clock_drift = float(tracker_clock_offset), float(tracker_clock_drift)
+        self.tracker_origin = np.asarray(tracker_origin, dtype=float).reshape(2)
         self._rng = np.random.default_rng(seed)
         self.tracker_phase = float(self._rng.uniform(0.0, self._frame_interval))   # simulated s
         self._wake = threading.Event()                  # a command arrived: integrate up to now
@@ -238,7 +242,8 @@ class RigEmulator:
                 self.n_tracker_dropped += 1
                 continue
             occluded = self._rng.random() < self.faults["occlude"]
-            datagram = pack_datagram(frame, self.tracker_clock(now), s[0], s[1], occluded)
+            x, y = s + self.tracker_origin
+            datagram = pack_datagram(frame, self.tracker_clock(now), x, y, occluded)
             if self.tracker_latency > 0:
                 with self._outbox_ready:
                     self._outbox.append((now + self.tracker_latency / self.time_scale, datagram))

@@ -5,9 +5,13 @@ Each line is complete before the next begins and is flushed (and, with
 most the line being written; :func:`read_log` reads every complete record
 and reports what it skipped (a truncated last line, bytes appended by
 something else).
-The first line is a header (``"kind": "header"``), then one ``"kind":
-"sample"`` per control step, then, if the run ended normally, a
-``"kind": "summary"``.
+The first line is a header (``"kind": "header"``); each ``RigPlant.reset``
+writes a ``"kind": "reset"`` record (its number ``reset``, the ``phase`` --
+``"babble"`` or ``"run"`` --, the start measurement ``s0`` and the
+``origin`` positions are taken relative to) and a ``"kind": "pacing"`` one;
+then one ``"kind": "sample"`` per control step, tagged with its ``phase``
+and ``reset``; then, if the run ended normally, a ``"kind": "summary"``.
+:func:`softctl.recordings.read_rig_log` turns one phase into a Dataset.
 """
 
 from __future__ import annotations
@@ -67,7 +71,7 @@ class SampleLog:
 
 
 def read_log(path) -> dict:
-    """``{"header", "samples", "summary" (or None), "truncated", "skipped"}``.
+    """``{"header", "samples", "resets", "summary" (or None), "truncated", "skipped"}``.
 
     Reads every complete, valid record, whatever else the file holds: a line
     that is not UTF-8, not JSON, not an object or has no known ``kind`` is
@@ -76,7 +80,7 @@ def read_log(path) -> dict:
     ``ValueError`` only when there is no header line at all (not a softctl
     rig log) and ``OSError`` when the file cannot be read.
     """
-    header, samples, summary, truncated, skipped = None, [], None, False, []
+    header, samples, summary, truncated, skipped, resets = None, [], None, False, [], []
     with open(path, "rb") as f:
         lines = f.read().split(b"\n")
     last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
@@ -98,9 +102,11 @@ def read_log(path) -> dict:
             samples.append(record)
         elif kind == "summary":
             summary = record
+        elif kind == "reset":
+            resets.append(record)
         elif kind not in ("header", "pacing"):
             skipped.append((i + 1, "not a log record"))
     if header is None:
         raise ValueError(f"{path} has no header line: not a softctl rig log")
     return {"header": header, "samples": samples, "summary": summary, "truncated": truncated,
-            "skipped": skipped}
+            "skipped": skipped, "resets": resets}

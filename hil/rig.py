@@ -128,6 +128,11 @@ class RigPlant:
     phase_margin : float
         Clock pacing: how long after a frame's arrival the ticks fall, s
         (wall clock; at most a quarter of a tracker period).
+    origin : (2,) array, optional
+        The tracker-frame position that is ``s = 0``, mm. By default the rest
+        position the first ``reset`` measures, vented: positions are then
+        relative to rest, as in simulation (see :mod:`softctl.recordings` on
+        why AdapJ's fit needs it). ``workspace`` applies in this frame.
     """
 
     name = "rig"
@@ -137,7 +142,8 @@ class RigPlant:
     def __init__(self, valves, tracker, *, dt: float = 0.1, pacing: str = "auto",
                  slew_limit: float = 2.0, workspace=(-50.0, 50.0), max_dropouts: int = 5,
                  settle: float = 1.0, log=None, log_header: dict | None = None,
-                 spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003):
+                 spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003,
+                 origin=None):
         if not dt > 0 or not time_scale > 0:
             raise ValueError(f"dt and time_scale must be > 0, got {dt}, {time_scale}")
         if pacing not in PACINGS:
@@ -149,6 +155,9 @@ class RigPlant:
         self.requested_pacing, self.pacing = pacing, None
         self.workspace, self.max_dropouts = tuple(workspace), int(max_dropouts)
         self.settle, self.spin, self.phase_margin = float(settle), float(spin), float(phase_margin)
+        self.origin = None if origin is None else as_vector(origin, 2, "origin").copy()
+        self.phase = None       # what the caller is doing ("babble", "run"): logged with each step
+        self._resets = 0
         self.frame_wait = 0.3 * self.period
         self.tracker_rate = None        # frames per wall-clock second, measured by reset
         self.frames_per_step = None     # k, with tracker pacing
@@ -191,6 +200,13 @@ class RigPlant:
             _, sample = self._watch(time.monotonic() + 0.02, need_frame=True)
             if not sample.valid and time.monotonic() > deadline:
                 self._stop("no tracker frame within 1 s of reset")
+        if self.origin is None:
+            self.origin = sample.position.copy()    # at rest, vented: s = 0 here
+        self._resets += 1
+        s0 = self._measure(sample)
+        if self._log is not None:
+            self._log.write({"kind": "reset", "reset": self._resets, "phase": self.phase,
+                             "s0": s0, "origin": self.origin, "frame": sample.frame})
         now = time.monotonic()
         if self.pacing == "clock":     # ticks just after a frame's arrival (s_0's: it has just come)
             margin = min(LOCK_FRACTION / self.tracker_rate, self.phase_margin) if self.tracker_rate else 0.0
@@ -199,7 +215,7 @@ class RigPlant:
             self._next = self._capture(sample, now)
         self._t = 0
         self._consecutive = 0
-        return sample.position.copy()
+        return s0
 
     def step(self, a) -> np.ndarray:
         entered = time.monotonic()
@@ -229,7 +245,8 @@ class RigPlant:
         self._exec.append(used - entered)
         if self._log is not None:
             params = getattr(self.controller, "parameters", None)
-            self._log.sample(t=self._t, time_s=used, sd=self.reference, a=a,
+            self._log.sample(t=self._t, phase=self.phase, reset=self._resets, time_s=used,
+                             sd=self.reference, a=a,
                              setpoints=chamber_setpoints(a), s=s, sent_time=sent,
                              frame=sample.frame, tracker_time=sample.timestamp,
                              capture_time=captured if sample.is_frame else None,
@@ -374,10 +391,11 @@ class RigPlant:
                 self._stop(f"{self._consecutive} tracker dropouts in a row ({reason})")
             return np.full(2, np.nan)
         self._consecutive = 0
+        s = sample.position - self.origin
         lo, hi = self.workspace
-        if np.any(sample.position < lo) or np.any(sample.position > hi):
-            self._stop(f"the end left the workspace: {sample.position.round(2)} mm")
-        return sample.position.copy()
+        if np.any(s < lo) or np.any(s > hi):
+            self._stop(f"the end left the workspace: {s.round(2)} mm from the origin {self.origin.round(2)}")
+        return s
 
     def _stop(self, why: str):
         self.close(summary={"stopped": why})

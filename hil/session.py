@@ -24,15 +24,23 @@ __all__ = ["hil_run"]
 def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, out, *,
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
-            time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False) -> dict:
+            time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False,
+            babble_kind: str = "hold", controller_file=None) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
     ``time_scale`` k the loop ticks k times as often on the wall clock.
     ``pacing``: see :mod:`softctl.hil.rig`. ``realtime``: ask for SCHED_FIFO,
     mlockall and a pinned CPU (:mod:`softctl.hil.realtime`); what is refused is
-    printed in one line and the run goes on."""
+    printed in one line and the run goes on. ``controller_file``: a controller
+    saved by ``softctl fit --save``, run instead of one fitted on fresh babbling
+    (the rig still rests and settles first)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    n_samples = babble_samples or CONTROLLERS[controller][1]
+    loaded = None
+    if controller_file is not None:
+        from softctl.controller_files import load_controller
+        loaded = load_controller(controller_file)
+        controller = loaded.name
+    n_samples = 0 if loaded is not None else (babble_samples or CONTROLLERS[controller][1])
     if realtime:
         refused = enable_realtime()
         if refused:
@@ -47,17 +55,20 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
     vent_on_signals(rig)
     try:
         with rig:
-            if progress:
-                print(f"babbling {n_samples} samples on the rig at {rate:g} Hz "
+            if progress and n_samples:
+                print(f"babbling {n_samples} samples ({babble_kind}) on the rig at {rate:g} Hz "
                       f"(x{time_scale:g} of real time)", flush=True)
-            data = babble(rig, n_samples, seed=seed) if n_samples else None
+            rig.phase = "babble"
+            data = babble(rig, n_samples, seed=seed, kind=babble_kind) if n_samples else None
             if progress and rig.pacing is not None:
                 rate_hz = rig.timing()["tracker_rate_hz"]
                 print(f"pacing: {rig.pacing}" + (f", every {rig.frames_per_step} frame(s)"
                                                  if rig.frames_per_step else "")
                       + (f"; tracker measured at {rate_hz:.1f} Hz" if rate_hz else ""), flush=True)
-            ctrl = make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data)
+            ctrl = loaded if loaded is not None else \
+                make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data)
             rig.controller = ctrl
+            rig.phase = "run"
             reference = make_task(task, rig.dt)
 
             def log_reference(t, plant):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .dataset import BABBLE_KINDS, babble
 from .experiment import CONTROLLERS, PLANTS, TASKS, make_controller, make_plant, make_task
 from .hil.rig import PACINGS, RigSafetyStop
 from .hil.valves import ValveBoardError
@@ -36,22 +37,34 @@ def _table(rows: list[dict]) -> str:
 
 def _cmd_run(args) -> int:
     options = {} if args.noise_std is None else {"noise_std": args.noise_std}
+    if args.plant_params is not None:
+        options.update(_plant_params(args.plant_params))
     plant = make_plant(args.plant, dt=args.dt, seed=args.seed, **options)
     task_name = args.task or DEFAULT_TASKS[args.plant]
     task = make_task(task_name, plant.dt)
-    options = {}
-    if args.controller == "adapj":
-        for key in ("rule", "trust_radius"):
-            if getattr(args, key) is not None:
-                options[key] = getattr(args, key)
-    print(f"initialising {args.controller} on {args.plant} "
-          f"({args.fit_samples or CONTROLLERS[args.controller][1]} babbling samples, seed {args.seed})",
-          file=sys.stderr)
-    controller = make_controller(args.controller, plant, seed=args.seed,
-                                 n_samples=args.fit_samples, **options)
+    data = None
+    if args.controller_file is not None:
+        from .controller_files import load_controller
+        controller = load_controller(args.controller_file)
+        print(f"loaded {controller.name} from {args.controller_file}", file=sys.stderr)
+    else:
+        options = {}
+        if args.controller == "adapj":
+            for key in ("rule", "trust_radius"):
+                if getattr(args, key) is not None:
+                    options[key] = getattr(args, key)
+        n = args.fit_samples or CONTROLLERS[args.controller][1]
+        print(f"initialising {args.controller} on {args.plant} "
+              f"({n} {args.babble_kind} babbling samples, seed {args.seed})", file=sys.stderr)
+        if n and args.controller != "jacobian":      # the Jacobian probes the plant instead
+            data = babble(plant, n, seed=args.seed, kind=args.babble_kind)
+        controller = make_controller(args.controller, plant, seed=args.seed, n_samples=n, data=data,
+                                     **options)
     from .runner import run
     result = run(plant, controller, task, seed=args.seed, progress=not args.no_progress)
     out = result.save(args.out)
+    if data is not None:
+        data.save(out / "babble.npz")           # what softctl analyze identifies from
     from .plots import tracking_figure
     tracking_figure(result, out / "tracking.png")
     summary = result.summary()
@@ -70,7 +83,112 @@ def _cmd_run(args) -> int:
             mats = summary[f"matrices_{when}"]
             text = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4)}" for k, v in mats.items())
             print(f"{when:>7}: {text}")
-    print(f"wrote {out / 'result.json'}, {out / 'result.npz'}, {out / 'tracking.png'}")
+    print(f"wrote {out / 'result.json'}, {out / 'result.npz'}, {out / 'tracking.png'}"
+          + (f", {out / 'babble.npz'}" if data is not None else ""))
+    return 0
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{option} takes two numbers like 263,-49, got {text!r}") from None
+    return x, y
+
+
+def _plant_params(path: Path) -> dict:
+    """Physical parameters from a JSON file: ``{"params": {...}}`` or a flat ``{name: value}``."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--plant-params {path}: {exc}") from None
+    params = record.get("params", record) if isinstance(record, dict) else None
+    if not isinstance(params, dict) or not all(isinstance(v, (int, float)) for v in params.values()):
+        raise ValueError(f"--plant-params {path}: expected {{\"params\": {{name: number}}}}")
+    return params
+
+
+# -- recorded data in: fit, identify --------------------------------------------------------
+def _add_data_options(parser, required: bool = True) -> None:
+    parser.add_argument("--data", type=Path, required=required,
+                        help="a CSV file, a rig run's log.jsonl or a Dataset .npz")
+    parser.add_argument("--s-columns", default=None, help="CSV: the measurement columns, e.g. x,y (mm)")
+    parser.add_argument("--a-columns", default=None, help="CSV: the action columns, e.g. a_h,a_v")
+    parser.add_argument("--dt", type=float, default=None, help="CSV: control period, s")
+    parser.add_argument("--time-column", default=None, help="CSV: a regular time column, s (gives dt)")
+    parser.add_argument("--action-scale", type=float, default=1.0,
+                        help="CSV: actions are (value - offset) / scale (50 for a rig logging +-50)")
+    parser.add_argument("--action-offset", type=float, default=0.0, help="CSV: see --action-scale")
+    parser.add_argument("--s-origin", default="first",
+                        help="CSV: 'first' (subtract the first row: a recording starts at rest), "
+                             "'none', or x,y to subtract")
+    parser.add_argument("--phase", default="babble", choices=("babble", "run"),
+                        help="log.jsonl: which phase of the rig run")
+
+
+def _load_data(args):
+    from .recordings import load_dataset
+
+    origin = args.s_origin
+    if origin not in ("first", "none"):
+        try:
+            origin = [float(v) for v in origin.split(",")]
+        except ValueError:
+            raise ValueError(f"--s-origin must be first, none or numbers like 263,-49, got {origin!r}") from None
+    if not args.data.is_file():
+        raise ValueError(f"--data {args.data}: no such file")
+    return load_dataset(args.data, s_columns=args.s_columns, a_columns=args.a_columns, phase=args.phase,
+                        dt=args.dt, time_column=args.time_column, action_scale=args.action_scale,
+                        action_offset=args.action_offset, s_origin=origin)
+
+
+def _cmd_fit(args) -> int:
+    from .controller_files import controller_record, save_controller
+    from .experiment import tuned
+
+    data = _load_data(args)
+    n = args.samples or CONTROLLERS[args.controller][1]
+    if len(data) < n:
+        raise ValueError(f"--data {args.data} holds {len(data)} samples; {args.controller} fits on {n} "
+                         "(give --samples)")
+    plant_name = args.tuned_for or ("finger" if data.s.shape[1] == 1 else "pneumatic")
+    builder = {"adapj": "AdapJ", "mpc": "IterativeMPC"}[args.controller]
+    from . import controllers
+    controller = getattr(controllers, builder).fit(data, n, **tuned(plant_name, args.controller))
+    record = controller_record(controller, data.dt)
+    fit = {"controller": args.controller, **record["matrices"], "n_fit_samples": controller.n_fit_samples,
+           "fit_time_ms": controller.fit_time_ms, "data": str(args.data), "dt_s": data.dt,
+           "tuned_for": plant_name}
+    (args.out / "fit.json").write_text(json.dumps(fit, indent=2) + "\n")
+    rows = [{"controller": args.controller, "samples": controller.n_fit_samples,
+             "fit (ms)": f"{controller.fit_time_ms:.2f}", "matrices": ", ".join(
+                 f"{k}={np.array2string(np.asarray(v), precision=4)}" for k, v in record["matrices"].items())}]
+    print(_table(rows))
+    print(f"wrote {args.out / 'fit.json'}")
+    if args.save is not None:
+        save_controller(controller, args.save, data.dt)
+        print(f"wrote {args.save} (softctl run / hil run --controller-file {args.save})")
+    return 0
+
+
+def _cmd_identify(args) -> int:
+    from .identification import identify, parse_orders
+    from .report_identify import write_identification
+
+    data = _load_data(args)
+    report = identify(data, parse_orders(args.orders), args.holdout)
+    files = write_identification(report, args.out)
+    rows = [{"order": m["order"], "params": m["parameters"],
+             "free-run fit (%)": ", ".join(f"{v:.1f}" for v in m["fit_percent_free_run"]),
+             "one-step fit (%)": ", ".join(f"{v:.1f}" for v in m["fit_percent_one_step"]),
+             "whiteness (%)": ", ".join(f"{v:.0f}" for v in m["whiteness_percent"]),
+             "AIC": f"{m['aic']:.1f}", "chosen": "<-" if m["order"] == report["chosen"]["order"] else ""}
+            for m in report["models"]]
+    print(_table(rows))
+    print(f"held-out: the last {report['samples'] - report['train_samples']} of {report['samples']} "
+          f"samples; chosen ARX({report['chosen']['order']}, {report['chosen']['order']}) by "
+          f"held-out free-run fit (lowest AIC: order {report['chosen']['lowest_aic_order']})")
+    print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
 
@@ -156,12 +274,17 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_analyze(args) -> int:
-    from .report_analysis import analyze_run
+    from .report_analysis import analyze_data, analyze_run
 
-    report = analyze_run(args.run_dir, args.out)
+    if (args.run_dir is None) == (args.data is None):
+        raise ValueError("give a run folder or --data FILE (one of them)")
+    if args.data is not None:
+        analyze_data(_load_data(args), args.out, name=args.data.stem)
+    else:
+        analyze_run(args.run_dir, args.out)
     print((args.out / "analysis.md").read_text())
-    print(f"wrote {args.out / 'analysis.json'}, analysis.md, pole_zero.png, closed_loop.png, parameters.png")
-    return 0 if report else 1
+    print(f"wrote {args.out / 'analysis.json'}, analysis.md and the figures in {args.out}")
+    return 0
 
 
 def _cmd_hil_emulate(args) -> int:
@@ -184,6 +307,7 @@ def _cmd_hil_emulate(args) -> int:
                            tracker_rate=args.tracker_rate, tracker_latency=args.tracker_latency_ms / 1e3,
                            tracker_clock_offset=args.tracker_clock_offset,
                            tracker_clock_drift=args.tracker_clock_drift_ppm * 1e-6,
+                           tracker_origin=_pair(args.tracker_origin, "--tracker-origin"),
                            drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
                            latency=args.latency_ms / 1e3, seed=args.seed).start()
     print(f"serial: {emulator.serial_address}", flush=True)
@@ -205,7 +329,8 @@ def _cmd_hil_run(args) -> int:
     outcome = hil_run(args.serial, args.tracker, args.controller, args.task, args.rate, args.out,
                       babble_samples=args.babble, seed=args.seed, settle=args.settle,
                       progress=not args.no_progress, time_scale=args.time_scale,
-                      slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime)
+                      slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime,
+                      babble_kind=args.babble_kind, controller_file=args.controller_file)
     summary, timing = outcome["result"].summary(), outcome["timing"]
     print(_table([{"controller": summary["controller"], "task": summary["task"],
                    "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -257,8 +382,46 @@ def _parser() -> argparse.ArgumentParser:
                      help="AdapJ online update rule (default lm)")
     run.add_argument("--trust-radius", type=float, default=None,
                      help="AdapJ's largest parameter step per update (eq. 2.11)")
+    run.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
+                     help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' (a random "
+                          "walk of +-0.14 per step, the rig-safe kind)")
+    run.add_argument("--controller-file", type=Path, default=None,
+                     help="a controller saved by `softctl fit --save` (instead of fitting one)")
+    run.add_argument("--plant-params", type=Path, default=None,
+                     help="a JSON file of the plant's physical parameters ({\"params\": {...}})")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
+
+    fit = sub.add_parser(
+        "fit", help="fit AdapJ or MPC on recorded data (CSV, rig log, .npz); write fit.json",
+        description="Fit a controller the paper's way (AdapJ: eq. 2.10 on the first 100 samples; "
+                    "MPC: least squares on 5000) on a recording, write OUT/fit.json and, with "
+                    "--save, a controller file that `softctl run` and `softctl hil run` take with "
+                    "--controller-file.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_data_options(fit)
+    fit.add_argument("--controller", default="adapj", choices=("adapj", "mpc"))
+    fit.add_argument("--samples", type=int, default=None,
+                     help="samples to fit on (default: the paper's, 100 for adapj, 5000 for mpc)")
+    fit.add_argument("--tuned-for", choices=sorted(PLANTS), default=None,
+                     help="whose tuned update options to use (default: finger for 1-D data, "
+                          "pneumatic for 2-D)")
+    fit.add_argument("--save", type=Path, default=None, help="also write the controller to this JSON file")
+    fit.add_argument("--out", type=Path, default=Path("runs/fit"), help="output folder")
+    fit.set_defaults(handler=_cmd_fit)
+
+    ident = sub.add_parser(
+        "identify", help="ARX models of recorded data, scored by held-out free-run simulation",
+        description="Fit ARX(k, k) for each order on the first part of a recording and score "
+                    "them on the held-out rest: free-run simulation fit (per output), one-step fit, "
+                    "residual whiteness, AIC; choose an order and write OUT/identify.json, the "
+                    "model (model.json: state space and transfer function) and plots.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_data_options(ident)
+    ident.add_argument("--orders", default="1:3", help="orders to try: 1:3 or 1,2,4")
+    ident.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
+    ident.add_argument("--out", type=Path, default=Path("runs/identify"), help="output folder")
+    ident.set_defaults(handler=_cmd_identify)
 
     from .reproduce import REPRODUCTIONS
     reproduce = sub.add_parser(
@@ -272,13 +435,16 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.set_defaults(handler=_cmd_reproduce)
 
     analyze = sub.add_parser(
-        "analyze", help="linear-systems report of an AdapJ run (poles, implied model, ARX, closed loop)",
-        description="Read a run written by `softctl run` (AdapJ), identify an ARX model of its "
-                    "plant from fresh babbling, and write OUT/analysis.json, OUT/analysis.md and "
-                    "plots: pole-zero map, closed-loop step response and loop/sensitivity, "
-                    "parameter trajectories.",
+        "analyze", help="linear-systems report of a run, or of any recording, from its own data",
+        description="Read a run written by `softctl run` or `softctl hil run`, identify ARX models "
+                    "from its own recorded data (its run and its babbling; free-run fit on held-out "
+                    "data), and for an AdapJ run analyse the controller, its implied model and the "
+                    "closed loop; write OUT/analysis.json, OUT/analysis.md and plots. With --data "
+                    "FILE instead of a run: the identification of that recording alone.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    analyze.add_argument("run_dir", type=Path, help="a folder written by softctl run")
+    analyze.add_argument("run_dir", type=Path, nargs="?", default=None,
+                         help="a folder written by softctl run or softctl hil run")
+    _add_data_options(analyze, required=False)
     analyze.add_argument("--out", type=Path, default=Path("runs/analysis"), help="output folder")
     analyze.set_defaults(handler=_cmd_analyze)
 
@@ -309,6 +475,8 @@ def _parser() -> argparse.ArgumentParser:
                          help="offset of the tracker's clock (its datagram stamps) from the monotonic one, s")
     emulate.add_argument("--tracker-clock-drift-ppm", type=float, default=0.0,
                          help="drift of the tracker's clock, parts per million")
+    emulate.add_argument("--tracker-origin", default="0,0",
+                         help="where the rest position lies in the tracker's frame, x,y mm")
     emulate.add_argument("--realtime", action="store_true",
                          help="SCHED_FIFO and mlockall where permitted, so that the emulated rig "
                               "keeps its timing on a loaded machine (it stands for hardware)")
@@ -344,6 +512,11 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--realtime", action="store_true",
                                 help="SCHED_FIFO priority, mlockall and a pinned CPU where permitted "
                                      "(one line says what was refused; the run goes on)")
+    hil_run_parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
+                                help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' "
+                                     "(a random walk of +-0.14 per step, the rig-safe kind)")
+    hil_run_parser.add_argument("--controller-file", type=Path, default=None,
+                                help="a controller saved by `softctl fit --save` (no babbling)")
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)

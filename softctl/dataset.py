@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Dataset", "babble"]
+__all__ = ["BABBLE_KINDS", "Dataset", "babble"]
 
 
 @dataclass(frozen=True)
@@ -53,18 +53,55 @@ class Dataset:
 
     @classmethod
     def load(cls, path) -> Dataset:
+        """Read a ``.npz`` file written by :meth:`save`."""
         with np.load(Path(path)) as f:
             return cls(f["s"], f["a"], float(f["dt"]))
 
+    @classmethod
+    def from_csv(cls, path, s_columns, a_columns, dt: float | None = None, time_column: str | None = None,
+                 action_scale: float = 1.0, action_offset: float = 0.0, s_origin="first") -> Dataset:
+        """Read a CSV file made by any tool; the convention and the options are in
+        :mod:`softctl.recordings`."""
+        from .recordings import read_csv
+        return read_csv(path, s_columns, a_columns, dt=dt, time_column=time_column,
+                        action_scale=action_scale, action_offset=action_offset, s_origin=s_origin)
 
-def babble(plant, n: int, seed: int = 0, *, hold_steps: tuple[int, int] = (1, 5)) -> Dataset:
-    """Motor babbling: random actuation levels held for random durations.
+    def to_csv(self, path, s_columns=None, a_columns=None) -> Path:
+        """Write as CSV (a time column ``t``, then ``s`` and ``a``); :meth:`from_csv` with
+        ``s_origin="none"`` reads it back exactly."""
+        from .recordings import write_csv
+        return write_csv(self, path, s_columns=s_columns, a_columns=a_columns)
 
-    Each level is drawn uniformly from ``[-1, 1]^da`` and held for a number of
-    control periods drawn uniformly from ``hold_steps`` (inclusive), until
-    ``n`` actions have been applied. Holding a level for a few steps lets the
-    data show the plant's delayed response as well as its range. A plant
-    that limits what it applies (the rig's slew limit) and says so in
+    @classmethod
+    def from_log(cls, path, phase: str = "babble") -> Dataset:
+        """One phase (``"babble"`` or ``"run"``) of a rig run's ``log.jsonl``."""
+        from .recordings import read_rig_log
+        return read_rig_log(path, phase)
+
+    def __repr__(self) -> str:
+        return (f"Dataset({len(self)} samples, ds={self.s.shape[1]}, da={self.a.shape[1]}, "
+                f"dt={self.dt:g} s)")
+
+
+BABBLE_KINDS = ("hold", "walk")
+
+
+def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tuple[int, int] = (1, 5),
+           step: float = 0.14) -> Dataset:
+    """Motor babbling: ``n`` open-loop actions and the measurements they give.
+
+    ``kind="hold"``: random actuation levels held for random durations. Each
+    level is drawn uniformly from ``[-1, 1]^da`` and held for a number of
+    control periods drawn uniformly from ``hold_steps`` (inclusive). Holding a
+    level for a few steps lets the data show the plant's delayed response as
+    well as its range.
+
+    ``kind="walk"``: the rig-safe excitation real rigs use -- levels that drift
+    by independent increments uniform in ``[-step, step]`` per period, clipped
+    to ``[-1, 1]`` (a public real-rig recording: |increments| up to 0.14,
+    about 1.4 % of samples at the bounds).
+
+    A plant that limits what it applies (the rig's slew limit) and says so in
     ``applied_action`` has that recorded instead of the level asked for.
 
     Parameters
@@ -74,20 +111,37 @@ def babble(plant, n: int, seed: int = 0, *, hold_steps: tuple[int, int] = (1, 5)
         Number of samples (actions); the dataset has ``n + 1`` measurements.
     seed : int
         Seeds the actions and the plant's reset; the same seed gives the same data.
+    kind : {"hold", "walk"}
     hold_steps : (int, int)
-        Shortest and longest hold, in control periods.
+        ``"hold"``: shortest and longest hold, in control periods.
+    step : float
+        ``"walk"``: the largest increment per period.
     """
-    lo, hi = hold_steps
+    if kind not in BABBLE_KINDS:
+        raise ValueError(f"kind must be one of {BABBLE_KINDS}, got {kind!r}")
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    lo, hi = hold_steps
     if not 1 <= lo <= hi:
         raise ValueError(f"hold_steps must satisfy 1 <= lo <= hi, got {hold_steps}")
+    if not 0 < step <= 2:
+        raise ValueError(f"step must lie in (0, 2], got {step}")
     rng = np.random.default_rng(seed)
     s = [plant.reset(seed=seed)]
     a = []
-    while len(a) < n:
-        level = rng.uniform(-1.0, 1.0, size=plant.action_dim)
-        for _ in range(min(int(rng.integers(lo, hi + 1)), n - len(a))):
-            s.append(plant.step(level))
-            a.append(np.array(getattr(plant, "applied_action", level), dtype=float))
+
+    def apply(level):
+        s.append(plant.step(level))
+        a.append(np.array(getattr(plant, "applied_action", level), dtype=float))
+
+    if kind == "walk":
+        level = np.zeros(plant.action_dim)
+        while len(a) < n:
+            level = np.clip(level + rng.uniform(-step, step, size=plant.action_dim), -1.0, 1.0)
+            apply(level)
+    else:
+        while len(a) < n:
+            level = rng.uniform(-1.0, 1.0, size=plant.action_dim)
+            for _ in range(min(int(rng.integers(lo, hi + 1)), n - len(a))):
+                apply(level)
     return Dataset(np.array(s), np.array(a), plant.dt)

@@ -1,54 +1,109 @@
-"""``softctl analyze RUN_DIR``: the linear-systems report of a run written by ``softctl run``.
+"""``softctl analyze RUN_DIR``: the linear-systems report of a run, from its own recorded data.
 
-For an AdapJ run it reads the final matrices and the parameter trajectory,
-identifies an ARX model of the same plant from fresh open-loop babbling (seed
-1, 1000 samples; 30 % held out), and writes ``analysis.json``,
-``analysis.md`` and three figures: the pole-zero map (controller, implied
-model, ARX model, closed loop), the closed-loop step response with the Bode
-plot of the loop (SISO) or its singular values (MIMO), and the parameter
-trajectories.
+The data are the run's own, for simulated and rig runs alike: the run's
+closed-loop samples (``result.npz``) and its babbling (``babble.npz`` written
+by ``softctl run``, or the ``babble`` phase of a rig run's ``log.jsonl``).
+ARX models of orders 1-3 are identified from each by
+:func:`softctl.identification.identify` (the last 20 % held out, scored by
+free-run simulation); the one chosen on the run's data is the plant model of
+the closed-loop analysis. For an AdapJ run the report also holds the final
+matrices and the parameter trajectory: the controller as a system, its
+implied forward model, the closed loop with the ARX model (poles, step
+response, margins), the distance from the Jacobian manifold. Files:
+``analysis.json``, ``analysis.md``, the pole-zero map, the closed-loop step
+response with the loop's Bode plot (SISO) or singular values (MIMO), the
+parameter trajectories, and each identification's ``identify_*`` files.
+``softctl analyze --data FILE`` does the data part for any recording.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import control as ct
 import numpy as np
 
 from . import analysis
-from .dataset import babble
-from .experiment import PLANTS, make_plant
 from .runner import Result
 
-__all__ = ["analyze_run"]
+__all__ = ["analyze_run", "analyze_data"]
 
 
 def _complex(values):
     return [[float(np.real(v)), float(np.imag(v))] for v in np.atleast_1d(values)]
 
 
+def _recorded_babbling(run_dir: Path):
+    """The run's babbling: babble.npz (softctl run) or the rig log's babble phase; else None."""
+    from .dataset import Dataset
+    from .recordings import read_rig_log
+
+    if (run_dir / "babble.npz").exists():
+        return Dataset.load(run_dir / "babble.npz")
+    if (run_dir / "log.jsonl").exists():
+        try:
+            return read_rig_log(run_dir / "log.jsonl", "babble")
+        except ValueError:
+            return None
+    return None
+
+
+def _identified(name: str, data, out: Path) -> tuple[dict, dict | None]:
+    """Identify ARX(1..3) on ``data``; write its files with prefix ``identify_<name>``."""
+    from .identification import identify
+    from .report_identify import identification_record, write_identification
+
+    try:
+        report = identify(data, (1, 2, 3), 0.2)
+    except ValueError as exc:
+        return {"error": str(exc), "samples": len(data)}, None
+    write_identification(report, out / f"identify_{name}")
+    return identification_record(report), report
+
+
+def analyze_data(data, out, name: str = "data") -> dict:
+    """The data part alone (``softctl analyze --data``): identification, its files, analysis.json."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record, _ = _identified(name, data, out)
+    report = {"data": name, "identification": {name: record}}
+    (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    (out / "analysis.md").write_text(_markdown_identification(report["identification"]))
+    return report
+
+
 def analyze_run(run_dir, out) -> dict:
+    from .dataset import Dataset
+
     run_dir, out = Path(run_dir), Path(out)
     if not (run_dir / "result.json").exists():
-        raise ValueError(f"{run_dir} holds no result.json: give a folder written by `softctl run`")
+        raise ValueError(f"{run_dir} holds no result.json: give a folder written by `softctl run` "
+                         "or `softctl hil run`")
     result = Result.load(run_dir)
     info = result.info
-    if "matrices_final" not in info:
-        raise ValueError(f"the run in {run_dir} is of {info.get('controller')!r}: the analysis "
-                         "needs AdapJ's matrices (a run with --controller adapj)")
-    if info.get("plant") not in PLANTS:
-        raise ValueError(f"unknown plant {info.get('plant')!r} in {run_dir}")
     out.mkdir(parents=True, exist_ok=True)
     dt = result.dt
+    report = {"run": str(run_dir), "controller": info.get("controller"), "plant": info.get("plant"),
+              "dt_s": dt, "identification": {}}
+    identified = {}
+    sources = {"run": Dataset(result.s, result.a, dt), "babbling": _recorded_babbling(run_dir)}
+    for name, data in sources.items():
+        if data is not None:
+            report["identification"][name], identified[name] = _identified(name, data, out)
+    chosen = identified.get("run") or identified.get("babbling")
+    if "matrices_final" not in info or chosen is None:
+        report["note"] = ("the run is not AdapJ's: only its data are analysed" if "matrices_final" not in info
+                          else "no identification succeeded: no closed-loop analysis")
+        (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+        (out / "analysis.md").write_text(_markdown_identification(report["identification"]))
+        return report
     final = {k: np.asarray(v) for k, v in info["matrices_final"].items()}
     matrices = (final["A0"], final["A1"], final["B0"])
     K = analysis.controller_system(matrices, dt)
-    report = {"run": str(run_dir), "controller": info.get("controller"), "plant": info.get("plant"),
-              "dt_s": dt, "matrices_final": info["matrices_final"],
-              "matrices_initial": info.get("matrices_initial"),
-              "controller_poles": _complex(K.poles()), "controller_stable": analysis.is_stable(K)}
+    report.update({"matrices_final": info["matrices_final"], "matrices_initial": info.get("matrices_initial"),
+                   "controller_poles": _complex(K.poles()), "controller_stable": analysis.is_stable(K)})
     try:
         P = analysis.implied_plant(matrices, dt)
         report["implied_model"] = {"poles": _complex(P.poles()), "zeros": _complex(P.zeros()),
@@ -58,21 +113,38 @@ def analyze_run(run_dir, out) -> dict:
     distance, nearest = analysis.jacobian_distance(matrices)
     report["jacobian_manifold"] = {"distance": distance,
                                    "nearest": {k: v.tolist() for k, v in nearest.items()}}
-    plant = make_plant(info["plant"], dt=dt)
-    data = babble(plant, 1000, seed=1)
-    arx = analysis.identify_arx(data, state_order=1, action_order=2)
-    report["arx"] = {"orders": [1, 2], "fit_percent_held_out": arx.fit_percent.tolist(),
+    arx = SimpleNamespace(ss=chosen["ss"])
+    k = chosen["chosen"]["order"]
+    report["arx"] = {"orders": [k, k], "from": "run" if "run" in identified else "babbling",
+                     "fit_percent_free_run": chosen["fit_percent_free_run"],
+                     "fit_percent_one_step": chosen["fit_percent_one_step"],
                      "poles": _complex(arx.ss.poles()), "zeros": _complex(arx.ss.zeros()),
-                     "dc_gain": np.atleast_2d(ct.dcgain(arx.ss)).tolist(),
-                     "Theta": [m.tolist() for m in arx.Theta], "Psi": [m.tolist() for m in arx.Psi]}
+                     "dc_gain": np.atleast_2d(ct.dcgain(arx.ss)).tolist()}
     loop = analysis.closed_loop(matrices, arx.ss)
     report["closed_loop"] = {"poles": _complex(loop.poles), "stable": loop.stable,
                              "step_info": loop.step_info, "margins": loop.margins}
     traj = analysis.parameter_trajectories(result)
     _figures(out, K, P, arx, loop, traj)
     (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    (out / "analysis.md").write_text(_markdown(report))
+    (out / "analysis.md").write_text(_markdown(report) + _markdown_identification(report["identification"]))
     return report
+
+
+def _markdown_identification(identification: dict) -> str:
+    lines = ["", "## ARX identification (last 20 % held out)", "",
+             "| data | samples | order | free-run fit (%) | one-step fit (%) | whiteness (%) |",
+             "|---|---|---|---|---|---|"]
+    for name, r in identification.items():
+        if "error" in r:
+            lines.append(f"| {name} | {r['samples']} | - | {r['error']} | | |")
+            continue
+        for m in r["models"]:
+            mark = " (chosen)" if m["order"] == r["chosen"]["order"] else ""
+            lines.append(f"| {name} | {r['samples']} | {m['order']}{mark} | "
+                         f"{', '.join(f'{v:.1f}' for v in m['fit_percent_free_run'])} | "
+                         f"{', '.join(f'{v:.1f}' for v in m['fit_percent_one_step'])} | "
+                         f"{', '.join(f'{v:.0f}' for v in m['whiteness_percent'])} |")
+    return "\n".join(lines) + "\n"
 
 
 def _fmt_poles(poles):
@@ -94,7 +166,9 @@ def _markdown(r) -> str:
                   f"| implied model zeros | {_fmt_poles(im['zeros'])} |",
                   f"| implied model DC gain (mm per unit a) | {np.round(im['dc_gain'], 3).tolist()} |"]
     a = r["arx"]
-    lines += [f"| ARX(1, 2) fit on held-out data | {np.round(a['fit_percent_held_out'], 2).tolist()} % |",
+    lines += [f"| ARX({a['orders'][0]}, {a['orders'][1]}) from the {a['from']} data, held-out fit: "
+              f"free run / one step | {np.round(a['fit_percent_free_run'], 1).tolist()} / "
+              f"{np.round(a['fit_percent_one_step'], 1).tolist()} % |",
               f"| ARX poles / zeros | {_fmt_poles(a['poles'])} / {_fmt_poles(a['zeros'])} |",
               f"| ARX DC gain | {np.round(a['dc_gain'], 3).tolist()} |",
               f"| closed loop (AdapJ + ARX) poles | {_fmt_poles(r['closed_loop']['poles'])} "

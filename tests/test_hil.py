@@ -356,10 +356,10 @@ def test_auto_pacing_follows_the_measured_tracker_rate(tracker_rate, rate, pacin
         s = rig.step([0.1, 0.0])
     timing = rig.timing()
     rig.close()
-    assert (rig.pacing, rig.frames_per_step) == (pacing, per_step)
-    assert timing["tracker_rate_hz"] == pytest.approx(tracker_rate, rel=0.02)
-    assert np.allclose(s, [1, 2]) and timing["tracker_dropouts"] == 0
-    assert timing["delay_ms_min"] >= 0      # every measurement was captured after its action
+    assert (rig.pacing, rig.frames_per_step) == (pacing, per_step), timing
+    assert timing["tracker_rate_hz"] == pytest.approx(tracker_rate, rel=0.02), timing
+    assert np.allclose(s, [0, 0]) and timing["tracker_dropouts"] == 0, timing    # (1, 2) is the rest
+    assert timing["delay_ms_min"] >= 0, timing      # every measurement captured after its action
 
 
 def test_tracker_pacing_that_does_not_divide_and_a_slow_tracker_are_clear_errors():

@@ -1,0 +1,105 @@
+"""A fitted controller as a JSON file: fit it on the rig's data, run it in simulation, and back.
+
+>>> save_controller(controller, "controller.json")
+>>> controller = load_controller("controller.json")      # the same matrices, options and limits
+
+The file holds plain numbers only (nothing is unpickled)::
+
+    {"format": "softctl-controller", "version": 1, "controller": "adapj" | "mpc" | "jacobian",
+     "dt_s": ..., "n_fit_samples": ..., "fit_time_ms": ...,
+     "matrices": {"A0": [[...]], ...},          # AdapJ: A0, A1, B0; MPC: Th1..Th4; Jacobian: J
+     "options": {...},                           # the constructor's other keywords
+     "gate": {"max_jump": ..., "max_offset": ...}}
+
+The matrices are those the controller was built with (its starting point),
+not where a run's adaptation left them.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["save_controller", "load_controller", "controller_record", "SAVABLE"]
+
+SAVABLE = ("adapj", "mpc", "jacobian")
+
+
+def controller_record(controller, dt: float | None = None) -> dict:
+    """The JSON-ready record of ``controller`` (module docstring)."""
+    from .controllers import AdapJ, IterativeMPC, Jacobian
+    from .controllers.adapj import _split as adapj_split
+    from .controllers.mpc import _split as mpc_split
+
+    if isinstance(controller, AdapJ):
+        names, mats = ("A0", "A1", "B0"), adapj_split(controller._W0, controller.state_dim,
+                                                      controller.state_order)
+        options = {"learn": controller.learn, "action_bounds": list(controller.action_bounds),
+                   **controller.update_options}
+        kind = "adapj"
+    elif isinstance(controller, IterativeMPC):
+        names = ("Th1", "Th2", "Th3", "Th4")
+        mats = mpc_split(controller._W0, controller.state_dim, controller.action_dim)
+        options = {"horizon": controller.horizon, "r_weight": controller.r_weight,
+                   "learn": controller.learn, "action_bounds": list(controller.action_bounds),
+                   **controller._update_options}
+        options.pop("rule")
+        kind = "mpc"
+    elif isinstance(controller, Jacobian):
+        names, mats = ("J",), (controller._J0,)
+        options = {"form": controller.form, "alpha": list(controller.alpha), "beta": list(controller.beta),
+                   "rate_limit": controller.rate_limit, "deadband": controller.deadband,
+                   "learn": controller.learn, "action_bounds": list(controller.action_bounds)}
+        kind = "jacobian"
+    else:
+        raise ValueError(f"only {SAVABLE} controllers can be saved, not {type(controller).__name__}")
+    gate = controller.gate
+    return {"format": "softctl-controller", "version": 1, "controller": kind, "dt_s": dt,
+            "n_fit_samples": controller.n_fit_samples, "fit_time_ms": controller.fit_time_ms,
+            "matrices": {n: np.asarray(m).tolist() for n, m in zip(names, mats)},
+            "options": {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                        for k, v in options.items()},
+            "gate": {"max_jump": gate.max_jump, "max_offset": gate.max_offset}}
+
+
+def save_controller(controller, path, dt: float | None = None) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(controller_record(controller, dt), indent=1) + "\n")
+    return path
+
+
+def load_controller(path):
+    """The controller a :func:`save_controller` file describes; ValueError naming the file
+    when it is not one."""
+    from .controllers import AdapJ, IterativeMPC, Jacobian
+
+    path = Path(path)
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a controller file ({exc})") from None
+    if not isinstance(record, dict) or record.get("format") != "softctl-controller":
+        raise ValueError(f"{path}: not a controller file (no 'format': 'softctl-controller')")
+    kind, mats = record.get("controller"), record.get("matrices", {})
+    options = {k: (np.inf if v is None and k == "trust_radius" else v)
+               for k, v in record.get("options", {}).items()}
+    options.update(record.get("gate", {}))
+    for key in ("action_bounds", "alpha", "beta"):
+        if key in options:
+            options[key] = tuple(options[key])
+    try:
+        if kind == "adapj":
+            controller = AdapJ(mats["A0"], mats["A1"], mats["B0"], **options)
+        elif kind == "mpc":
+            controller = IterativeMPC(mats["Th1"], mats["Th2"], mats["Th3"], mats["Th4"], **options)
+        elif kind == "jacobian":
+            controller = Jacobian(mats["J"], **options)
+        else:
+            raise ValueError(f"unknown controller {kind!r}; a file holds one of {SAVABLE}")
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: incomplete {kind} controller ({exc})") from None
+    controller.n_fit_samples = int(record.get("n_fit_samples") or 0)
+    controller.fit_time_ms = float(record.get("fit_time_ms") or 0.0)
+    return controller

@@ -1,0 +1,154 @@
+"""ARX identification scored the honest way: free-run simulation on held-out data, order selection.
+
+>>> report = identify(dataset, orders=(1, 2, 3), holdout=0.2)
+>>> report["chosen"]["order"], report["chosen"]["fit_percent_free_run"]
+
+For each order ``k`` the model is ARX(k, k),
+``s_{t+1} = sum_{i<k} Th_i s_{t-i} + sum_{j<k} Ps_j a_{t-j}``, fitted by least
+squares on the first ``1 - holdout`` of the data (rows with a missing
+measurement left out) and scored on the rest:
+
+- **free-run fit**: the model simulated from the held-out part's first ``k``
+  measurements with its recorded actions only, never corrected by a
+  measurement: ``100 (1 - |y - y_sim| / |y - mean y|)`` per output (the
+  measure of MATLAB's ``compare`` and ``softctl identify``). A model that
+  only predicts one step ahead well scores low here;
+- **one-step fit**: the same measure for the one-step-ahead prediction (which
+  flatters a model: beside it, for reference);
+- **residual whiteness**: the share of the one-step residuals' normalised
+  autocorrelations at lags 1..20 inside the 99 % band ``+-2.58 / sqrt(N)``,
+  per output (a white residual keeps about 99 % inside);
+- **AIC** on the training data, ``N log det(Sigma) + 2 p``.
+
+The order chosen is the one with the best mean held-out free-run fit (AIC
+beside it, for reference). Its python-control ``StateSpace`` (input ``a``,
+output ``s``; :func:`softctl.analysis.arx_system`) and ``TransferFunction``
+come with the report.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .analysis import arx_system
+
+__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "parse_orders"]
+
+LAGS = 20
+
+
+def parse_orders(text: str) -> list[int]:
+    """``"1:3"`` -> [1, 2, 3]; ``"1,2,4"`` -> [1, 2, 4]."""
+    try:
+        if ":" in text:
+            lo, hi = (int(x) for x in text.split(":"))
+            orders = list(range(lo, hi + 1))
+        else:
+            orders = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"orders must look like 1:3 or 1,2,4, got {text!r}") from None
+    if not orders or min(orders) < 1:
+        raise ValueError(f"orders must be >= 1, got {text!r}")
+    return orders
+
+
+def _regressors(s, a, k):
+    t = np.arange(k - 1, a.shape[0])
+    Phi = np.hstack([s[t - i] for i in range(k)] + [a[t - j] for j in range(k)])
+    return Phi, s[t + 1]
+
+
+def fit_arx(s, a, k):
+    """Least squares of ARX(k, k) on ``s`` (n + 1, ds), ``a`` (n, da): (Theta list, Psi list, W)."""
+    ds, da = s.shape[1], a.shape[1]
+    Phi, Y = _regressors(s, a, k)
+    keep = np.isfinite(Phi).all(axis=1) & np.isfinite(Y).all(axis=1)
+    if keep.sum() <= Phi.shape[1]:
+        raise ValueError(f"{int(keep.sum())} complete samples are too few for ARX({k}, {k}) "
+                         f"({Phi.shape[1]} unknowns per output)")
+    W = np.linalg.lstsq(Phi[keep], Y[keep], rcond=None)[0]
+    Theta = [W[i * ds:(i + 1) * ds].T for i in range(k)]
+    Psi = [W[k * ds + j * da: k * ds + (j + 1) * da].T for j in range(k)]
+    return Theta, Psi, W
+
+
+def simulate_arx(Theta, Psi, s_start, a):
+    """Free run: ``s`` (n + 1, ds) from the first ``k`` measurements ``s_start`` and actions ``a``
+    (n, da), never corrected by a measurement."""
+    k = len(Theta)
+    out = np.empty((a.shape[0] + 1, s_start.shape[1]))
+    out[:k] = s_start[:k]
+    for t in range(k - 1, a.shape[0]):
+        out[t + 1] = sum(Theta[i] @ out[t - i] for i in range(k)) + sum(Psi[j] @ a[t - j] for j in range(k))
+    return out
+
+
+def fit_percent(y, y_hat):
+    """``100 (1 - |y - y_hat| / |y - mean y|)`` per output, over the rows where ``y`` is known."""
+    keep = np.isfinite(y).all(axis=1)
+    y, y_hat = y[keep], y_hat[keep]
+    spread = np.linalg.norm(y - y.mean(axis=0), axis=0)
+    return 100 * (1 - np.linalg.norm(y - y_hat, axis=0) / np.where(spread > 0, spread, np.inf))
+
+
+def _whiteness(residuals):
+    r = residuals[np.isfinite(residuals).all(axis=1)]
+    r = r - r.mean(axis=0)
+    n = r.shape[0]
+    band = 2.58 / np.sqrt(n)
+    acf = np.array([[np.sum(r[lag:, j] * r[:-lag, j]) / np.sum(r[:, j] ** 2) for j in range(r.shape[1])]
+                    for lag in range(1, LAGS + 1)])
+    return 100 * np.mean(np.abs(acf) <= band, axis=0), acf, band
+
+
+def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
+    """Fit and score ARX(k, k) for each ``k`` in ``orders`` (module docstring); the report as a
+    dict, with the chosen model's ``ss`` / ``tf`` and the arrays for plots under ``"_arrays"``."""
+    import control as ct
+
+    if not 0 < holdout < 1:
+        raise ValueError(f"holdout must lie in (0, 1), got {holdout}")
+    s, a = dataset.s, dataset.a
+    n = len(dataset)
+    n_train = int(round((1 - holdout) * n))
+    if n_train < 10 or n - n_train < 10 + max(orders):
+        raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and fit orders {list(orders)}")
+    s_train, a_train = s[: n_train + 1], a[:n_train]
+    s_test, a_test = s[n_train:], a[n_train:]
+    models, arrays = [], {}
+    for k in orders:
+        Theta, Psi, W = fit_arx(s_train, a_train, k)
+        Phi, Y = _regressors(s_train, a_train, k)
+        keep = np.isfinite(Phi).all(axis=1) & np.isfinite(Y).all(axis=1)
+        E = Y[keep] - Phi[keep] @ W
+        sigma = np.atleast_2d(np.cov(E.T, bias=True))
+        aic = float(E.shape[0] * np.log(max(np.linalg.det(sigma), 1e-300)) + 2 * W.size)
+        start = s_test[:k]
+        if not np.isfinite(start).all():
+            raise ValueError("the held-out part starts with a missing measurement: change --holdout")
+        simulated = simulate_arx(Theta, Psi, start, a_test)
+        Phi_v, Y_v = _regressors(s_test, a_test, k)
+        one_step = Phi_v @ W
+        residuals = Y_v - one_step
+        white, acf, band = _whiteness(residuals)
+        system = arx_system(Theta, Psi, dataset.dt)
+        models.append({"order": k, "parameters": int(W.size), "aic": aic,
+                       "fit_percent_free_run": fit_percent(s_test[k:], simulated[k:]).tolist(),
+                       "fit_percent_one_step": fit_percent(Y_v, one_step).tolist(),
+                       "whiteness_percent": white.tolist(),
+                       "poles": [[float(p.real), float(p.imag)] for p in system.poles()],
+                       "Theta": [m.tolist() for m in Theta], "Psi": [m.tolist() for m in Psi]})
+        arrays[k] = {"simulated": simulated, "acf": acf, "band": band, "system": system}
+    best = max(models, key=lambda m: np.mean(m["fit_percent_free_run"]))
+    k = best["order"]
+    system = arrays[k]["system"]
+    return {"samples": n, "train_samples": n_train, "holdout": holdout, "dt_s": dataset.dt,
+            "orders": list(orders), "models": models,
+            "fit_percent_free_run": best["fit_percent_free_run"],
+            "fit_percent_one_step": best["fit_percent_one_step"],
+            "chosen": {"order": k, "by": "held-out free-run fit",
+                       "lowest_aic_order": min(models, key=lambda m: m["aic"])["order"],
+                       "A": system.A.tolist(), "B": system.B.tolist(), "C": system.C.tolist(),
+                       "D": system.D.tolist(), "dt_s": dataset.dt},
+            "ss": system, "tf": ct.ss2tf(system),
+            "_arrays": {"time": np.arange(n - n_train + 1) * dataset.dt, "measured": s_test, **arrays[k]}}
