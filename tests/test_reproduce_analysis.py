@@ -25,7 +25,8 @@ def test_analyze_writes_the_report_of_a_run(tmp_path, capsys):
     assert main(["analyze", str(run), "--out", str(tmp_path / "report")]) == 0
     report = json.loads((tmp_path / "report" / "analysis.json").read_text())
     assert report["controller_stable"] and report["closed_loop"]["stable"]
-    assert report["arx"]["fit_percent_held_out"][0] > 90
+    assert report["arx"]["from"] == "run" and report["arx"]["fit_percent_free_run"][0] > 90
+    assert set(report["identification"]) == {"run", "babbling"}
     assert len(report["implied_model"]["poles"]) == 2
     for name in ("analysis.md", "pole_zero.png", "closed_loop.png", "parameters.png"):
         assert (tmp_path / "report" / name).exists()
