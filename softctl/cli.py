@@ -108,6 +108,15 @@ def _plant_params(path: Path) -> dict:
     return params
 
 
+def _add_init_options(parser) -> None:
+    """How a controller is initialised: the kind of babbling, or a saved controller instead."""
+    parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
+                        help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' (a random "
+                             "walk of +-0.14 per step, the rig-safe kind)")
+    parser.add_argument("--controller-file", type=Path, default=None,
+                        help="a controller saved by `softctl fit --save`, run instead of fitting one")
+
+
 # -- recorded data in: fit, identify --------------------------------------------------------
 def _add_data_options(parser, required: bool = True) -> None:
     parser.add_argument("--data", type=Path, required=required,
@@ -382,11 +391,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="AdapJ online update rule (default lm)")
     run.add_argument("--trust-radius", type=float, default=None,
                      help="AdapJ's largest parameter step per update (eq. 2.11)")
-    run.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
-                     help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' (a random "
-                          "walk of +-0.14 per step, the rig-safe kind)")
-    run.add_argument("--controller-file", type=Path, default=None,
-                     help="a controller saved by `softctl fit --save` (instead of fitting one)")
+    _add_init_options(run)
     run.add_argument("--plant-params", type=Path, default=None,
                      help="a JSON file of the plant's physical parameters ({\"params\": {...}})")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -512,11 +517,7 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--realtime", action="store_true",
                                 help="SCHED_FIFO priority, mlockall and a pinned CPU where permitted "
                                      "(one line says what was refused; the run goes on)")
-    hil_run_parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
-                                help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' "
-                                     "(a random walk of +-0.14 per step, the rig-safe kind)")
-    hil_run_parser.add_argument("--controller-file", type=Path, default=None,
-                                help="a controller saved by `softctl fit --save` (no babbling)")
+    _add_init_options(hil_run_parser)
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)

@@ -158,6 +158,11 @@ def test_a_fitted_controller_runs_elsewhere_with_the_same_result(tmp_path):
                 "--no-progress")
     assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "b" / "result.json").read_text())["mae_mm"] == original["mae_mm"]
+    (tmp_path / "params.json").write_text('{"params": {"bending_stiffness": 0.5}}')
+    stiffer = cli("run", "--plant", "finger", "--controller-file", tmp_path / "c.json", "--plant-params",
+                  tmp_path / "params.json", "--out", tmp_path / "s", "--no-progress")
+    assert stiffer.returncode == 0, stiffer.stderr
+    assert json.loads((tmp_path / "s" / "result.json").read_text())["mae_mm"] != original["mae_mm"]
     analysed = cli("analyze", tmp_path / "a", "--out", tmp_path / "report")
     assert analysed.returncode == 0, analysed.stderr
     report = json.loads((tmp_path / "report" / "analysis.json").read_text())
