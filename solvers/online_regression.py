@@ -160,27 +160,20 @@ class OnlineLinearRegression:
         """The LM / NLMS step over the window with the new sample in it. The sample enters the
         window only if the step is finite: a huge (finite) sample that overflows the normal
         equations is skipped and leaves no trace."""
-        with np.errstate(over="ignore"):
-            if not math.isfinite(phi @ phi + y @ y):
-                return self._skip()
+        energy = sum(v * v for v in phi.tolist()) + sum(v * v for v in y.tolist())  # floats: no warnings
+        if not math.isfinite(energy):
+            return self._skip()
         i = self.n_updates % self.window
         old_phi, old_y = self._Phi[i].copy(), self._Y[i].copy()
         self._Phi[i] = phi
         self._Y[i] = y
         filled = min(self._filled + 1, self.window)
-        Phi, Y = self._Phi[:filled], self._Y[:filled]
-        with np.errstate(over="ignore", invalid="ignore"):
-            R = Y - Phi @ self._W
-            try:
-                if self.rule == "lm":
-                    H = Phi.T @ Phi
-                    H[np.diag_indices_from(H)] += self.damping
-                    step = self.step_size * np.linalg.solve(H, Phi.T @ R)
-                else:  # nlms
-                    step = self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
-                length = float(np.sqrt(np.sum(step * step)))
-            except (np.linalg.LinAlgError, ValueError):
-                length = math.nan
+        if energy < 1e100:
+            step = self._window_proposal(filled)
+        else:                      # a sample that may overflow the normal equations
+            with np.errstate(over="ignore", invalid="ignore"):
+                step = self._window_proposal(filled)
+        length = math.nan if step is None else float(np.sqrt(np.sum(step * step)))
         if not math.isfinite(length):
             self._Phi[i], self._Y[i] = old_phi, old_y
             return self._skip()
@@ -192,6 +185,19 @@ class OnlineLinearRegression:
         self._W += step
         self.n_updates += 1
         return length
+
+    def _window_proposal(self, filled: int):
+        """The rule's step over the first ``filled`` window rows, or None if it cannot be solved."""
+        Phi, Y = self._Phi[:filled], self._Y[:filled]
+        R = Y - Phi @ self._W
+        if self.rule == "nlms":
+            return self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
+        H = Phi.T @ Phi
+        H[np.diag_indices_from(H)] += self.damping
+        try:
+            return self.step_size * np.linalg.solve(H, Phi.T @ R)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
 
     def _apply(self, u: np.ndarray, v: np.ndarray, length: float, scale: float = 1.0) -> float:
         """``W += scale u v^T`` scaled into the trust region (eq. 2.11); ``length = |scale u v^T|_F``."""

@@ -220,19 +220,8 @@ class ParametricQP:
         d = self._values(theta)          # a wrong theta is the caller's error: it raises
         self.n_solves += 1
         try:
-            v = self._values_out
-            limit = self.max_magnitude
-            if np.isnan(v).any() or not np.isfinite(v[: self._finite_end]).all():
-                x, ok, status, solver_time = None, False, "non-finite data", 0.0
-            elif np.abs(v[: self._finite_end]).max(initial=0.0) > limit:
-                x, ok, status, solver_time = None, False, f"badly scaled data (|value| > {limit:g})", 0.0
-            elif (d["l"] > limit).any() or (d["u"] < -limit).any():
-                x, ok, status, solver_time = None, False, f"infeasible (a bound beyond {limit:g})", 0.0
-            elif (d["l"] > d["u"]).any():
-                x, ok, status, solver_time = None, False, "infeasible (lower > upper)", 0.0
-            else:
-                d["l"][d["l"] < -limit] = -np.inf      # beyond the limit on the open side: none
-                d["u"][d["u"] > limit] = np.inf
+            x, ok, status, solver_time = None, False, self._refusal(d), 0.0
+            if status is None:
                 x, ok, status, solver_time = self._backend_solve(d)
                 if ok and not np.isfinite(x).all():
                     ok, status = False, f"{status} (non-finite x)"
@@ -246,6 +235,28 @@ class ParametricQP:
             self.n_failures += 1
             x = np.zeros(self.n) if fallback is None else np.array(fallback, dtype=float)
         return QPSolution(x, ok, status, solver_time, time.perf_counter() - start)
+
+    def _refusal(self, d: dict) -> str | None:
+        """Why the data at hand cannot be solved (non-finite, badly scaled, infeasible bounds),
+        or None; bounds beyond ``max_magnitude`` on their open side become infinite, in place.
+        The common case costs two max-reductions over the buffer."""
+        v, fe, limit = self._values_out, self._finite_end, self.max_magnitude
+        data_max = float(np.abs(v[:fe]).max(initial=0.0))      # NaN or inf fails the test below
+        if not data_max <= limit:
+            return "non-finite data" if not np.isfinite(data_max) else \
+                f"badly scaled data (|value| > {limit:g})"
+        l, u = d["l"], d["u"]
+        bound_max = float(np.abs(v[fe:]).max(initial=0.0))
+        if bound_max != bound_max:
+            return "non-finite data"
+        if bound_max > limit:                      # rare: an infinite or huge bound
+            if (l > limit).any() or (u < -limit).any():
+                return f"infeasible (a bound beyond {limit:g})"
+            l[l < -limit] = -np.inf                # beyond the limit on the open side: none
+            u[u > limit] = np.inf
+        if (l > u).any():
+            return "infeasible (lower > upper)"
+        return None
 
     def _violation(self, x: np.ndarray, d: dict) -> float:
         """How far ``x`` lies outside the constraints beyond the tolerance, 1e-6 (1 + |x|_inf)
@@ -290,8 +301,8 @@ class ParametricQP:
         info = self._solver.info
         ok = info.status_val in _OSQP_SOLVED
         x = np.array(self._solver.solution.x)
-        if not ok:            # its iterates may be anything: the next solve must not start there
-            self.reset()
+        if not ok and info.status_val not in _OSQP_INFEASIBLE:
+            self.reset()      # out of iterations or worse: its iterates may be anything
         return x, ok, info.status, float(info.run_time)
 
     def _solve_cvxpy(self, d):
@@ -334,7 +345,7 @@ class ParametricQP:
                 float(stats.get("t_wall_total", 0.0)))
 
 
-_OSQP_SOLVED = None     # the status values that count as solved, read from osqp.SolverStatus
+_OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.SolverStatus
 
 
 def _osqp_fast_solver(wrapper):
@@ -342,10 +353,14 @@ def _osqp_fast_solver(wrapper):
     ``update_data_mat`` and ``solve`` cost ~2 us, the public wrapper's ~25 us (a namespace of
     every info field per solve, module look-ups per update). This is the one place that
     reaches past OSQP's public API; ``tests/test_qp.py`` fails if those internals change."""
-    global _OSQP_SOLVED
+    global _OSQP_SOLVED, _OSQP_INFEASIBLE
     import osqp
     if _OSQP_SOLVED is None:
-        _OSQP_SOLVED = (int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
+        status = osqp.SolverStatus
+        _OSQP_SOLVED = (int(status.OSQP_SOLVED), int(status.OSQP_SOLVED_INACCURATE))
+        _OSQP_INFEASIBLE = tuple(int(getattr(status, name)) for name in (
+            "OSQP_PRIMAL_INFEASIBLE", "OSQP_PRIMAL_INFEASIBLE_INACCURATE",
+            "OSQP_DUAL_INFEASIBLE", "OSQP_DUAL_INFEASIBLE_INACCURATE"))
     return wrapper._solver
 
 
