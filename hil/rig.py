@@ -192,7 +192,7 @@ class RigPlant:
         vented = time.monotonic()
         self._send(np.zeros(2))
         self._a = np.zeros(2)
-        captures, sample = self._watch(vented + self.settle)
+        captures, _ = self._watch(vented + self.settle)
         self._choose_pacing(captures)
         deadline = time.monotonic() + 1.0           # s_0: a frame that has just arrived
         sample = _NO_FRAME

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_csv", "write_csv", "read_rig_log", "load_dataset", "dataset_summary", "PHASES"]
+__all__ = ["read_csv", "write_csv", "read_rig_log", "load_dataset", "PHASES"]
 
 PHASES = ("babble", "run")
 
@@ -188,11 +188,3 @@ def load_dataset(path, *, s_columns=None, a_columns=None, phase: str = "babble",
     if not s_columns or not a_columns:
         raise ValueError(f"{path}: a CSV file needs --s-columns and --a-columns")
     return read_csv(path, s_columns, a_columns, **csv_options)
-
-
-def dataset_summary(dataset) -> dict:
-    """A few figures of a dataset, for the CLI's report."""
-    s = dataset.s
-    return {"samples": len(dataset), "state_dim": s.shape[1], "action_dim": dataset.a.shape[1],
-            "dt_s": dataset.dt, "missing_measurements": int((~np.isfinite(s).all(axis=1)).sum()),
-            "span_mm": (np.nanmax(s, axis=0) - np.nanmin(s, axis=0)).tolist()}
