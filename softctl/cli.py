@@ -346,7 +346,9 @@ def _cmd_hil_run(args) -> int:
                    "pacing": timing["pacing"],
                    "jitter p99 (us)": f"{timing['jitter_us_p99']:.0f}", "overruns": timing["overruns"],
                    "age p99 (ms)": "-" if timing["age_ms_p99"] is None else f"{timing['age_ms_p99']:.1f}",
-                   "dropouts": timing["tracker_dropouts"], "serial retries": timing["serial_retries"]}]))
+                   "dropouts": timing["tracker_dropouts"], "serial retries": timing["serial_retries"],
+                   "QP failures": f"{summary['qp_failures']} / {summary['qp_solves']}" if "qp_solves" in summary else "-",
+                   "outliers": summary.get("outliers_rejected", "-")}]))
     print(f"wrote {args.out}/result.json, result.npz, tracking.png, timing.json, log.jsonl")
     return 0
 
