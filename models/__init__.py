@@ -14,5 +14,6 @@ numbers), discretised by a CasADi integrator at the plant's ``dt``.
 from .plant import SimulatedPlant, SymbolicModel
 from .finger import PseudoRigidFinger
 from .pneumatic import PneumaticManipulator
+from .calibration import calibrate
 
-__all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger", "PneumaticManipulator"]
+__all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate"]
