@@ -141,6 +141,9 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         out = tmp_path / f"r{rate}-t{tracker}-s{seed}{'-f' if faults else ''}"
         emu = Emulator("--time-scale", TRACKING, "--tracker-rate", str(tracker), "--seed", str(seed),
                        "--realtime", *CLOCK, *faults)
+        if "--tracker-latency-ms" in faults:     # the loop is told the tracker's latency (wall ms)
+            latency = float(faults[faults.index("--tracker-latency-ms") + 1]) / float(TRACKING)
+            emu.tracker += f"?latency_ms={latency:g}"
         try:
             done = hil_run(emu, out, "--settle", SETTLE, rate=rate, time_scale=TRACKING)
         finally:
