@@ -34,22 +34,35 @@ import time
 import casadi as ca
 import numpy as np
 
-__all__ = ["calibrate"]
+__all__ = ["calibrate", "default_params"]
 
 _INTERPRETED: dict = {}
 
 
 def _step(plant) -> ca.Function:
     from .plant import _step_function
-    if type(plant) not in _INTERPRETED:
-        _INTERPRETED[type(plant)] = _step_function(plant.model, "radau", False)
-    return _INTERPRETED[type(plant)]
+    key = (type(plant), plant.model.key)
+    if key not in _INTERPRETED:
+        _INTERPRETED[key] = _step_function(plant.model, "radau", False)
+    return _INTERPRETED[key]
+
+
+def default_params(plant) -> list[str]:
+    """What :func:`calibrate` estimates when not told: the parameters the data can tell apart.
+
+    Steady state and speed fix only ratios of the bending's gain, stiffness and damping
+    (``G / k``, ``d / k``), so one of each pair is estimated and the stiffness kept.
+    """
+    names = list(plant.model.parameters)
+    if "pressure_gain" in names:
+        return ["pressure_gain", "damping", "fill_time", "vent_time"]
+    return ["actuation_gain", "damping"] + (["actuation_time"] if "actuation_time" in names else [])
 
 
 def _free_run(plant, p, a, dt, x0, offset, phi):
-    """Outputs (N + 1, ds) of the step function from ``x0`` under actions ``a``, in the tracker's
-    frame, and the states (N + 1, nx)."""
-    step, out = _step(plant), plant.output_function
+    """Outputs (N + 1, ds) of the plant's own (compiled) step function from ``x0`` under actions
+    ``a``, in the tracker's frame, and the states (N + 1, nx)."""
+    step, out = plant.step_function, plant.output_function
     nx = x0.size
     xs, ys = [x0], [out(x0, p).full().ravel()]
     for a_t in a:
@@ -63,14 +76,47 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
     return y + offset, np.array(xs)
 
 
-def calibrate(plant, dataset, params, *, holdout: float = 0.2, frame: bool = True,
+def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool = True,
               start: dict | None = None, lower: dict | None = None, upper: dict | None = None,
-              max_iter: int = 100) -> dict:
-    """Estimate ``params`` (names in ``plant.params``) and, with ``frame``, the tracker frame from
-    ``dataset`` (module docstring); the report as a dict."""
+              starts: int = 1, seed: int = 0, max_iter: int = 100, progress=None) -> dict:
+    """Estimate ``params`` and, with ``frame``, the tracker frame from ``dataset``.
+
+    Parameters
+    ----------
+    plant : SimulatedPlant
+        The model to fit; its current parameters are the values of those not estimated and,
+        unless ``start`` says otherwise, the first start.
+    dataset : Dataset
+        ``s`` (n + 1, ds) in mm, ``a`` (n, da), ``dt`` the plant's control period; NaN
+        measurements are left out of the cost.
+    params : list of str, optional
+        Names in ``plant.params`` (default :func:`default_params`).
+    holdout : float
+        The fraction at the end held out for the free-run fit, in (0, 1).
+    frame : bool
+        Also estimate the tracker frame's offset (mm) and, in 2-D, rotation (rad).
+    start, lower, upper : dict, optional
+        Starting values and bounds by name (default: the plant's values, 0.2x and 5x them).
+    starts : int
+        IPOPT runs: the first from ``start``, the others from log-uniform draws within the
+        bounds (seeded by ``seed``); the lowest cost wins.
+    progress : callable, optional
+        Called with one line of text after each start.
+
+    Returns
+    -------
+    dict
+        ``params``, ``stderr`` (Gauss-Newton), ``frame``, ``fit_percent_train``,
+        ``fit_percent_free_run`` (held out), ``arx_fit_percent_free_run`` (the best ARX of
+        orders 1-3 on the same split), ``solver`` (the winning start's IPOPT status), ``starts``
+        (each start's cost), and ``_arrays`` (measured and simulated, for plots).
+    """
     from softctl.identification import fit_percent, identify
 
     names = list(plant.model.parameters)
+    params = list(default_params(plant) if params is None else params)
+    if starts < 1:
+        raise ValueError(f"starts must be >= 1, got {starts}")
     unknown = [n for n in params if n not in names]
     if unknown or not params:
         raise ValueError(f"unknown parameter(s) {unknown} of {type(plant).__name__}; it has {names}")
@@ -96,9 +142,6 @@ def calibrate(plant, dataset, params, *, holdout: float = 0.2, frame: bool = Tru
     nx = x0.size
     began = time.perf_counter()
 
-    p_start = nominal.copy()
-    p_start[idx] = scale
-    guess, states = _free_run(plant, p_start, a[:N], dt, x0, np.zeros(ds), 0.0)
     meas = s[: N + 1]
     known = np.isfinite(meas)
     frame_2d = frame and ds == 2
@@ -120,19 +163,40 @@ def calibrate(plant, dataset, params, *, holdout: float = 0.2, frame: bool = Tru
     residual = (pred - ca.DM(np.where(known, meas, 0.0).T)) * ca.DM(known.T.astype(float))
     parts = [ca.vec(X), theta] + ([o] if frame else []) + ([phi] if frame_2d else [])
     w = ca.vertcat(*parts)
-    offset0 = np.nanmean(meas - guess, axis=0) if frame else np.zeros(0)
-    w0 = np.concatenate([states.ravel(), np.ones(len(params)), offset0, [0.0] if frame_2d else []])
-    lbw, ubw = np.full(w0.size, -np.inf), np.full(w0.size, np.inf)
     k0 = nx * (N + 1)
+    lbw, ubw = np.full(w.numel(), -np.inf), np.full(w.numel(), np.inf)
     lbw[k0: k0 + len(params)], ubw[k0: k0 + len(params)] = lo, hi
     if frame_2d:
         lbw[-1], ubw[-1] = -np.pi, np.pi
     solver = ca.nlpsol("calibration", "ipopt", {"x": w, "f": ca.sumsqr(residual), "g": g},
                        {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
                         "ipopt.tol": 1e-9, "ipopt.sb": "yes"})
-    sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
-    stats = solver.stats()
-    w_opt = sol["x"].full().ravel()
+
+    def initial_guess(theta0):
+        """The free run at ``theta0`` (scaled) as the states; the offset that centres it."""
+        p_start = nominal.copy()
+        p_start[idx] = theta0 * scale
+        guess, states = _free_run(plant, p_start, a[:N], dt, x0, np.zeros(ds), 0.0)
+        offset0 = np.nanmean(meas - guess, axis=0) if frame else np.zeros(0)
+        return np.concatenate([states.ravel(), theta0, offset0, [0.0] if frame_2d else []])
+
+    rng = np.random.default_rng(seed)
+    firsts = [np.ones(len(params))] + [np.exp(rng.uniform(np.log(lo), np.log(hi)))
+                                       for _ in range(starts - 1)]
+    tried, best = [], None
+    for i, theta0 in enumerate(firsts):
+        sol = solver(x0=initial_guess(theta0), lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+        stats = dict(solver.stats())
+        cost = float(sol["f"])
+        tried.append({"start": dict(zip(params, (theta0 * scale).tolist())), "cost": cost,
+                      "status": stats.get("return_status"), "iterations": stats.get("iter_count")})
+        if progress:
+            progress(f"start {i + 1}/{len(firsts)}: cost {cost:.6g} mm^2, {stats.get('return_status')}, "
+                     f"{stats.get('iter_count')} iterations")
+        rank = (bool(stats.get("success")), -cost)     # a converged start beats any other
+        if best is None or rank > best[0]:
+            best = (rank, sol["x"].full().ravel(), stats)
+    _, w_opt, stats = best
     estimate = w_opt[k0: k0 + len(params)] * scale
     offset = w_opt[k0 + len(params): k0 + len(params) + ds] if frame else np.zeros(ds)
     rotation = float(w_opt[-1]) if frame_2d else 0.0
@@ -160,9 +224,11 @@ def calibrate(plant, dataset, params, *, holdout: float = 0.2, frame: bool = Tru
     except np.linalg.LinAlgError:
         stderr = np.full(len(params), np.nan)
     try:
-        arx = identify(dataset, (1, 2, 3), holdout)["fit_percent_free_run"]
+        arx_report = identify(dataset, (1, 2, 3), holdout)
+        arx = arx_report["fit_percent_free_run"]
+        arx_sim = arx_report["_arrays"]["simulated"]
     except ValueError:
-        arx = None
+        arx, arx_sim = None, None
     return {"plant": type(plant).__name__, "samples": n, "train_samples": N, "holdout": holdout,
             "params": dict(zip(params, estimate.tolist())), "stderr": dict(zip(params, stderr.tolist())),
             "start": dict(zip(params, scale.tolist())),
@@ -171,4 +237,7 @@ def calibrate(plant, dataset, params, *, holdout: float = 0.2, frame: bool = Tru
             "fit_percent_free_run": fit_percent(s[N:], predicted[N:]).tolist(),
             "arx_fit_percent_free_run": arx,
             "solver": {"status": stats.get("return_status"), "success": bool(stats.get("success")),
-                       "iterations": stats.get("iter_count"), "seconds": seconds}}
+                       "iterations": stats.get("iter_count"), "seconds": seconds},
+            "starts": tried,
+            "_arrays": {"time": np.arange(n + 1) * dt, "measured": s, "simulated": predicted,
+                        "split": N, "arx_simulated": arx_sim}}

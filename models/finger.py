@@ -29,7 +29,12 @@ Reading of the paper's numbers (all SI inside the model, mm at the output):
   x = +-131.9 mm at steady state with gravity off (q = +-1.679 rad, 96.2 deg),
   the paper's range of ``s``.
 
-State ``x = [q (rad), qdot (rad/s)]``; action ``a = [a_h]`` in [-1, 1];
+Presets (``PRESETS``): ``"default"`` is the reading above at 10 Hz; ``"paper"``
+adds a first-order actuator (``actuation_time`` 0.1 s: the torque follows
+``G (a_I - a_II)`` with that lag) and runs at 5 Hz, the reading whose babbling fit
+gives the paper's initial matrices (Sec. 4.1.1).
+
+State ``x = [q (rad), qdot (rad/s)]`` (``"paper"``: ``[q, qdot, u (N m)]``); action ``a = [a_h]`` in [-1, 1];
 measurement ``s = [tip x]`` in mm, ``x_tip = L (1 - cos q) / q``.
 """
 
@@ -48,6 +53,7 @@ BENDING_STIFFNESS_NM2 = 0.4
 DAMPING_NMS = 1.0
 MASS_KG = 0.02
 TIP_RANGE_MM = 131.9  # Sec. 3.1: s in [-131.9, 131.9] mm
+ACTUATION_TIME_S = 0.1  # "paper" reading: the actuator's first-order time constant (PRESETS)
 
 
 def _one_minus_cos_over(q):
@@ -76,12 +82,18 @@ def antagonistic_units() -> ca.Function:
                        ["a_h"], ["a_units"])
 
 
-def _finger_model() -> SymbolicModel:
+def _finger_model(actuator: bool = False) -> SymbolicModel:
+    """The finger; with ``actuator`` the torque follows the units through a first-order lag of
+    ``actuation_time`` (s), an extra state ``u`` (N m)."""
     q, qdot, qddot = ca.SX.sym("q"), ca.SX.sym("qdot"), ca.SX.sym("qddot")
     a_h = ca.SX.sym("a_h")
     names = ["bending_stiffness", "damping", "mass", "actuation_gain", "gravity", "length"]
-    EI, d, m, G, g, L = (ca.SX.sym(n) for n in names)
     defaults = [BENDING_STIFFNESS_NM2, DAMPING_NMS, MASS_KG, _calibrated_gain(), 0.0, LENGTH_M]
+    if actuator:
+        names.append("actuation_time")
+        defaults.append(ACTUATION_TIME_S)
+    P = [ca.SX.sym(n) for n in names]
+    EI, d, m, G, g, L = P[:6]
 
     # The RPPR chain's mass point: the chord midpoint, at distance L sin(q/2)/q
     # from the base along the direction q/2, i.e. half the tip position.
@@ -91,18 +103,38 @@ def _finger_model() -> SymbolicModel:
     coriolis = 0.5 * ca.jacobian(inertia, q) * qdot**2   # C(q, qdot) qdot, 1 DOF
     gravity_torque = ca.jacobian(m * g * p_mass[1], q)   # dV/dq
     units = antagonistic_units()(a_h)
-    torque = G * (units[0] - units[1])                   # eq. 3.1, opposite senses
+    command = G * (units[0] - units[1])                  # eq. 3.1, opposite senses
+    u = ca.SX.sym("u")
+    torque = u if actuator else command
     elastic = EI / L * q                                 # k = EI / L
     forces = torque - elastic - d * qdot - coriolis - gravity_torque
 
     tip_x_mm = 1000 * L * _one_minus_cos_over(q)
-    x = ca.vertcat(q, qdot)
+    x, ode, xdot = ca.vertcat(q, qdot), ca.vertcat(qdot, qddot), ca.vertcat(qdot, forces / inertia)
+    if actuator:
+        udot = (command - u) / P[6]
+        x, ode, xdot = ca.vertcat(x, u), ca.vertcat(ode, udot), ca.vertcat(xdot, udot)
     return SymbolicModel(
-        x=x, a=a_h, p=ca.vertcat(EI, d, m, G, g, L),
-        z=qddot, ode=ca.vertcat(qdot, qddot), alg=inertia * qddot - forces,
-        xdot=ca.vertcat(qdot, forces / inertia),
-        output=tip_x_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(2),
+        x=x, a=a_h, p=ca.vertcat(*P),
+        z=qddot, ode=ode, alg=inertia * qddot - forces, xdot=xdot,
+        output=tip_x_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(x.numel()),
+        key="actuated" if actuator else "",
     )
+
+
+# Readings of the paper's finger (issue 13). The paper's initial AdapJ matrices (Sec. 4.1.1:
+# A0 = 2.89, A1 = -1.86, B0 = -0.55) are unit-free A1/A0 = -0.64 and B0 = -0.55. For a
+# first-order plant A1/A0 is minus its pole per step and B0 ~ 0: "default" (10 Hz, torque
+# applied at once) gives -0.82 and -0.01. A pole of 0.64 with the model's bending time
+# constant d / k = 1 N m s / (0.4 N m^2 / 0.2 m) = 0.5 s is a control period of about 0.2 s,
+# and a B0 of -0.55 an action whose effect spreads over two periods: an actuator that
+# builds its torque over 0.1 s (the order of a pneumatic muscle's or the rig's valves'
+# fill time, 0.07-0.1 s), not at once. Measured (100 "hold" babbling samples, seeds 0-7):
+# "paper" gives A1/A0 and B0 in the table of tests/test_signatures.py.
+PRESETS = {
+    "default": {"dt": 0.1, "actuator": False},
+    "paper": {"dt": 0.2, "actuator": True},
+}
 
 
 class PseudoRigidFinger(SimulatedPlant):
@@ -113,8 +145,12 @@ class PseudoRigidFinger(SimulatedPlant):
 
     Parameters
     ----------
-    dt : float
-        Control period, s (default 0.1, the paper's 10 Hz).
+    preset : {"default", "paper"}
+        ``"default"``: 10 Hz, the torque applied at once. ``"paper"``: 5 Hz and an
+        actuator with a 0.1 s first-order lag (``PRESETS``), the reading whose babbling
+        fit gives the paper's initial matrices.
+    dt : float, optional
+        Control period, s (the preset's if not given: 0.1 or 0.2).
     noise_std : float
         Measurement noise, mm (default 0).
     seed : int, optional
@@ -123,12 +159,17 @@ class PseudoRigidFinger(SimulatedPlant):
         Integrator; see :mod:`softctl.models.plant`.
     **params
         ``bending_stiffness`` (N m^2), ``damping`` (N m s), ``mass`` (kg),
-        ``actuation_gain`` (N m), ``gravity`` (m/s^2), ``length`` (m).
+        ``actuation_gain`` (N m), ``gravity`` (m/s^2), ``length`` (m); with
+        ``preset="paper"`` also ``actuation_time`` (s).
     """
 
     name = "finger"
 
-    def __init__(self, *, dt: float = 0.1, noise_std: float = 0.0, seed: int | None = None,
-                 method: str = "radau", **params):
-        super().__init__(_finger_model(), dt=dt, noise_std=noise_std, seed=seed,
-                         method=method, **params)
+    def __init__(self, *, preset: str = "default", dt: float | None = None, noise_std: float = 0.0,
+                 seed: int | None = None, method: str = "radau", **params):
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+        reading = PRESETS[preset]
+        super().__init__(_finger_model(reading["actuator"]), dt=reading["dt"] if dt is None else dt,
+                         noise_std=noise_std, seed=seed, method=method, **params)
+        self.preset = preset

@@ -37,7 +37,7 @@ from softctl._checks import as_vector
 
 __all__ = ["SymbolicModel", "SimulatedPlant"]
 
-# (plant class, method, jit) -> step function; built once per process.
+# (plant class, model key, method, jit) -> step function; built once per process.
 _STEP_FUNCTIONS: dict = {}
 
 
@@ -103,6 +103,9 @@ class SymbolicModel:
         Parameter name -> default value, in the order of ``p``.
     x0 : numpy.ndarray
         The rest state that ``reset`` returns to.
+    key : str
+        Names the variant when one plant class has several models (the finger with or
+        without actuator dynamics); compiled step functions are shared per (class, key).
     """
 
     x: ca.SX
@@ -115,6 +118,7 @@ class SymbolicModel:
     x0: np.ndarray
     z: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
     alg: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+    key: str = ""
 
 
 class SimulatedPlant:
@@ -181,7 +185,7 @@ class SimulatedPlant:
 
     # -- construction ---------------------------------------------------------------
     def _discretise(self, method: str) -> ca.Function:
-        key = (type(self), method, self.jit)
+        key = (type(self), self.model.key, method, self.jit)
         if key not in _STEP_FUNCTIONS:
             _STEP_FUNCTIONS[key] = _step_function(self.model, method, self.jit)
         return _STEP_FUNCTIONS[key]

@@ -43,6 +43,13 @@ Each modelling choice, with its numbers (SI inside, mm at the output):
   pressure moment) on ``b_y`` when ``s_y`` passes 15 mm. It acts on that side only, and it can be
   switched on and off during a run (a parameter).
 - **Control period.** ``dt`` (s); 8, 10 and 15 Hz change nothing else.
+- **Stiction** (``stiction``, N m, 0 in both presets): Coulomb friction of the
+  bending, a smooth dead zone on the net moment; a rig with a visible dead band
+  can have it calibrated (:func:`softctl.models.calibrate`).
+- **Presets.** The numbers above are the ``"smooth"`` reading. The default
+  ``"rig"`` reading changes the valves (fill 70 ms, vent 140 ms), the damping
+  (0.007 N m s/rad) and adds pressure fluctuations, each for a figure of a real
+  rig's recording that the smooth model does not show (``PRESETS``).
 """
 
 from __future__ import annotations
@@ -62,6 +69,9 @@ SPRING_STIFFNESS = 0.015             # N m / rad, the 0.6 mm spring
 DAMPING = 0.009                      # N m s / rad: damping / k = 0.2 s for Robot 1
 ALPHA, BETA, GAMMA = 0.7, 1.5, 1.0   # Bouc-Wen
 ROBOTS = {1: 0.6, 2: 0.4, 3: 0.8}    # robot number -> spring wire diameter, mm
+# Widths of the smooth switches (not physical parameters; narrow enough not to show at the output):
+SWITCH_WIDTH = 0.02                  # fill / vent switch, normalised pressure
+SIGN_WIDTH = 1e-3                    # sgn(db/dt z) of Bouc-Wen, rad^2 / s
 
 
 def chamber_setpoints() -> ca.Function:
@@ -76,6 +86,12 @@ def _g(theta2):
     theta = ca.sqrt(theta2 + 1e-300)
     series = 0.5 - theta2 / 24 + theta2**2 / 720 - theta2**3 / 40320
     return ca.if_else(theta2 < 1e-4, series, (1 - ca.cos(theta)) / ca.if_else(theta2 == 0, 1, theta2))
+
+
+def _dead_zone(v, width):
+    """A smooth dead zone: ``v - w tanh(v / w)``: ~0 for ``|v| << w``, ``v - w sgn v`` beyond;
+    the identity at ``w = 0``."""
+    return v - width * ca.tanh(v / (width + 1e-12))
 
 
 def _smooth_abs(v, eps=1e-3):
@@ -95,23 +111,42 @@ def _calibrated_gain() -> float:
     return k * (ALPHA * b + (1 - ALPHA) * z)
 
 
+# name -> (default, unit, source). The defaults are the "smooth" reading; PRESETS change some.
+PARAMETERS = {
+    "length": (LENGTH_M, "m", "two 45 mm modules (Sec. 3.2)"),
+    "spring_wire": (ROBOTS[1], "mm", "Robot 1's inner spring (Sec. 3.2)"),
+    "silicone_stiffness": (SILICONE_STIFFNESS, "N m/rad", "physical argument (module docstring)"),
+    "spring_stiffness": (SPRING_STIFFNESS, "N m/rad", "physical argument (module docstring)"),
+    "damping": (DAMPING, "N m s/rad", "bending time constant 0.2 s"),
+    "pressure_gain": (_calibrated_gain(), "N m", "71.69 mm workspace (Sec. 3.2)"),
+    "coupling": (0.05, "-", "fabrication asymmetry, physical argument"),
+    "fill_time": (0.10, "s", "valve-limited filling, physical argument"),
+    "vent_time": (0.20, "s", "venting, physical argument"),
+    "hysteresis_alpha": (ALPHA, "-", "Bouc-Wen"),
+    "hysteresis_beta": (BETA, "-", "Bouc-Wen"),
+    "hysteresis_gamma": (GAMMA, "-", "Bouc-Wen"),
+    "disturbance_x": (0.0, "N m", "Sec. 4.2.3's random pitch, set by experiments"),
+    "disturbance_y": (0.0, "N m", "Sec. 4.2.3's random pitch, set by experiments"),
+    "obstacle": (0.0, "-", "Sec. 4.2.4, 0 = away, 1 = in place"),
+    "obstacle_y": (15.0, "mm", "Sec. 4.2.4"),
+    "obstacle_stiffness": (0.001, "N m/mm", "a compliant obstacle, physical argument"),
+    "stiction": (0.0, "N m", "Coulomb friction of the bending; 0 in both presets"),
+}
+
+
 def _model() -> SymbolicModel:
     p = ca.SX.sym("p", 4)          # chamber pressures, normalised
     b = ca.SX.sym("b", 2)          # bending vector, rad
     z = ca.SX.sym("z", 2)          # Bouc-Wen states, rad
     a = ca.SX.sym("a", 2)
-    names = ["length", "spring_wire", "silicone_stiffness", "spring_stiffness", "damping",
-             "pressure_gain", "coupling", "fill_time", "vent_time", "hysteresis_alpha",
-             "hysteresis_beta", "hysteresis_gamma", "disturbance_x", "disturbance_y",
-             "obstacle", "obstacle_y", "obstacle_stiffness"]
-    defaults = [LENGTH_M, ROBOTS[1], SILICONE_STIFFNESS, SPRING_STIFFNESS, DAMPING,
-                _calibrated_gain(), 0.05, 0.10, 0.20, ALPHA, BETA, GAMMA, 0.0, 0.0,
-                0.0, 15.0, 0.001]
+    names = list(PARAMETERS)
+    defaults = [value for value, _unit, _source in PARAMETERS.values()]
     P = {n: ca.SX.sym(n) for n in names}
     L = P["length"]
 
     setpoint = chamber_setpoints()(a)
-    filling = 0.5 * (1 + ca.tanh(50 * (setpoint - p)))          # smooth fill / vent switch
+    # smooth fill / vent switch, over SWITCH_WIDTH of normalised pressure
+    filling = 0.5 * (1 + ca.tanh((setpoint - p) / SWITCH_WIDTH))
     rate = filling / P["fill_time"] + (1 - filling) / P["vent_time"]
     pdot = rate * (setpoint - p)
 
@@ -125,14 +160,41 @@ def _model() -> SymbolicModel:
     external = ca.vertcat(P["disturbance_x"], P["disturbance_y"] - contact)
     alpha = P["hysteresis_alpha"]
     restoring = k * (alpha * b + (1 - alpha) * z)
-    bdot = (moment + external - restoring) / P["damping"]
-    zdot = bdot * (1 - (P["hysteresis_beta"] * ca.tanh(bdot * z / 1e-3) + P["hysteresis_gamma"])
+    bdot = _dead_zone(moment + external - restoring, P["stiction"]) / P["damping"]
+    zdot = bdot * (1 - (P["hysteresis_beta"] * ca.tanh(bdot * z / SIGN_WIDTH) + P["hysteresis_gamma"])
                    * _smooth_abs(z, 1e-4))
 
     x = ca.vertcat(p, b, z)
     xdot = ca.vertcat(pdot, bdot, zdot)
     return SymbolicModel(x=x, a=a, p=ca.vertcat(*P.values()), ode=xdot, xdot=xdot,
                          output=tip_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(8))
+
+
+# Readings of the same physics. "rig" (the default) is fitted to a real rig's signature under
+# random-walk babbling (issue 13; softctl.identification.signature, 4 seeds of 5000 samples):
+#
+#   figure                          real recording    "rig"                  "smooth"
+#   AdapJ.fit(100) B0 diagonal      +0.68, +0.57      +0.70, +0.66 (.60-.78)  -0.44, -0.45
+#   A1/A0 diagonal                  -0.69, -0.76      -0.73, -0.72 (-.60-.84) -0.78, -0.78
+#   ARX(1,1) residual, % of std     6.0, 4.8          4.8, 5.0 (4.3-5.4)      2.0, 2.0
+#   ARX(2,2) on ARX(1,1)            -3 %, -6 %        -3 %, -3 %              -32 %
+#   ARX(1,1) pole per step          0.91              0.84                    0.88
+#   (mean over babbling seeds 0-3, the range of the four in brackets)
+#
+# What each change explains: the real rig's one-step residual is ~3x the smooth model's and a
+# higher linear order does not reduce it, so what is missing is not a linear state but an
+# unpredictable input: ``pressure_noise`` (a diffusion on the chamber pressures, 0.1 of
+# supply rms per 0.1 s, scaled by sqrt(dt)) stands for the regulator's and supply's
+# fluctuations and whatever else the model leaves out; it is what makes B0 positive (the
+# positions explain the last increment of the action less than the action's persistence does).
+# Faster valves (Camozzi K8P regulators, fill 70 ms / vent 140 ms) and a faster bending
+# (damping 0.007 N m s/rad, time constant 0.16 s) keep the pressure lag from making ARX(2,2)
+# better by a third, as it does in "smooth", and bring A1/A0 to the rig's.
+PRESETS = {
+    "rig": {"params": {"fill_time": 0.07, "vent_time": 0.14, "damping": 0.007},
+            "pressure_noise": 0.1},
+    "smooth": {"params": {}, "pressure_noise": 0.0},
+}
 
 
 class PneumaticManipulator(SimulatedPlant):
@@ -148,19 +210,45 @@ class PneumaticManipulator(SimulatedPlant):
     noise_std : float
         Tracker noise, mm (default 0.1).
     seed : int, optional
+        Seeds the tracker noise and the pressure fluctuations.
+    preset : {"rig", "smooth"}
+        ``"rig"`` (default): the reading fitted to a real rig's signature under random-walk
+        babbling (``PRESETS``' table): faster valves and bending, pressure fluctuations.
+        ``"smooth"``: the first release's reading, cleaner and more linear than a real rig.
+    pressure_noise : float, optional
+        Rms of the pressures' random kicks per 0.1 s, normalised (the preset's if not given).
     **params
-        Any parameter of the module docstring, by name.
+        Any parameter of ``PARAMETERS``, by name; overrides the preset.
     """
 
     name = "pneumatic"
 
     def __init__(self, robot: int = 1, *, dt: float = 0.1, noise_std: float = 0.1,
-                 seed: int | None = None, method: str = "radau", **params):
+                 seed: int | None = None, method: str = "radau", preset: str = "rig",
+                 pressure_noise: float | None = None, **params):
         if robot not in ROBOTS:
             raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}")
-        params.setdefault("spring_wire", ROBOTS[robot])
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+        params = {"spring_wire": ROBOTS[robot], **PRESETS[preset]["params"], **params}
         super().__init__(_model(), dt=dt, noise_std=noise_std, seed=seed, method=method, **params)
-        self.robot = robot
+        self.robot, self.preset = robot, preset
+        noise = PRESETS[preset]["pressure_noise"] if pressure_noise is None else pressure_noise
+        if not (np.isfinite(noise) and noise >= 0):
+            raise ValueError(f"pressure_noise must be >= 0, got {noise!r}")
+        self.pressure_noise = float(noise)
+
+    def step(self, a):
+        """Hold ``a`` for ``dt``; return ``s_{t+1}`` (2,) in mm (:meth:`SimulatedPlant.step`).
+
+        With ``pressure_noise`` > 0, each pressurised chamber's pressure first takes a random
+        kick of rms ``pressure_noise * sqrt(dt / 0.1 s)`` (a diffusion: the same statistics at
+        any control rate), clipped to [0, 1]; drawn from the plant's seeded generator.
+        """
+        if self.pressure_noise > 0:
+            kick = self._rng.normal(0.0, self.pressure_noise * np.sqrt(self.dt / 0.1), 4)
+            self._x[:4] = np.clip(self._x[:4] + kick * (self._x[:4] > 0), 0.0, 1.0)
+        return super().step(a)
 
     @property
     def chamber_function(self) -> ca.Function:

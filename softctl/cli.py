@@ -24,6 +24,9 @@ from .solvers import UPDATE_RULES
 __all__ = ["main"]
 
 DEFAULT_TASKS = {"finger": "sine-steps", "pneumatic": "spiral"}
+_PRESET_HELP = ("the plant's reading: finger default (10 Hz) or paper (5 Hz, actuator lag: the "
+                "paper's initial matrices); pneumatic rig (a real rig's signature) or smooth "
+                "(the first release's). Default: the first of each")
 
 
 def _table(rows: list[dict]) -> str:
@@ -37,9 +40,12 @@ def _table(rows: list[dict]) -> str:
 
 def _cmd_run(args) -> int:
     options = {} if args.noise_std is None else {"noise_std": args.noise_std}
+    preset = args.preset
     if args.plant_params is not None:
-        options.update(_plant_params(args.plant_params))
-    plant = make_plant(args.plant, dt=args.dt, seed=args.seed, **options)
+        params, recorded_preset = _plant_params(args.plant_params)
+        options.update(params)
+        preset = preset or recorded_preset
+    plant = make_plant(args.plant, preset=preset, dt=args.dt, seed=args.seed, **options)
     task_name = args.task or DEFAULT_TASKS[args.plant]
     task = make_task(task_name, plant.dt)
     data = None
@@ -96,8 +102,9 @@ def _pair(text: str, option: str) -> tuple[float, float]:
     return x, y
 
 
-def _plant_params(path: Path) -> dict:
-    """Physical parameters from a JSON file: ``{"params": {...}}`` or a flat ``{name: value}``."""
+def _plant_params(path: Path) -> tuple[dict, str | None]:
+    """Physical parameters from a JSON file: ``{"params": {...}}`` (a calibration.json, whose
+    ``preset`` comes too) or a flat ``{name: value}``."""
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -105,7 +112,8 @@ def _plant_params(path: Path) -> dict:
     params = record.get("params", record) if isinstance(record, dict) else None
     if not isinstance(params, dict) or not all(isinstance(v, (int, float)) for v in params.values()):
         raise ValueError(f"--plant-params {path}: expected {{\"params\": {{name: number}}}}")
-    return params
+    preset = record.get("preset") if "params" in record else None
+    return params, preset if isinstance(preset, str) else None
 
 
 def _add_init_options(parser) -> None:
@@ -201,6 +209,40 @@ def _cmd_identify(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    from .models import calibrate
+    from .report_calibration import write_calibration
+
+    data = _load_data(args)
+    plant = make_plant(args.plant, preset=args.preset, dt=data.dt)
+    if plant.state_dim != data.s.shape[1] or plant.action_dim != data.a.shape[1]:
+        raise ValueError(f"--data {args.data} is {data.s.shape[1]}-D with {data.a.shape[1]} actions; "
+                         f"the {args.plant} is {plant.state_dim}-D with {plant.action_dim}")
+    params = args.params.split(",") if args.params else None
+    print(f"calibrating {args.plant} ({getattr(plant, 'preset', '')}) on {len(data)} samples of "
+          f"{args.data}, {args.holdout:.0%} held out", file=sys.stderr, flush=True)
+    report = calibrate(plant, data, params, holdout=args.holdout, frame=not args.no_frame,
+                       starts=args.starts, max_iter=args.max_iter,
+                       progress=lambda line: print("  " + line, file=sys.stderr, flush=True))
+    files = write_calibration(report, args.out, preset=getattr(plant, "preset", None),
+                              data=str(args.data), dt_s=data.dt)
+    arx = report["arx_fit_percent_free_run"]
+    rows = [{"parameter": k, "start": f"{report['start'][k]:.6g}", "estimate": f"{v:.6g}",
+             "stderr": f"{report['stderr'][k]:.2g}"} for k, v in report["params"].items()]
+    print(_table(rows))
+    frame = report["frame"]
+    print(f"tracker frame: offset {np.round(frame['offset_mm'], 3).tolist()} mm, "
+          f"rotation {frame['rotation_rad']:.4f} rad")
+    print("free-run fit (%): train " + ", ".join(f"{v:.1f}" for v in report["fit_percent_train"])
+          + "; held out " + ", ".join(f"{v:.1f}" for v in report["fit_percent_free_run"])
+          + ("; best ARX held out " + ", ".join(f"{v:.1f}" for v in arx) if arx else ""))
+    solver = report["solver"]
+    print(f"IPOPT: {solver['status']}, {solver['iterations']} iterations, {solver['seconds']:.1f} s")
+    print("wrote " + ", ".join(str(f) for f in files)
+          + f"\nrun on the twin: softctl run --plant {args.plant} --plant-params {files[0]}")
+    return 0 if solver["success"] else 1
+
+
 def _cmd_tune(args) -> int:
     import json
     from .tuning import BUDGET, SEARCH_SPACES, tune
@@ -209,12 +251,15 @@ def _cmd_tune(args) -> int:
         params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
         print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm  ({trial['seconds']:.1f} s)", flush=True)
 
+    from .experiment import reading
+
     names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
-    out = args.out / args.plant
+    which = reading(make_plant(args.plant, preset=args.preset))
+    out = args.out / which.replace(":", "_")
     out.mkdir(parents=True, exist_ok=True)
     for name in names:
-        print(f"tuning {name} on {args.plant}'s tuning task, budget {BUDGET} runs", flush=True)
-        result = tune(name, plant=args.plant, progress=show)
+        print(f"tuning {name} on {which}'s tuning task, budget {BUDGET} runs", flush=True)
+        result = tune(name, plant=args.plant, preset=args.preset, progress=show)
         path = out / f"tuning_{name}.json"
         path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"best for {name}: {result.best}\nwrote {path}", flush=True)
@@ -384,7 +429,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="reference trajectory (default: sine-steps on the finger, spiral on the pneumatic plant)")
     run.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder")
     run.add_argument("--seed", type=int, default=0, help="seeds babbling and measurement noise")
-    run.add_argument("--dt", type=float, default=0.1, help="control period, s")
+    run.add_argument("--dt", type=float, default=None,
+                     help="control period, s (default: the plant's: 0.1, finger paper 0.2)")
+    run.add_argument("--preset", default=None, help=_PRESET_HELP)
     run.add_argument("--noise-std", type=float, default=None,
                      help="measurement noise, mm (default: the plant's: 0 finger, 0.1 pneumatic)")
     run.add_argument("--fit-samples", type=int, default=None,
@@ -429,6 +476,27 @@ def _parser() -> argparse.ArgumentParser:
     ident.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
     ident.add_argument("--out", type=Path, default=Path("runs/identify"), help="output folder")
     ident.set_defaults(handler=_cmd_identify)
+
+    cal = sub.add_parser(
+        "calibrate", help="fit a plant model's physical parameters to a recording (CasADi + IPOPT)",
+        description="Estimate the named physical parameters of the simulated plant, and the "
+                    "tracker frame's offset and rotation, from a recording: multiple shooting "
+                    "with the plant's own step function, solved by IPOPT. Write "
+                    "OUT/calibration.json (params, standard errors, free-run fits of the model and "
+                    "of the best ARX on the held-out part) and plots.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _add_data_options(cal)
+    cal.add_argument("--plant", required=True, choices=sorted(PLANTS), help="the model to calibrate")
+    cal.add_argument("--preset", default=None, help=_PRESET_HELP)
+    cal.add_argument("--params", default=None,
+                     help="comma-separated parameter names (default: pneumatic pressure_gain,"
+                          "damping,fill_time,vent_time; finger actuation_gain,damping)")
+    cal.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
+    cal.add_argument("--starts", type=int, default=1, help="IPOPT starts (the others random within bounds)")
+    cal.add_argument("--max-iter", type=int, default=100, help="IPOPT iterations per start")
+    cal.add_argument("--no-frame", action="store_true", help="do not estimate the tracker frame")
+    cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
+    cal.set_defaults(handler=_cmd_calibrate)
 
     from .reproduce import REPRODUCTIONS
     reproduce = sub.add_parser(
@@ -558,6 +626,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--controller", default="all",
                       help=f"one of {sorted(SEARCH_SPACES)}, several joined by commas, or all")
     tune.add_argument("--plant", default="finger", choices=sorted(PLANTS))
+    tune.add_argument("--preset", default=None, help=_PRESET_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
     tune.set_defaults(handler=_cmd_tune)
     return parser

@@ -16,7 +16,8 @@ import numpy as np
 from .dataset import babble
 from .tasks import TASKS
 
-__all__ = ["PLANTS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller"]
+__all__ = ["PLANTS", "PRESETS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller",
+           "reading", "tuned", "plant_for_preset"]
 
 
 def _finger(**kw):
@@ -30,6 +31,29 @@ def _pneumatic(robot=1, **kw):
 
 
 PLANTS = {"finger": _finger, "pneumatic": _pneumatic}
+
+# plant -> its readings (the models' PRESETS), the default first. The names are distinct
+# across plants, so a preset's name alone says which plant it belongs to.
+PRESETS = {"finger": ("default", "paper"), "pneumatic": ("rig", "smooth")}
+
+
+def plant_for_preset(preset: str) -> str:
+    """The plant that has a preset of this name; ValueError naming every preset otherwise."""
+    for plant, names in PRESETS.items():
+        if preset in names:
+            return plant
+    raise ValueError(f"unknown preset {preset!r}; the presets are "
+                     + ", ".join(f"{p}: {'/'.join(n)}" for p, n in PRESETS.items()))
+
+
+def reading(plant) -> str:
+    """``"finger"``, ``"pneumatic"`` for a plant in its default reading, else ``"NAME:PRESET"``
+    (``"finger:paper"``, ``"pneumatic:smooth"``): what ``TUNED`` is keyed by."""
+    name = getattr(plant, "name", "") if not isinstance(plant, str) else plant
+    preset = getattr(plant, "preset", None)
+    if preset is None or preset == PRESETS.get(name, (None,))[0]:
+        return name
+    return f"{name}:{preset}"
 
 
 def _adapj(plant, seed, n_samples, data, **options):
@@ -60,8 +84,8 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
         source = hashlib.sha1(np.ascontiguousarray(recorded.s).tobytes()
                               + np.ascontiguousarray(recorded.a).tobytes()).hexdigest()
     else:
-        source = (type(plant).__name__, tuple(plant.params.items()) if hasattr(plant, "params")
-                  else None, plant.dt)
+        source = (type(plant).__name__, getattr(plant, "preset", None), getattr(plant, "pressure_noise", None),
+                  tuple(plant.params.items()) if hasattr(plant, "params") else None, plant.dt)
     key = (source, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
         _TRAINED[key] = RNN.fit(data(), n_samples, seed=seed, **options).export()
@@ -73,15 +97,15 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
 def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=1e-3, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
-    rnn_options = {**tuned(getattr(plant, "name", ""), "rnn"), **options}
+    rnn_options = {**tuned(reading(plant), "rnn"), **options}
     return IFC(_rnn(plant, seed, n_samples, data, recorded, **rnn_options), gain=gain)
 
 
-# The hyperparameters softctl.tuning chose for each controller, per plant, on
-# that plant's tuning task (`softctl tune --plant P --controller all`
-# regenerates them, with every trial, into runs/tuning/P/tuning_NAME.json; the
-# records of the runs that chose these are docs/tuning/P/). make_controller
-# applies them unless the caller overrides them.
+# The hyperparameters softctl.tuning chose for each controller, per plant reading
+# (``reading``), on that reading's tuning task (`softctl tune --plant P [--preset R]
+# --controller all` regenerates them, with every trial, into runs/tuning/READING/;
+# the records of the runs that chose these are docs/tuning/READING/).
+# make_controller applies them unless the caller overrides them.
 TUNED = {
     "finger": {
         "adapj": {"rule": "lm", "trust_radius": 1e-4},
@@ -91,7 +115,7 @@ TUNED = {
         "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
         "ifc": {"gain": 1e-3},
     },
-    "pneumatic": {
+    "pneumatic:smooth": {
         "adapj": {"rule": "lm", "trust_radius": 1e-3},
         "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
         "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
@@ -101,9 +125,10 @@ TUNED = {
 
 
 def tuned(plant_name: str, controller: str) -> dict:
-    """The tuned options of ``controller`` on ``plant_name`` ({} if never tuned there).
+    """The tuned options of ``controller`` on the reading ``plant_name`` (``reading``; {} if never
+    tuned there).
 
-    The real rig (``"rig"``) takes the simulated manipulator's.
+    The real rig (``"rig"``) takes the simulated manipulator's default reading's.
     """
     plant_name = "pneumatic" if plant_name == "rig" else plant_name
     return dict(TUNED.get(plant_name, {}).get(controller, {}))
@@ -126,9 +151,14 @@ def _pick(table: dict, name: str, what: str):
     return table[name]
 
 
-def make_plant(name: str, **options):
-    """A plant by name (``PLANTS``); ``options`` go to its constructor."""
-    return _pick(PLANTS, name, "plant")(**options)
+def make_plant(name: str, preset: str | None = None, **options):
+    """A plant by name (``PLANTS``) in a reading (``PRESETS``; its default if None); ``options``
+    (None values left out) go to its constructor."""
+    builder = _pick(PLANTS, name, "plant")
+    if preset is not None and preset not in PRESETS[name]:
+        raise ValueError(f"{name} has presets {list(PRESETS[name])}, not {preset!r}")
+    options = {k: v for k, v in options.items() if v is not None}
+    return builder(**options) if preset is None else builder(preset=preset, **options)
 
 
 def make_task(name: str, dt: float):
@@ -145,7 +175,7 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     replaces the babbling; ``options`` override the tuned hyperparameters (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
-    options = {**tuned(getattr(plant, "name", ""), name), **options}
+    options = {**tuned(reading(plant), name), **options}
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed))
     if builder in (_rnn, _ifc):

@@ -32,7 +32,7 @@ import numpy as np
 
 from .analysis import arx_system
 
-__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "parse_orders"]
+__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "parse_orders", "signature"]
 
 LAGS = 20
 
@@ -152,3 +152,39 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
                        "D": system.D.tolist(), "dt_s": dataset.dt},
             "ss": system, "tf": ct.ss2tf(system),
             "_arrays": {"time": np.arange(n - n_train + 1) * dataset.dt, "measured": s_test, **arrays[k]}}
+
+
+def signature(dataset, n_fit: int = 100) -> dict:
+    """The figures that tell one plant from another under babbling (issue 13's table), per output.
+
+    - ``B0``, ``A1_over_A0``: the diagonals of ``B0`` and of ``A1`` over ``A0`` of
+      :meth:`softctl.controllers.AdapJ.fit` on the first ``n_fit`` samples (eq. 2.10),
+      unit-free. A positive ``B0`` means the action persists (Sec. 4.1.2's hysteresis
+      compensation); a first-order plant gives ``A1/A0`` = minus its pole and ``B0`` ~ 0.
+    - ``arx1_residual_percent``: the ARX(1, 1) one-step residual's rms over the whole
+      dataset, % of the position's standard deviation (least squares in sample).
+    - ``arx2_vs_arx1_percent``: how much ARX(2, 2)'s residual changes on ARX(1, 1)'s, %
+      (negative = better; "a higher order barely helps" is near 0).
+    - ``arx1_pole``: the ARX(1, 1) state matrix's largest eigenvalue magnitude, per step.
+    - ``workspace_mm``: max minus min of each measured coordinate.
+    """
+    from softctl.controllers import AdapJ
+
+    s, a = dataset.s, dataset.a
+    fit = AdapJ.fit(dataset, n_fit, learn=False)
+    spread = np.nanstd(s, axis=0)
+    rms = []
+    for k in (1, 2):
+        Phi, Y = _regressors(s, a, k)
+        keep = np.isfinite(Phi).all(axis=1) & np.isfinite(Y).all(axis=1)
+        W = np.linalg.lstsq(Phi[keep], Y[keep], rcond=None)[0]
+        rms.append(np.sqrt(np.mean((Y[keep] - Phi[keep] @ W) ** 2, axis=0)))
+    Theta = fit_arx(s, a, 1)[0][0]
+    return {"B0": np.diag(fit.B0[:, : a.shape[1]]).tolist(),
+            "A1_over_A0": (np.diag(fit.A1[:, : s.shape[1]]) / np.diag(fit.A0)).tolist()
+            if s.shape[1] == a.shape[1] else None,
+            "arx1_residual_percent": (100 * rms[0] / spread).tolist(),
+            "arx1_residual_mm": rms[0].tolist(),
+            "arx2_vs_arx1_percent": (100 * (rms[1] / rms[0] - 1)).tolist(),
+            "arx1_pole": float(np.max(np.abs(np.linalg.eigvals(Theta)))),
+            "workspace_mm": (np.nanmax(s, axis=0) - np.nanmin(s, axis=0)).tolist()}

@@ -7,7 +7,8 @@ The procedure, the same for each controller:
    (``BUDGET`` = 18 closed-loop runs, the same for every controller), a
    seeded random subset of ``BUDGET`` points is taken; a smaller grid is run
    whole.
-2. Each candidate is initialised the paper's way on the **default plant**
+2. Each candidate is initialised the paper's way on the **plant reading** tuned for
+   (``softctl.experiment.reading``: a plant in one of its presets)
    (motor babbling with seed 0, the paper's number of samples) and run on the
    **tuning task** :func:`softctl.tasks.tuning` (1-D; 2-D:
    :func:`softctl.tasks.tuning_2d`), which is not a scored task (different
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import tasks
-from .experiment import make_controller, make_plant
+from .experiment import make_controller, make_plant, reading
 from .runner import run
 
 __all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "tune"]
@@ -61,7 +62,7 @@ class TuningResult:
 
     def to_dict(self) -> dict:
         return {"controller": self.controller, "plant": self.plant, "best": self.best,
-                "budget": BUDGET, "task": "tuning" if self.plant == "finger" else "tuning-2d",
+                "budget": BUDGET, "task": "tuning" if self.plant.startswith("finger") else "tuning-2d",
                 "trials": self.trials}
 
 
@@ -80,16 +81,17 @@ def tuning_task(plant, dt: float):
     return tasks.tuning(dt=dt) if plant.state_dim == 1 else tasks.tuning_2d(dt=dt)
 
 
-def tune(controller: str, *, plant: str = "finger", budget: int = BUDGET, seed: int = 0,
-         progress=None) -> TuningResult:
-    """Run the procedure of this module's docstring for one controller on one plant."""
+def tune(controller: str, *, plant: str = "finger", preset: str | None = None, budget: int = BUDGET,
+         seed: int = 0, progress=None) -> TuningResult:
+    """Run the procedure of this module's docstring for one controller on one plant reading
+    (``preset``: one of ``softctl.experiment.PRESETS[plant]``, the default if None)."""
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
     trials = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
-        p = make_plant(plant)
+        p = make_plant(plant, preset=preset)
         c = make_controller(controller, p, seed=seed, **params)
         result = run(p, c, tuning_task(p, p.dt), seed=seed)
         trials.append({"params": params, "mae_mm": result.mae, "std_mm": result.std,
@@ -97,4 +99,4 @@ def tune(controller: str, *, plant: str = "finger", budget: int = BUDGET, seed: 
         if progress:
             progress(trials[-1])
     best = min(trials, key=lambda t: t["mae_mm"])["params"]
-    return TuningResult(controller, plant, best, trials)
+    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials)

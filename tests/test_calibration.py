@@ -1,17 +1,28 @@
-"""Calibration (issue 13, first part): CasADi multiple shooting + IPOPT recovers known parameters."""
+"""Calibration (issue 13): CasADi multiple shooting + IPOPT recovers known parameters, fits
+another robot better than ARX, leaves dropouts out, and the CLI's files run as a twin."""
+
+import json
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
 import softctl
 from softctl.models import PneumaticManipulator, calibrate
 
 
 def test_calibration_recovers_the_parameters_of_the_model_itself():
-    truth = PneumaticManipulator(seed=4)                     # 0.1 mm tracker noise
-    data = softctl.babble(truth, 500, seed=4, kind="walk")
+    """2000 samples of the model's own dynamics (no pressure fluctuations), 0.1 mm tracker noise,
+    3 % of the frames dropped (NaN), three parameters started 30 % off: within 5 % and 3 stderr."""
+    truth = PneumaticManipulator(seed=4, pressure_noise=0)          # 0.1 mm tracker noise
+    data = softctl.babble(truth, 2000, seed=4, kind="walk")
+    lost = np.random.default_rng(0).random(len(data.s)) < 0.03
+    lost[:3] = False
+    data.s[lost] = np.nan
     names = ["pressure_gain", "damping", "fill_time"]
     start = {k: 1.3 * truth.params[k] for k in names}        # 30 % off
-    report = calibrate(PneumaticManipulator(), data, names, start=start)
+    report = calibrate(PneumaticManipulator(pressure_noise=0), data, names, start=start)
     assert report["solver"]["success"], report["solver"]
     for k in names:
         error = report["params"][k] - truth.params[k]
@@ -19,3 +30,53 @@ def test_calibration_recovers_the_parameters_of_the_model_itself():
         assert abs(error) <= 3 * report["stderr"][k] + 1e-12, (k, error, report["stderr"][k])
     assert np.allclose(report["frame"]["offset_mm"], 0, atol=0.2)
     assert min(report["fit_percent_free_run"]) > 95
+
+
+def test_robot_3_calibrated_from_robot_1_beats_the_best_arx_held_out():
+    """Data from another model (the stiffer Robot 3, with the rig preset's pressure
+    fluctuations), calibrated from Robot 1's defaults, and a tracker frame shifted and turned."""
+    data = softctl.babble(PneumaticManipulator(3, seed=1), 600, seed=1, kind="walk")
+    turn = np.deg2rad(4.0)
+    rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    data.s[:] = data.s @ rotation.T + [3.0, -2.0]
+    report = calibrate(PneumaticManipulator(1), data)
+    assert report["solver"]["success"], report["solver"]
+    assert np.all(np.array(report["fit_percent_free_run"]) >= np.array(report["arx_fit_percent_free_run"])), report
+    assert report["frame"]["rotation_rad"] == pytest.approx(turn, abs=0.02)
+    assert np.allclose(report["frame"]["offset_mm"], [3.0, -2.0], atol=1.0)
+
+
+def test_calibrate_rejects_what_it_cannot_use():
+    data = softctl.babble(PneumaticManipulator(), 50, seed=0, kind="walk")
+    with pytest.raises(ValueError, match="unknown parameter"):
+        calibrate(PneumaticManipulator(), data, ["stiffness"])
+    with pytest.raises(ValueError, match="holdout"):
+        calibrate(PneumaticManipulator(), data, holdout=1.5)
+    with pytest.raises(ValueError, match="1-D"):
+        calibrate(softctl.models.PseudoRigidFinger(), data)
+
+
+def test_cli_calibrate_writes_calibration_json_that_run_takes(tmp_path):
+    truth = PneumaticManipulator(seed=2, preset="smooth", damping=0.008)
+    data = softctl.babble(truth, 250, seed=2, kind="walk")
+    data.to_csv(tmp_path / "rec.csv")
+    out = tmp_path / "cal"
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", "calibrate", "--plant", "pneumatic",
+                           "--preset", "smooth", "--data", str(tmp_path / "rec.csv"),
+                           "--s-columns", "s0,s1", "--a-columns", "a0,a1", "--time-column", "t", "--s-origin", "none",
+                           "--params", "damping",
+                           "--holdout", "0.3", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    record = json.loads((out / "calibration.json").read_text())
+    for key in ("params", "stderr", "fit_percent_free_run", "arx_fit_percent_free_run", "fit_percent_train"):
+        assert key in record
+    assert record["preset"] == "smooth" and len(record["fit_percent_free_run"]) == 2
+    assert record["params"]["damping"] == pytest.approx(0.008, rel=0.05)
+    assert (out / "calibration.png").stat().st_size > 10_000
+    run = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--plant", "pneumatic", "--plant-params",
+                          str(out / "calibration.json"), "--out", str(tmp_path / "twin"), "--no-progress"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    result = json.loads((tmp_path / "twin" / "result.json").read_text())
+    assert np.isfinite(result["mae_mm"])

@@ -8,6 +8,11 @@ from softctl.models import PneumaticManipulator
 from softctl.models.pneumatic import chamber_setpoints
 
 
+def quiet(robot=1, **kw):
+    """The deterministic physics: no tracker noise, no pressure fluctuations."""
+    return PneumaticManipulator(robot, noise_std=0, pressure_noise=0, **kw)
+
+
 def settle(plant, a, steps=100):
     plant.reset()
     for _ in range(steps):
@@ -21,8 +26,9 @@ def test_eq_3_2_chamber_mapping(a, expected):
     assert np.allclose(chamber_setpoints()(a).full().ravel(), expected)
 
 
-def test_robot_1_workspace_is_the_papers():
-    plant = PneumaticManipulator(noise_std=0)
+@pytest.mark.parametrize("preset", ["rig", "smooth"])
+def test_robot_1_workspace_is_the_papers(preset):
+    plant = quiet(preset=preset)
     x_span = settle(plant, [1, 0])[0] - settle(plant, [-1, 0])[0]
     y_span = settle(plant, [0, 1])[1] - settle(plant, [0, -1])[1]
     assert x_span == pytest.approx(71.69, rel=0.10)
@@ -30,12 +36,13 @@ def test_robot_1_workspace_is_the_papers():
 
 
 def test_softer_robot_2_reaches_further_stiffer_robot_3_less():
-    reach = {r: np.linalg.norm(settle(PneumaticManipulator(r, noise_std=0), [0.7, 0.4])) for r in (1, 2, 3)}
+    reach = {r: np.linalg.norm(settle(quiet(r), [0.7, 0.4])) for r in (1, 2, 3)}
     assert reach[2] > reach[1] > reach[3]
 
 
-def test_hysteresis_gives_two_branches():
-    plant = PneumaticManipulator(noise_std=0)
+@pytest.mark.parametrize("preset", ["rig", "smooth"])
+def test_hysteresis_gives_two_branches(preset):
+    plant = quiet(preset=preset)
     plant.reset()
     levels = np.linspace(-1, 1, 21)
     branches = []
@@ -52,7 +59,7 @@ def test_hysteresis_gives_two_branches():
 
 
 def test_obstacle_limits_motion_on_its_side_only():
-    free, blocked = PneumaticManipulator(noise_std=0), PneumaticManipulator(noise_std=0, obstacle=1.0)
+    free, blocked = quiet(), quiet(obstacle=1.0)
     assert settle(blocked, [0, 1])[1] < settle(free, [0, 1])[1] - 3.0         # +y: chamber III's side
     assert settle(blocked, [0, -1])[1] == pytest.approx(settle(free, [0, -1])[1], abs=1e-4)
     assert settle(blocked, [1, 0])[0] == pytest.approx(settle(free, [1, 0])[0], abs=1e-3)
@@ -61,7 +68,7 @@ def test_obstacle_limits_motion_on_its_side_only():
 
 
 def test_control_rate_changes_only_the_period():
-    plants = {hz: PneumaticManipulator(dt=1 / hz, noise_std=0) for hz in (8, 10, 15)}
+    plants = {hz: quiet(dt=1 / hz) for hz in (8, 10, 15)}
     assert len({id(p.step_function) for p in plants.values()}) == 1          # one model
     # the same 2 s of action gives the same state whatever the period
     finals = []
@@ -75,18 +82,18 @@ def test_control_rate_changes_only_the_period():
 
 
 def test_disturbance_moves_the_end():
-    plant = PneumaticManipulator(noise_std=0)
-    quiet = settle(plant, [0.2, 0.2])
+    plant = quiet()
+    rest = settle(plant, [0.2, 0.2])
     plant.set_params(disturbance_x=0.005)
-    assert settle(plant, [0.2, 0.2])[0] > quiet[0] + 2.0
+    assert settle(plant, [0.2, 0.2])[0] > rest[0] + 2.0
 
 
 def test_tracker_noise_is_seeded_and_sized():
-    a, b = PneumaticManipulator(seed=4), PneumaticManipulator(seed=4)
+    a, b = PneumaticManipulator(seed=4, pressure_noise=0), PneumaticManipulator(seed=4, pressure_noise=0)
     xs = np.array([a.step([0.1, 0.1]) for _ in range(300)])
     ys = np.array([b.step([0.1, 0.1]) for _ in range(300)])
     assert np.array_equal(xs, ys)
-    clean = PneumaticManipulator(noise_std=0)
+    clean = quiet()
     zs = np.array([clean.step([0.1, 0.1]) for _ in range(300)])
     assert np.std(xs - zs) == pytest.approx(0.1, rel=0.2)
 
@@ -97,3 +104,20 @@ def test_2d_tasks_stay_inside_the_workspace(make):
     task = make()
     assert task.sd.shape[1] == 2 and np.abs(task.sd).max() < 35.0
     assert np.allclose(task.sd[0], 0.0, atol=1e-9) or make is softctl.tasks.tuning_2d
+
+
+def test_pressure_fluctuations_are_seeded_and_the_same_at_every_rate():
+    """"rig"'s pressure kicks: reproducible by seed, and a diffusion (rms ~ sqrt(dt)), so that the
+    spread they cause in a held position is about the same at 10 and 50 Hz."""
+    def spread(dt, seed):
+        plant = PneumaticManipulator(dt=dt, noise_std=0, seed=seed)
+        plant.reset(seed=seed)
+        xs = np.array([plant.step([0.5, 0.0]) for _ in range(int(60 / dt))])
+        return xs[int(5 / dt):, 0]
+    assert np.array_equal(spread(0.1, 3), spread(0.1, 3))
+    assert not np.array_equal(spread(0.1, 3), spread(0.1, 4))
+    slow, fast = np.std(spread(0.1, 3)), np.std(spread(0.02, 3))
+    assert slow > 0.3                                   # mm: the fluctuations show at the output
+    assert fast == pytest.approx(slow, rel=0.35)
+    assert np.std(spread(0.1, 3)) > 5 * np.std(
+        np.array([quiet().step([0.5, 0.0]) for _ in range(600)])[50:, 0])
