@@ -11,6 +11,7 @@ from pathlib import Path
 
 from softctl.dataset import babble
 from softctl.experiment import CONTROLLERS, make_controller, make_task
+from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
 
 from .realtime import enable_realtime
@@ -25,7 +26,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
             time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False,
-            babble_kind: str = "hold", controller_file=None) -> dict:
+            babble_kind: str | None = None, controller_file=None) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
     ``time_scale`` k the loop ticks k times as often on the wall clock.
     ``pacing``: see :mod:`softctl.hil.rig`. ``realtime``: ask for SCHED_FIFO,
@@ -55,6 +56,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
     vent_on_signals(rig)
     try:
         with rig:
+            babble_kind = babble_kind or default_babble_kind(rig)
             if progress and n_samples:
                 print(f"babbling {n_samples} samples ({babble_kind}) on the rig at {rate:g} Hz "
                       f"(x{time_scale:g} of real time)", flush=True)

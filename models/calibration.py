@@ -3,6 +3,9 @@
 >>> report = calibrate(PneumaticManipulator(), dataset, params=["pressure_gain", "damping"])
 >>> report["params"], report["stderr"], report["fit_percent_free_run"]
 
+``softctl calibrate --plant pneumatic --data FILE --out DIR`` runs it on a recording and
+writes ``calibration.json`` and plots (:mod:`softctl.report_calibration`).
+
 The problem (multiple shooting over the recorded sequence, every step a node)::
 
     min   sum_t | R(phi) y(x_t, p) + o - s_t |^2        (t with a measurement; NaN left out)
@@ -15,7 +18,10 @@ The problem (multiple shooting over the recorded sequence, every step a node)::
 CasADi differentiates through its Newton rootfinder, mapped over the sequence
 on two threads; IPOPT (``nlpsol``) solves it with the exact Hessian, started
 from the given (or the plant's) parameters and the free-run simulation at
-them. Parameters are scaled by their starting values.
+them (with ``starts`` > 1, also from random points within the bounds; the
+lowest converged cost wins). Parameters are scaled by their starting values.
+The plant's random parts (the "rig" reading's pressure fluctuations) are not
+in ``F``: they are what the fit leaves as residual.
 
 Reported: the estimates; standard errors from the Gauss-Newton covariance
 ``sigma^2 (J^T J)^-1`` of the free-run residual (``J`` by central
@@ -180,6 +186,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         offset0 = np.nanmean(meas - guess, axis=0) if frame else np.zeros(0)
         return np.concatenate([states.ravel(), theta0, offset0, [0.0] if frame_2d else []])
 
+    built = time.perf_counter()
+    wall = {"hessian": 0.0, "jacobian": 0.0, "ipopt": 0.0}
     rng = np.random.default_rng(seed)
     firsts = [np.ones(len(params))] + [np.exp(rng.uniform(np.log(lo), np.log(hi)))
                                        for _ in range(starts - 1)]
@@ -188,6 +196,9 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         sol = solver(x0=initial_guess(theta0), lbx=lbw, ubx=ubw, lbg=0, ubg=0)
         stats = dict(solver.stats())
         cost = float(sol["f"])
+        wall["hessian"] += stats.get("t_wall_nlp_hess_l", 0.0)
+        wall["jacobian"] += stats.get("t_wall_nlp_jac_g", 0.0)
+        wall["ipopt"] += stats.get("t_wall_total", 0.0)
         tried.append({"start": dict(zip(params, (theta0 * scale).tolist())), "cost": cost,
                       "status": stats.get("return_status"), "iterations": stats.get("iter_count")})
         if progress:
@@ -237,7 +248,11 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
             "fit_percent_free_run": fit_percent(s[N:], predicted[N:]).tolist(),
             "arx_fit_percent_free_run": arx,
             "solver": {"status": stats.get("return_status"), "success": bool(stats.get("success")),
-                       "iterations": stats.get("iter_count"), "seconds": seconds},
+                       "iterations": stats.get("iter_count"), "seconds": seconds,
+                       "seconds_by_part": {"build": built - began, "ipopt": wall["ipopt"],
+                                           "of_which_hessian": wall["hessian"],
+                                           "of_which_constraint_jacobian": wall["jacobian"],
+                                           "after (stderr, fits, ARX)": time.perf_counter() - began - seconds}},
             "starts": tried,
             "_arrays": {"time": np.arange(n + 1) * dt, "measured": s, "simulated": predicted,
                         "split": N, "arx_simulated": arx_sim}}

@@ -59,11 +59,13 @@ def _cmd_run(args) -> int:
             for key in ("rule", "trust_radius"):
                 if getattr(args, key) is not None:
                     options[key] = getattr(args, key)
+        from .experiment import babble_kind
         n = args.fit_samples or CONTROLLERS[args.controller][1]
+        kind = args.babble_kind or babble_kind(plant)
         print(f"initialising {args.controller} on {args.plant} "
-              f"({n} {args.babble_kind} babbling samples, seed {args.seed})", file=sys.stderr)
+              f"({n} {kind} babbling samples, seed {args.seed})", file=sys.stderr)
         if n and args.controller != "jacobian":      # the Jacobian probes the plant instead
-            data = babble(plant, n, seed=args.seed, kind=args.babble_kind)
+            data = babble(plant, n, seed=args.seed, kind=kind)
         controller = make_controller(args.controller, plant, seed=args.seed, n_samples=n, data=data,
                                      **options)
     from .runner import run
@@ -118,9 +120,10 @@ def _plant_params(path: Path) -> tuple[dict, str | None]:
 
 def _add_init_options(parser) -> None:
     """How a controller is initialised: the kind of babbling, or a saved controller instead."""
-    parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default="hold",
+    parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default=None,
                         help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' (a random "
-                             "walk of +-0.14 per step, the rig-safe kind)")
+                             "walk of +-0.14 per step, the rig-safe kind). Default: walk on the "
+                             "pneumatic manipulator's rig reading, hold elsewhere")
     parser.add_argument("--controller-file", type=Path, default=None,
                         help="a controller saved by `softctl fit --save`, run instead of fitting one")
 
@@ -267,13 +270,19 @@ def _cmd_tune(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import REPRODUCTIONS
+    from .experiment import plant_for_preset
+    from .reproduce import PLANTS as ON, REPRODUCTIONS
 
+    presets = {plant_for_preset(p): p for p in args.preset or []}
     names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
+    if args.name != "all" and presets and ON[args.name] not in presets:
+        raise ValueError(f"{args.name} runs on the {ON[args.name]}; --preset {', '.join(presets.values())} "
+                         "is another plant's")
     for name in names:
         out = args.out if len(names) == 1 else args.out / name
-        print(f"reproducing {name} -> {out}", flush=True)
-        outcome = REPRODUCTIONS[name](out, progress=not args.no_progress)
+        options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
+        print(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
+        outcome = REPRODUCTIONS[name](out, progress=not args.no_progress, **options)
         paper = {(r["scenario"], r["controller"]): r for r in outcome["paper"]}
         if not outcome["rows"] or "mae_mm" not in outcome["rows"][0]:
             print("wrote " + ", ".join(outcome["files"]))
@@ -295,6 +304,11 @@ def _cmd_reproduce(args) -> int:
             table.append(line)
         print(_table(table))
         print("wrote " + ", ".join(outcome["files"]))
+    if args.name == "all":
+        from .reproduce.claims import write_claims
+        files = write_claims(args.out)
+        print(files[1].read_text().rstrip())
+        print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
 
@@ -363,7 +377,8 @@ def _cmd_hil_emulate(args) -> int:
                            tracker_clock_drift=args.tracker_clock_drift_ppm * 1e-6,
                            tracker_origin=_pair(args.tracker_origin, "--tracker-origin"),
                            drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
-                           latency=args.latency_ms / 1e3, seed=args.seed).start()
+                           latency=args.latency_ms / 1e3, seed=args.seed,
+                           **({} if args.preset is None else {"preset": args.preset})).start()
     print(f"serial: {emulator.serial_address}", flush=True)
     print(f"tracker: streaming to {args.tracker}", flush=True)
     try:
@@ -507,6 +522,9 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"], help="what to reproduce")
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
+    reproduce.add_argument("--preset", action="append", default=None,
+                           help="a plant reading, for the reproductions on that plant; repeat for "
+                                "both (e.g. --preset paper --preset smooth). " + _PRESET_HELP)
     reproduce.set_defaults(handler=_cmd_reproduce)
 
     analyze = sub.add_parser(
@@ -536,6 +554,8 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--serial", default="pty", help="pty, or tcp://host:port")
     emulate.add_argument("--tracker", default="udp://127.0.0.1:9000", help="where to send tracker frames")
     emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3))
+    emulate.add_argument("--preset", default=None, choices=("rig", "smooth"),
+                         help="the simulated manipulator's reading (default: rig)")
     emulate.add_argument("--time-scale", type=float, default=1.0,
                          help="simulated seconds per wall-clock second")
     emulate.add_argument("--tracker-rate", type=float, default=100.0,

@@ -17,7 +17,7 @@ from .dataset import babble
 from .tasks import TASKS
 
 __all__ = ["PLANTS", "PRESETS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller",
-           "reading", "tuned", "plant_for_preset"]
+           "reading", "tuned", "plant_for_preset", "babble_kind"]
 
 
 def _finger(**kw):
@@ -44,6 +44,18 @@ def plant_for_preset(preset: str) -> str:
             return plant
     raise ValueError(f"unknown preset {preset!r}; the presets are "
                      + ", ".join(f"{p}: {'/'.join(n)}" for p, n in PRESETS.items()))
+
+
+# How each reading babbles when a controller is initialised (make_controller, the CLI,
+# tuning, the reproductions, hil run): the real rig, and the manipulator's default reading
+# fitted to one, with a random walk (the rig-safe excitation of the authors' public
+# recording); the others with the first release's held levels.
+BABBLE_KIND = {"pneumatic": "walk", "rig": "walk"}
+
+
+def babble_kind(plant) -> str:
+    """``"walk"`` or ``"hold"``: how controllers are initialised on this plant (``BABBLE_KIND``)."""
+    return BABBLE_KIND.get(reading(plant), "hold")
 
 
 def reading(plant) -> str:
@@ -115,6 +127,12 @@ TUNED = {
         "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
         "ifc": {"gain": 1e-3},
     },
+    "pneumatic": {
+        "adapj": {"rule": "lm", "trust_radius": 3e-4},
+        "jacobian": {"form": "inverse", "settle_steps": 1, "beta": (1.0, 1.0)},
+        "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 64, "patience": 10},
+    },
     "pneumatic:smooth": {
         "adapj": {"rule": "lm", "trust_radius": 1e-3},
         "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
@@ -171,13 +189,13 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     """A controller by name, initialised the paper's way on babbling data from ``plant``.
 
     ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100);
-    ``data``, a :class:`~softctl.Dataset` already recorded (on the rig, say),
-    replaces the babbling; ``options`` override the tuned hyperparameters (``TUNED``).
+    the babbling is of the plant's kind (``babble_kind``); ``data``, a
+    :class:`~softctl.Dataset` already recorded (on the rig, say), replaces it; ``options`` override the tuned hyperparameters (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
     options = {**tuned(reading(plant), name), **options}
     n = n_samples or paper_samples
-    source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed))
+    source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=babble_kind(plant)))
     if builder in (_rnn, _ifc):
         return builder(plant, seed, n, source, data, **options)
     return builder(plant, seed, n, source, **options)

@@ -26,6 +26,12 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+# The emulated manipulator's reading. These tests are about timing, and compare the rig loop
+# with a pure simulation of the same plant: the smooth reading, without the default one's
+# pressure fluctuations, keeps that comparison about the timing alone.
+PRESET = "smooth"
+
+
 class Emulator:
     """`softctl hil emulate` in a subprocess; ``serial`` is its socket:// address."""
 
@@ -33,7 +39,7 @@ class Emulator:
         self.tracker_port = free_udp_port()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "softctl.cli", "hil", "emulate", "--serial", "tcp://127.0.0.1:0",
-             "--tracker", f"udp://127.0.0.1:{self.tracker_port}", *args],
+             "--tracker", f"udp://127.0.0.1:{self.tracker_port}", "--preset", PRESET, *args],
             stdout=subprocess.PIPE, text=True)
         self.serial = self.proc.stdout.readline().split()[-1]
         self.proc.stdout.readline()
@@ -84,7 +90,8 @@ class VentedManipulator:
     name = "pneumatic"
 
     def __init__(self, dt, seed, settle, drop=0.0):
-        self.plant, self.dt, self.settle, self.started = PneumaticManipulator(dt=dt, seed=seed), dt, settle, False
+        self.plant = PneumaticManipulator(dt=dt, seed=seed, preset=PRESET)
+        self.dt, self.settle, self.started = dt, settle, False
         self.drop, self.rng = drop, np.random.default_rng(seed)
 
     def reset(self, seed=None):

@@ -15,6 +15,9 @@ from .fig4_4 import reproduce_fig4_4
 
 REPRODUCTIONS = {"table2.1": reproduce_table2_1, "table4.1": reproduce_table4_1, "fig4.2": reproduce_fig4_2,
                  "table4.2": reproduce_table4_2, "fig4.4": reproduce_fig4_4}
+# the plant each reproduction runs on (None: no plant), for --preset
+PLANTS = {"table2.1": None, "table4.1": "finger", "fig4.2": "finger", "table4.2": "pneumatic",
+          "fig4.4": "pneumatic"}
 
-__all__ = ["REPRODUCTIONS", "reproduce_table2_1", "reproduce_table4_1", "reproduce_fig4_2", "reproduce_table4_2",
+__all__ = ["REPRODUCTIONS", "PLANTS", "reproduce_table2_1", "reproduce_table4_1", "reproduce_fig4_2", "reproduce_table4_2",
            "reproduce_fig4_4"]

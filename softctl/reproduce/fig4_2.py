@@ -40,12 +40,14 @@ CLAIMS = [
 ]
 
 
-def cases(seed: int = 0) -> list[Case]:
+def cases(seed: int = 0, preset: str | None = None) -> list[Case]:
     out = []
+    options = {} if preset is None else {"preset": preset}
     for sweep, (param, default) in SWEPT.items():
         for ratio in RATIOS:
             for name in ORDER:
-                out.append(Case("finger", {param: default * ratio}, name, "sine-steps", seed))
+                out.append(Case("finger", {param: default * ratio}, name, "sine-steps", seed,
+                                plant_options=dict(options)))
     return out
 
 
@@ -54,9 +56,10 @@ def _matrices(row, which):
     return {"A0": A0, "|A1|": abs(A1), "|B0|": abs(B0), "A1": A1, "B0": B0}
 
 
-def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True) -> dict:
+def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, preset: str | None = None) -> dict:
+    """The sweeps on the finger in reading ``preset`` (its default if None)."""
     out = Path(out)
-    all_cases = cases()
+    all_cases = cases(preset=preset)
     results = run_sweep(all_cases, out, n_jobs=n_jobs, progress=progress)
     by_id = {r["id"]: r for r in results}
     failed = [r for r in results if r["status"] != "ok"]

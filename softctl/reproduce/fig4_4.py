@@ -28,10 +28,11 @@ DISTURBANCE_FRACTION = 0.4     # of the pressure gain
 DISTURBANCE_HOLD_S = 0.5
 
 
-def reproduce_fig4_4(out: Path, *, seed: int = 1, progress: bool = True) -> dict:
+def reproduce_fig4_4(out: Path, *, seed: int = 1, progress: bool = True, preset: str | None = None) -> dict:
+    """Fig. 4.4 on Robot 1 in reading ``preset`` (its default if None)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    plant = make_plant("pneumatic", robot=1, dt=0.1, seed=seed)
+    plant = make_plant("pneumatic", preset=preset, robot=1, dt=0.1, seed=seed)
     controller = make_controller("adapj", plant, seed=0)
     task = tasks.lissajous(dt=plant.dt)
     rounds = [task.marks[f"round {i}"] for i in range(1, 6)]

@@ -46,10 +46,11 @@ PAPER = [{"scenario": "sine-steps", "controller": name, "mae_mm": mae, "std_mm":
          for name, (mae, std, ms, n, fit) in _PAPER.items()]
 
 
-def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True) -> dict:
-    """Run the comparison; write ``table4.1.json``, ``table4.1.md``, ``fig4.1.png`` and each run."""
+def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, preset: str | None = None) -> dict:
+    """Run the comparison on the finger in reading ``preset`` (its default if None); write
+    ``table4.1.json``, ``table4.1.md``, ``fig4.1.png`` and each run."""
     out = Path(out)
-    plant = make_plant("finger")
+    plant = make_plant("finger", preset=preset)
     task = tasks.sine_steps(dt=plant.dt)
     results, rows = {}, []
     for name in ORDER:
@@ -70,7 +71,7 @@ def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True) -> di
             print(f"  {name}: MAE {result.mae:.3f} ± {result.std:.3f} mm, "
                   f"{row['step_time_us_mean']:.1f} us/step, fit {row['fit_time_ms']:.1f} ms", flush=True)
     notes = [
-        "Ours: noise-free PseudoRigidFinger, sine-steps task, seed 0; "
+        f"Ours: noise-free PseudoRigidFinger (preset {plant.preset}, {1 / plant.dt:g} Hz), sine-steps task, seed 0; "
         "paper: Table 4.1 (i5-12500H PC). Step time is the mean wall time of `act`.",
         "MAE over the sinusoid (0-250 s) / over the holds and their steps (250-500 s), mm: "
         + ", ".join(f"{r['controller']} {r['mae_sine_mm']:.3f} / {r['mae_holds_mm']:.3f}" for r in rows),

@@ -24,7 +24,7 @@ import numpy as np
 
 from softctl import tasks
 from softctl.dataset import babble
-from softctl.experiment import make_controller, make_plant, tuned
+from softctl.experiment import make_controller, make_plant, reading, tuned
 from softctl.runner import run
 
 from .report import write_comparison
@@ -65,36 +65,39 @@ PAPER = [{"scenario": scenario, "controller": name, "mae_mm": mae, "std_mm": std
 _WORKER: dict = {}   # per worker process: the controllers, built once
 
 
-def _controller(name: str, rnn_export: dict):
+def _controller(name: str, rnn_export: dict, preset: str | None):
     """The controller ``name`` as initialised on Robot 1 at 10 Hz (built once per process)."""
-    if name not in _WORKER:
+    if (name, preset) not in _WORKER:
         from softctl.controllers import IFC, RNN
+        robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
         if name in ("rnn", "ifc"):
             rnn = RNN.from_export(rnn_export)
-            gain = tuned("pneumatic", "ifc").get("gain")
-            _WORKER[name] = rnn if name == "rnn" else (IFC(rnn) if gain is None else IFC(rnn, gain))
+            gain = tuned(reading(robot1), "ifc").get("gain")
+            controller = rnn if name == "rnn" else (IFC(rnn) if gain is None else IFC(rnn, gain))
         else:
-            _WORKER[name] = make_controller(name, make_plant("pneumatic", robot=1, dt=0.1), seed=0)
-    return _WORKER[name]
+            controller = make_controller(name, robot1, seed=0)
+        _WORKER[(name, preset)] = controller
+    return _WORKER[(name, preset)]
 
 
-def _run_one(name: str, task_name: str, scenario: str, trial: int, rnn_export: dict) -> dict:
-    plant = make_plant("pneumatic", robot=SCENARIOS[scenario]["robot"], dt=SCENARIOS[scenario]["dt"],
-                       seed=trial)
+def _run_one(name: str, task_name: str, scenario: str, trial: int, rnn_export: dict,
+             preset: str | None = None) -> dict:
+    plant = make_plant("pneumatic", preset=preset, robot=SCENARIOS[scenario]["robot"],
+                       dt=SCENARIOS[scenario]["dt"], seed=trial)
     task = TASKS[task_name](dt=plant.dt)
-    result = run(plant, _controller(name, rnn_export), task, seed=trial)
+    result = run(plant, _controller(name, rnn_export, preset), task, seed=trial)
     return {"controller": name, "task": task_name, "scenario": scenario, "trial": trial,
             "error": result.error, "s": result.s, "step_time": result.step_time,
             "summary": result.summary()}
 
 
 def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, trials=TRIALS,
-                       scenarios=None, rnn_options=None) -> dict:
+                       scenarios=None, rnn_options=None, preset: str | None = None) -> dict:
     """Run the 120 runs; write ``table4.2.json``, ``table4.2.md`` and ``fig4.3.png``.
 
     ``trials``, ``scenarios`` (names of ``SCENARIOS``) and ``rnn_options``
     (e.g. ``{"max_epochs": 3}``) shrink the protocol for quick checks; the
-    defaults are the paper's.
+    defaults are the paper's. ``preset``: the manipulator's reading (its default if None).
     """
     scenarios = list(scenarios or SCENARIOS)
     from joblib import Parallel, delayed
@@ -102,10 +105,10 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
     out = Path(out)
     if progress:
         print("  initialising on Robot 1 at 10 Hz (RNN: 5000 samples)", flush=True)
-    robot1 = make_plant("pneumatic", robot=1, dt=0.1)
+    robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
     rnn = make_controller("rnn", robot1, seed=0, **(rnn_options or {}))
     export = rnn.export()
-    jobs = [(name, task, scenario, trial, export)
+    jobs = [(name, task, scenario, trial, export, preset)
             for task in TASKS for scenario in scenarios for name in CONTROLLERS for trial in trials]
     if progress:
         print(f"  {len(jobs)} runs on {n_jobs} worker(s)", flush=True)
@@ -128,12 +131,12 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
                              "n_params": first["n_params"], "fit_time_ms": first["fit_time_ms"],
                              "n_fit_samples": first["n_fit_samples"]})
     wins = _lowest_per_row(rows)
-    notes = ["Ours: the simulated PneumaticManipulator (tracker noise 0.1 mm), 3 trials per cell "
+    notes = [f"Ours: the simulated PneumaticManipulator, preset {robot1.preset} (tracker noise 0.1 mm), 3 trials per cell "
              "(noise seeds 1-3); MAE and std over the pooled samples of the 3 trials. "
              "Paper: Table 4.2, the real rig; its 'triangle' rows are our star task.",
              "Lowest MAE per row, ours: " + ", ".join(f"{k}: {v}" for k, v in wins.items())]
     json_path, md_path = write_comparison(out, "table4.2", rows, PAPER, notes)
-    figure(runs, scenarios, out / "fig4.3.png")
+    figure(runs, scenarios, out / "fig4.3.png", preset)
     return {"rows": rows, "paper": PAPER, "files": [str(json_path), str(md_path), str(out / "fig4.3.png")]}
 
 
@@ -145,7 +148,7 @@ def _lowest_per_row(rows) -> dict:
     return {k: v[0] for k, v in best.items()}
 
 
-def figure(runs, scenarios, path: Path) -> Path:
+def figure(runs, scenarios, path: Path, preset: str | None = None) -> Path:
     """Fig. 4.3: per scenario (rows) and task (columns), target and first-trial trajectories."""
     from softctl.plots import plt
 
@@ -154,7 +157,7 @@ def figure(runs, scenarios, path: Path) -> Path:
     first_trial = min(r["trial"] for r in runs)
     for i, scenario in enumerate(scenarios):
         spec = SCENARIOS[scenario]
-        plant = make_plant("pneumatic", robot=spec["robot"], dt=spec["dt"])
+        plant = make_plant("pneumatic", preset=preset, robot=spec["robot"], dt=spec["dt"])
         workspace = babble(plant, 2000, seed=0).s
         for j, task_name in enumerate(TASKS):
             ax = axes[i, j]
