@@ -73,7 +73,8 @@ class Result:
         return int((~np.isfinite(self.error)).sum())
 
     def summary(self) -> dict:
-        """The figures of ``result.json`` (see DESIGN.md, "Result files")."""
+        """The figures of ``result.json``: the run's error, timing, fit and fault counts, and the
+        controller's matrices where it has them."""
         out = {k: self.info.get(k) for k in ("controller", "plant", "task")}
         out.update(
             mae_mm=self.mae,

@@ -46,7 +46,8 @@ def _finite_rows(Phi: np.ndarray, target: np.ndarray):
                          f"too few for {Phi.shape[1]} unknowns")
     return Phi[keep], target[keep]
 
-# The values softctl.tuning chose on the tuning task (softctl.experiment.TUNED[plant]["adapj"]).
+# AdapJ's own defaults (the paper's eq. 2.12 rule with a trust region). softctl.experiment.make_controller
+# applies each plant reading's tuned values over them (softctl.experiment.TUNED[reading]["adapj"]).
 DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
 
 

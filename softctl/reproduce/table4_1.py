@@ -7,8 +7,8 @@ Protocol: the default :class:`~softctl.models.PseudoRigidFinger` (noise-free),
 paper's way with the paper's amount of data (AdapJ and RNN_100: the first 100
 babbling samples; MPC, RNN and IFC: 5000; Jacobian: one increment per
 actuator) and runs with the hyperparameters the tuning procedure
-(:mod:`softctl.tuning`, on the tuning task) chose, which are the defaults in
-the code. IFC uses the RNN's trained network, so its training time is the
+(:mod:`softctl.tuning`, on the tuning task) chose for the finger's reading
+(``softctl.experiment.TUNED``, applied by ``make_controller``). IFC uses the RNN's trained network, so its training time is the
 RNN's, as in the paper.
 """
 
