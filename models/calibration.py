@@ -84,7 +84,8 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
 
 def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool = True,
               start: dict | None = None, lower: dict | None = None, upper: dict | None = None,
-              starts: int = 1, seed: int = 0, max_iter: int = 100, progress=None) -> dict:
+              starts: int = 1, seed: int = 0, max_iter: int = 100, hessian: str = "exact",
+              progress=None) -> dict:
     """Estimate ``params`` and, with ``frame``, the tracker frame from ``dataset``.
 
     Parameters
@@ -106,6 +107,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     starts : int
         IPOPT runs: the first from ``start``, the others from log-uniform draws within the
         bounds (seeded by ``seed``); the lowest cost wins.
+    hessian : {"exact", "limited-memory"}
+        IPOPT's Hessian: CasADi's exact one (through the Radau step's rootfinder), or L-BFGS.
     progress : callable, optional
         Called with one line of text after each start.
 
@@ -123,6 +126,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     params = list(default_params(plant) if params is None else params)
     if starts < 1:
         raise ValueError(f"starts must be >= 1, got {starts}")
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
     unknown = [n for n in params if n not in names]
     if unknown or not params:
         raise ValueError(f"unknown parameter(s) {unknown} of {type(plant).__name__}; it has {names}")
@@ -176,7 +181,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         lbw[-1], ubw[-1] = -np.pi, np.pi
     solver = ca.nlpsol("calibration", "ipopt", {"x": w, "f": ca.sumsqr(residual), "g": g},
                        {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
-                        "ipopt.tol": 1e-9, "ipopt.sb": "yes"})
+                        "ipopt.tol": 1e-9, "ipopt.sb": "yes", "ipopt.hessian_approximation": hessian})
 
     def initial_guess(theta0):
         """The free run at ``theta0`` (scaled) as the states; the offset that centres it."""

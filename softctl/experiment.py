@@ -128,10 +128,19 @@ TUNED = {
         "ifc": {"gain": 1e-3},
     },
     "pneumatic": {
-        "adapj": {"rule": "lm", "trust_radius": 3e-4},
+        "adapj": {"rule": "lm", "trust_radius": 1e-5},
         "jacobian": {"form": "inverse", "settle_steps": 1, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 64, "patience": 10},
+        "mpc": {"horizon": 5, "r_weight": 1.0, "window": 50},
+        "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
+        "ifc": {"gain": 1e-3},
+    },
+    "finger:paper": {
+        "adapj": {"rule": "lm", "trust_radius": 3e-4},
+        "jacobian": {"form": "inverse", "settle_steps": 10, "beta": (1.0, 1.0)},
+        "mpc": {"horizon": 10, "r_weight": 10.0, "window": 10},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 128, "patience": 30},
+        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
+        "ifc": {"gain": 1e-3},
     },
     "pneumatic:smooth": {
         "adapj": {"rule": "lm", "trust_radius": 1e-3},
