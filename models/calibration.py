@@ -35,6 +35,8 @@ within 0.1 %.
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 
 import casadi as ca
@@ -43,13 +45,26 @@ import numpy as np
 __all__ = ["calibrate", "default_params"]
 
 _INTERPRETED: dict = {}
+HESSIANS = ("exact", "gauss-newton", "limited-memory")
+# -O1: measured on 4000 samples, -O0 compiles in 11 s but IPOPT then takes 77 s; -O1 22 s and 29 s
+JIT_FLAGS = "-O1"
 
 
-def _step(plant) -> ca.Function:
+def _step(plant, compiled: bool = False) -> ca.Function:
+    """The plant's Radau step as a differentiable (interpreted) function; with ``compiled``, it
+    and the derivatives IPOPT asks of it are JIT-compiled by the C compiler (once per plant
+    class and process). The interpreted step is the one CasADi differentiates either way."""
     from .plant import _step_function
-    key = (type(plant), plant.model.key)
+    key = (type(plant), plant.model.key, compiled)
     if key not in _INTERPRETED:
-        _INTERPRETED[key] = _step_function(plant.model, "radau", False)
+        step = _step_function(plant.model, "radau", False)
+        if compiled:
+            jit = {"jit": True, "compiler": "shell",
+                   "jit_options": {"flags": [JIT_FLAGS], "verbose": False,
+                                   "directory": tempfile.gettempdir() + os.sep}}
+            step = ca.Function("step", step.mx_in(), step.call(step.mx_in()), step.name_in(),
+                               step.name_out(), {**jit, "der_options": jit})
+        _INTERPRETED[key] = step
     return _INTERPRETED[key]
 
 
@@ -85,7 +100,7 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
 def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool = True,
               start: dict | None = None, lower: dict | None = None, upper: dict | None = None,
               starts: int = 1, seed: int = 0, max_iter: int = 100, hessian: str = "exact",
-              progress=None) -> dict:
+              compiled: bool | None = None, progress=None) -> dict:
     """Estimate ``params`` and, with ``frame``, the tracker frame from ``dataset``.
 
     Parameters
@@ -107,8 +122,14 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     starts : int
         IPOPT runs: the first from ``start``, the others from log-uniform draws within the
         bounds (seeded by ``seed``); the lowest cost wins.
-    hessian : {"exact", "limited-memory"}
-        IPOPT's Hessian: CasADi's exact one (through the Radau step's rootfinder), or L-BFGS.
+    hessian : {"exact", "gauss-newton", "limited-memory"}
+        IPOPT's Hessian of the Lagrangian: CasADi's exact one (through the Radau step's
+        rootfinder), the Gauss-Newton ``2 J^T J`` of the residual (no second derivatives of the
+        dynamics), or IPOPT's L-BFGS.
+    compiled : bool, optional
+        JIT-compile the step's derivatives with the system C compiler (about 20 s once per
+        process, then IPOPT's iterations about 3x faster). Default: when there is a compiler
+        and the recording is longer than 1000 samples.
     progress : callable, optional
         Called with one line of text after each start.
 
@@ -126,8 +147,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     params = list(default_params(plant) if params is None else params)
     if starts < 1:
         raise ValueError(f"starts must be >= 1, got {starts}")
-    if hessian not in ("exact", "limited-memory"):
-        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    if hessian not in HESSIANS:
+        raise ValueError(f"hessian must be one of {HESSIANS}, got {hessian!r}")
     unknown = [n for n in params if n not in names]
     if unknown or not params:
         raise ValueError(f"unknown parameter(s) {unknown} of {type(plant).__name__}; it has {names}")
@@ -157,31 +178,61 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     known = np.isfinite(meas)
     frame_2d = frame and ds == 2
 
-    X = ca.MX.sym("X", nx, N + 1)
-    theta = ca.MX.sym("theta", len(params))
-    o = ca.MX.sym("o", ds) if frame else ca.DM.zeros(ds)
-    phi = ca.MX.sym("phi") if frame_2d else ca.DM(0)
-    p_full = ca.vertcat(*[theta[idx.index(i)] * scale[idx.index(i)] if i in idx else nominal[i]
+    # Every node carries its own copy of the unknowns u = [theta, o, phi], tied by u_{t+1} = u_t:
+    # the same problem, but its Hessian and constraint Jacobian are block-banded instead of
+    # having dense rows for the unknowns, which makes CasADi's sparsity colouring (the build)
+    # and IPOPT's factorisation scale with N rather than N^2 (the "distributed parameter"
+    # trick of CasADi's users: casadi/casadi#1400, adbuerger/casiopeia#8).
+    n_theta = len(params)
+    nu = n_theta + (ds if frame else 0) + (1 if frame_2d else 0)
+    Z = ca.MX.sym("Z", nx + nu, N + 1)
+    X, U = Z[:nx, :], Z[nx:, :]
+    u = ca.MX.sym("u", nu)
+    p_full = ca.vertcat(*[u[idx.index(i)] * scale[idx.index(i)] if i in idx else nominal[i]
                           for i in range(len(names))])
-    nxt = _step(plant).map(N, "thread", 2)(X[:, :N], ca.DM(a[:N].T), ca.repmat(p_full, 1, N),
-                                           ca.DM.ones(1, N) * dt)
-    g = ca.vec(X[:, 1:] - nxt[:nx, :])
-    y = plant.output_function.map(N + 1)(X, ca.repmat(p_full, 1, N + 1))
+    P = ca.Function("p_of_u", [u], [p_full]).map(N + 1)(U)
+    # the recording enters as the NLP's parameter, not as constants: the problem's functions
+    # are then the same for every recording of this length (and compile to small code)
+    da = a.shape[1]
+    data = ca.MX.sym("data", da * N + 2 * ds * (N + 1))
+    A_data = ca.reshape(data[: da * N], da, N)
+    S_data = ca.reshape(data[da * N: da * N + ds * (N + 1)], ds, N + 1)
+    M_data = ca.reshape(data[da * N + ds * (N + 1):], ds, N + 1)
+    data_value = np.concatenate([a[:N].ravel(), np.where(known, meas, 0.0).ravel(), known.ravel().astype(float)])
+    if compiled is None:
+        from .plant import _have_compiler
+        compiled = _have_compiler() and N > 1000
+    nxt = _step(plant, compiled).map(N, "thread", 2)(X[:, :N], A_data, P[:, :N], ca.DM.ones(1, N) * dt)
+    g = ca.vec(ca.vertcat(X[:, 1:] - nxt[:nx, :], U[:, 1:] - U[:, :N]))
+    y = plant.output_function.map(N + 1)(X, P)
+    o = U[n_theta: n_theta + ds, :] if frame else ca.DM.zeros(ds, N + 1)
     if frame_2d:
+        phi = U[-1, :]
         c, sn = ca.cos(phi), ca.sin(phi)
         y = ca.vertcat(c * y[0, :] - sn * y[1, :], sn * y[0, :] + c * y[1, :])
-    pred = y + ca.repmat(o, 1, N + 1)
-    residual = (pred - ca.DM(np.where(known, meas, 0.0).T)) * ca.DM(known.T.astype(float))
-    parts = [ca.vec(X), theta] + ([o] if frame else []) + ([phi] if frame_2d else [])
-    w = ca.vertcat(*parts)
-    k0 = nx * (N + 1)
-    lbw, ubw = np.full(w.numel(), -np.inf), np.full(w.numel(), np.inf)
-    lbw[k0: k0 + len(params)], ubw[k0: k0 + len(params)] = lo, hi
+    residual = (y + o - S_data) * M_data
+    w = ca.vec(Z)
+    lbz, ubz = np.full((N + 1, nx + nu), -np.inf), np.full((N + 1, nx + nu), np.inf)
+    # bounds on node 0's copy only: the others equal it, and bounding every copy would give
+    # the interior-point method N times the barrier terms for nothing
+    lbz[0, nx: nx + n_theta], ubz[0, nx: nx + n_theta] = lo, hi
     if frame_2d:
-        lbw[-1], ubw[-1] = -np.pi, np.pi
-    solver = ca.nlpsol("calibration", "ipopt", {"x": w, "f": ca.sumsqr(residual), "g": g},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
-                        "ipopt.tol": 1e-9, "ipopt.sb": "yes", "ipopt.hessian_approximation": hessian})
+        lbz[0, -1], ubz[0, -1] = -np.pi, np.pi
+    lbw, ubw = lbz.ravel(), ubz.ravel()               # vec(Z): node after node
+    options = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
+               "ipopt.tol": 1e-9, "ipopt.sb": "yes"}
+    if hessian == "gauss-newton":
+        # 2 J^T J of the residual, no second derivatives of the dynamics: the residual of node t
+        # depends on node t alone, so this is block-diagonal and costs next to nothing.
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+        J = ca.jacobian(ca.vec(residual), w)
+        options["hess_lag"] = ca.Function("nlp_hess_l", [w, data, lam_f, lam_g],
+                                          [ca.triu(2 * lam_f * ca.mtimes(J.T, J))],
+                                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    else:
+        options["ipopt.hessian_approximation"] = hessian
+    solver = ca.nlpsol("calibration", "ipopt", {"x": w, "p": data, "f": ca.sumsqr(residual), "g": g},
+                       options)
 
     def initial_guess(theta0):
         """The free run at ``theta0`` (scaled) as the states; the offset that centres it."""
@@ -189,7 +240,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         p_start[idx] = theta0 * scale
         guess, states = _free_run(plant, p_start, a[:N], dt, x0, np.zeros(ds), 0.0)
         offset0 = np.nanmean(meas - guess, axis=0) if frame else np.zeros(0)
-        return np.concatenate([states.ravel(), theta0, offset0, [0.0] if frame_2d else []])
+        unknowns = np.concatenate([theta0, offset0, [0.0] if frame_2d else []])
+        return np.hstack([states, np.tile(unknowns, (N + 1, 1))]).ravel()
 
     built = time.perf_counter()
     wall = {"hessian": 0.0, "jacobian": 0.0, "ipopt": 0.0}
@@ -198,12 +250,13 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
                                        for _ in range(starts - 1)]
     tried, best = [], None
     for i, theta0 in enumerate(firsts):
-        sol = solver(x0=initial_guess(theta0), lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+        solve_began = time.perf_counter()
+        sol = solver(x0=initial_guess(theta0), p=data_value, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+        wall["ipopt"] += time.perf_counter() - solve_began
         stats = dict(solver.stats())
         cost = float(sol["f"])
         wall["hessian"] += stats.get("t_wall_nlp_hess_l", 0.0)
         wall["jacobian"] += stats.get("t_wall_nlp_jac_g", 0.0)
-        wall["ipopt"] += stats.get("t_wall_total", 0.0)
         tried.append({"start": dict(zip(params, (theta0 * scale).tolist())), "cost": cost,
                       "status": stats.get("return_status"), "iterations": stats.get("iter_count")})
         if progress:
@@ -213,10 +266,11 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         if best is None or rank > best[0]:
             best = (rank, sol["x"].full().ravel(), stats)
     _, w_opt, stats = best
-    estimate = w_opt[k0: k0 + len(params)] * scale
-    offset = w_opt[k0 + len(params): k0 + len(params) + ds] if frame else np.zeros(ds)
-    rotation = float(w_opt[-1]) if frame_2d else 0.0
-    x_start = w_opt[:nx]
+    node0 = w_opt[: nx + nu]                          # node 0: x_0 and the unknowns
+    estimate = node0[nx: nx + n_theta] * scale
+    offset = node0[nx + n_theta: nx + n_theta + ds] if frame else np.zeros(ds)
+    rotation = float(node0[-1]) if frame_2d else 0.0
+    x_start = node0[:nx]
     seconds = time.perf_counter() - began
 
     def run(values, steps):
