@@ -47,6 +47,8 @@ from urllib.parse import urlparse
 
 import numpy as np
 
+from softctl.models.pneumatic import action_from_levels
+
 from . import protocol as p
 from .tracker import pack_datagram
 
@@ -225,7 +227,7 @@ class RigEmulator:
             h = min(max((now - last) * self.time_scale, 1e-6), 10 * nominal)
             last = now
             self.plant.dt = h
-            s = self.plant.step(np.clip([applied[0] - applied[1], applied[2] - applied[3]], -1, 1))
+            s = self.plant.step(action_from_levels(applied))          # eq. 3.2's inverse
             sim_time += h
             with self._lock:
                 if now - self._last_command > WATCHDOG_S and self.setpoints.any():

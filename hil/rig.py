@@ -68,6 +68,7 @@ import time
 import numpy as np
 
 from softctl._checks import as_vector
+from softctl.models.pneumatic import chamber_levels
 
 from .log import SampleLog
 from .tracker import TrackerSample
@@ -80,9 +81,8 @@ class RigSafetyStop(RuntimeError):
     """The run was stopped and the rig vented: tracker lost, or the end left the workspace."""
 
 
-def chamber_setpoints(a: np.ndarray) -> np.ndarray:
-    """Eq. 3.2: ``[a_h, a_v] -> [a_I, a_II, a_III, a_IV]``."""
-    return np.array([max(0.0, a[0]), max(0.0, -a[0]), max(0.0, a[1]), max(0.0, -a[1])])
+# Eq. 3.2, written once with the model: ``[a_h, a_v] -> [a_I, a_II, a_III, a_IV]``.
+chamber_setpoints = chamber_levels
 
 
 PACINGS = ("auto", "clock", "tracker")

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from softctl.dataset import babble
-from softctl.experiment import CONTROLLERS, make_controller, make_task
+from softctl.experiment import CONTROLLERS, make_controller, make_task, tuned
 from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
 
@@ -26,7 +26,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
             time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False,
-            babble_kind: str | None = None, controller_file=None) -> dict:
+            babble_kind: str | None = None, controller_file=None, tuned_for: str | None = None) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
     ``time_scale`` k the loop ticks k times as often on the wall clock.
     ``pacing``: see :mod:`softctl.hil.rig`. ``realtime``: ask for SCHED_FIFO,
@@ -68,7 +68,8 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                                                  if rig.frames_per_step else "")
                       + (f"; tracker measured at {rate_hz:.1f} Hz" if rate_hz else ""), flush=True)
             ctrl = loaded if loaded is not None else \
-                make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data)
+                make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data,
+                                **({} if tuned_for is None else tuned(tuned_for, controller)))
             rig.controller = ctrl
             rig.phase = "run"
             reference = make_task(task, rig.dt)

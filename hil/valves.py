@@ -22,6 +22,9 @@ from . import protocol as p
 __all__ = ["ValveBoard", "ValveBoardError"]
 
 
+HANDSHAKE_S = 1.0          # how long the first HELLO may take to be answered, s
+
+
 class ValveBoardError(RuntimeError):
     """The board did not answer, answered wrongly, or its port is gone."""
 
@@ -69,7 +72,10 @@ class ValveBoard:
         self.hello: p.Hello | None = None
         self._drain()
         if handshake:
-            frame = self._command(p.HELLO, b"", expect=p.HELLO_REPLY)
+            # the first contact is not time-critical: a board still starting (or a busy
+            # machine) gets about a second, where a command in the loop gets retries x timeout
+            frame = self._command(p.HELLO, b"", expect=p.HELLO_REPLY,
+                                  retries=max(self.retries, int(HANDSHAKE_S / self.timeout)))
             self.hello = p.unpack_hello(frame.payload)
 
     @property
@@ -116,21 +122,22 @@ class ValveBoard:
         self.close()
 
     # -- the exchange --------------------------------------------------------------------
-    def _command(self, type_: int, payload: bytes, *, expect: int) -> p.Frame:
+    def _command(self, type_: int, payload: bytes, *, expect: int, retries: int | None = None) -> p.Frame:
         if self._port is None:
             raise ValveBoardError(f"the valve board at {self.url} is closed")
         self.n_commands += 1
-        for attempt in range(self.retries + 1):
+        retries = self.retries if retries is None else retries
+        for attempt in range(retries + 1):
             self._seq = (self._seq + 1) & 0xFF
             wire = p.encode_frame(type_, self._seq, payload)
             self._io(lambda: self._port.write(wire))
             frame = self._await(self._seq, expect)
             if frame is not None:
                 return frame
-            if attempt < self.retries:
+            if attempt < retries:
                 self.n_retries += 1
         raise ValveBoardError(f"no valid reply from the valve board at {self.url} after "
-                              f"{self.retries + 1} attempts ({self.timeout * 1e3:.0f} ms each; "
+                              f"{retries + 1} attempts ({self.timeout * 1e3:.0f} ms each; "
                               f"last bad frame: {self._reader.last_error or 'none'})")
 
     def _await(self, seq: int, expect: int) -> p.Frame | None:

@@ -249,6 +249,9 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     firsts = [np.ones(len(params))] + [np.exp(rng.uniform(np.log(lo), np.log(hi)))
                                        for _ in range(starts - 1)]
     tried, best = [], None
+    if progress:
+        progress(f"problem built in {built - began:.1f} s: {N + 1} nodes, {w.numel()} variables"
+                 + (", derivatives compiled" if compiled else "") + "; solving with IPOPT")
     for i, theta0 in enumerate(firsts):
         solve_began = time.perf_counter()
         sol = solver(x0=initial_guess(theta0), p=data_value, lbx=lbw, ubx=ubw, lbg=0, ubg=0)

@@ -60,7 +60,7 @@ from scipy.optimize import brentq
 
 from .plant import SimulatedPlant, SymbolicModel
 
-__all__ = ["PneumaticManipulator", "ROBOTS", "chamber_setpoints"]
+__all__ = ["PneumaticManipulator", "ROBOTS", "chamber_setpoints", "chamber_levels", "action_from_levels"]
 
 LENGTH_M = 0.09
 HALF_WORKSPACE_MM = 71.69 / 2        # Sec. 3.2: about 71.69 x 71.69 mm
@@ -79,6 +79,17 @@ def chamber_setpoints() -> ca.Function:
     a = ca.SX.sym("a", 2)
     units = ca.vertcat(ca.fmax(0, a[0]), ca.fmax(0, -a[0]), ca.fmax(0, a[1]), ca.fmax(0, -a[1]))
     return ca.Function("chambers", [a], [units], ["a"], ["a_chambers"])
+
+
+def chamber_levels(a) -> np.ndarray:
+    """Eq. 3.2 in numbers (the rig's hot path): ``[a_h, a_v]`` -> ``[a_I, a_II, a_III, a_IV]``."""
+    return np.maximum(0.0, [a[0], -a[0], a[1], -a[1]])
+
+
+def action_from_levels(levels) -> np.ndarray:
+    """The inverse of eq. 3.2, ``a = [a_I - a_II, a_III - a_IV]`` clipped to [-1, 1]: exact for
+    levels that eq. 3.2 made (the emulator reads commands back with it)."""
+    return np.clip([levels[0] - levels[1], levels[2] - levels[3]], -1.0, 1.0)
 
 
 def _g(theta2):

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import __version__
 from .dataset import BABBLE_KINDS, babble
-from .experiment import CONTROLLERS, PLANTS, TASKS, make_controller, make_plant, make_task
+from .experiment import CONTROLLERS, PLANTS, TASKS, TUNED, make_controller, make_plant, make_task
 from .hil.rig import PACINGS, RigSafetyStop
 from .hil.valves import ValveBoardError
 from .solvers import UPDATE_RULES
@@ -283,26 +283,11 @@ def _cmd_reproduce(args) -> int:
         options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
         print(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
         outcome = REPRODUCTIONS[name](out, progress=not args.no_progress, **options)
-        paper = {(r["scenario"], r["controller"]): r for r in outcome["paper"]}
         if not outcome["rows"] or "mae_mm" not in outcome["rows"][0]:
             print("wrote " + ", ".join(outcome["files"]))
             continue
-        table = []
-        for row in outcome["rows"]:
-            ref = paper.get((row["scenario"], row["controller"]), {})
-            line = {"scenario": row["scenario"], "controller": row["controller"],
-                    "MAE ± std (mm)": f"{row['mae_mm']:.2f} ± {row['std_mm']:.2f}",
-                    "paper (mm)": f"{ref['mae_mm']:.2f} ± {ref['std_mm']:.2f}" if ref else "-"}
-            if "step_time_us_mean" in row:
-                line["step (ms)"] = f"{row['step_time_us_mean'] / 1e3:.3f}"
-                line["paper (ms)"] = f"{ref['step_time_us_mean'] / 1e3:.2f}" if ref.get("step_time_us_mean") else "-"
-            if row.get("n_params") is not None:
-                line["params"] = row["n_params"]
-            if row.get("fit_time_ms") is not None:
-                line["fit (ms)"] = f"{row['fit_time_ms']:.1f}"
-                line["paper fit (ms)"] = f"{ref['fit_time_ms']:.2f}" if ref.get("fit_time_ms") else "-"
-            table.append(line)
-        print(_table(table))
+        from .reproduce.report import comparison_cells
+        print(_table(comparison_cells(outcome["rows"], outcome["paper"])))
         print("wrote " + ", ".join(outcome["files"]))
     if args.name == "all":
         from .reproduce.claims import write_claims
@@ -399,7 +384,8 @@ def _cmd_hil_run(args) -> int:
                       babble_samples=args.babble, seed=args.seed, settle=args.settle,
                       progress=not args.no_progress, time_scale=args.time_scale,
                       slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime,
-                      babble_kind=args.babble_kind, controller_file=args.controller_file)
+                      babble_kind=args.babble_kind, controller_file=args.controller_file,
+                      tuned_for=args.tuned_for)
     summary, timing = outcome["result"].summary(), outcome["timing"]
     print(_table([{"controller": summary["controller"], "task": summary["task"],
                    "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -589,6 +575,10 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--serial", required=True, help="the valve board's serial URL")
     hil_run_parser.add_argument("--tracker", required=True, help="udp://host:port or vicon://host/subject")
     hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS))
+    hil_run_parser.add_argument("--tuned-for", default=None, choices=sorted(TUNED),
+                                help="whose tuned options the controller takes (default: pneumatic, "
+                                     "the manipulator's rig reading; pneumatic:smooth for an "
+                                     "emulator on --preset smooth)")
     hil_run_parser.add_argument("--task", default="spiral", choices=sorted(TASKS))
     hil_run_parser.add_argument("--rate", type=float, default=10.0, help="control rate, Hz (of plant time)")
     hil_run_parser.add_argument("--time-scale", type=float, default=1.0,

@@ -47,10 +47,11 @@ def plant_for_preset(preset: str) -> str:
 
 
 # How each reading babbles when a controller is initialised (make_controller, the CLI,
-# tuning, the reproductions, hil run): the real rig, and the manipulator's default reading
-# fitted to one, with a random walk (the rig-safe excitation of the authors' public
-# recording); the others with the first release's held levels.
-BABBLE_KIND = {"pneumatic": "walk", "rig": "walk"}
+# tuning, the reproductions): the manipulator's default reading, fitted to a real rig whose
+# recording is a random walk, with a random walk; the others, and `softctl hil run` on the
+# real rig (``"rig"``, whose timing tests were validated with it; --babble-kind walk is
+# there), with the first release's held levels.
+BABBLE_KIND = {"pneumatic": "walk"}
 
 
 def babble_kind(plant) -> str:

@@ -74,7 +74,8 @@ FAST, TRACKING = "5", "2"
 def hil_run(emu, out, *extra, wait=True, time_scale=FAST, rate=10):
     cmd = [sys.executable, "-m", "softctl.cli", "hil", "run", "--serial", emu.serial, "--tracker",
            emu.tracker, "--controller", "adapj", "--task", "spiral", "--rate", str(rate),
-           "--time-scale", time_scale, "--settle", "0.2", "--out", str(out), "--no-progress", *extra]
+           "--time-scale", time_scale, "--settle", "0.2", "--out", str(out), "--no-progress",
+           "--tuned-for", f"pneumatic:{PRESET}", *extra]
     if wait:
         return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -87,7 +88,7 @@ class VentedManipulator:
     put back to its initial state: its hysteresis remembers the babbling)."""
 
     state_dim = action_dim = 2
-    name = "pneumatic"
+    name, preset = "pneumatic", PRESET   # initialised as `hil run --tuned-for pneumatic:smooth` is
 
     def __init__(self, dt, seed, settle, drop=0.0):
         self.plant = PneumaticManipulator(dt=dt, seed=seed, preset=PRESET)

@@ -5,7 +5,7 @@ import pytest
 
 import softctl
 from softctl.models import PneumaticManipulator
-from softctl.models.pneumatic import chamber_setpoints
+from softctl.models.pneumatic import action_from_levels, chamber_levels, chamber_setpoints
 
 
 def quiet(robot=1, **kw):
@@ -24,6 +24,8 @@ def settle(plant, a, steps=100):
                                          ((0, 0), (0, 0, 0, 0))])
 def test_eq_3_2_chamber_mapping(a, expected):
     assert np.allclose(chamber_setpoints()(a).full().ravel(), expected)
+    assert np.allclose(chamber_levels(a), expected)                   # the numeric copy the rig uses
+    assert np.allclose(action_from_levels(chamber_levels(a)), a)     # and its inverse (emulator)
 
 
 @pytest.mark.parametrize("preset", ["rig", "smooth"])

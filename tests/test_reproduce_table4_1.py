@@ -8,7 +8,7 @@ from softctl.cli import main
 def test_table4_1_writes_the_comparison(tmp_path, capsys):
     assert main(["reproduce", "table4.1", "--out", str(tmp_path), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "paper (mm)" in printed and "adapj" in printed
+    assert "MAE ± std (mm) paper" in printed and "adapj" in printed
     doc = json.loads((tmp_path / "table4.1.json").read_text())
     rows = {r["controller"]: r for r in doc["rows"]}
     paper = {r["controller"]: r for r in doc["paper"]["rows"]}

@@ -26,6 +26,25 @@ import numpy as np
 from softctl._checks import as_vector
 
 
+def row_blocks(W: np.ndarray, sizes) -> list[np.ndarray]:
+    """A stacked regression's weights ``W`` (sum(sizes), m) -> the transposed row blocks
+    ``[W[0:n0].T, W[n0:n0+n1].T, ...]``: ``omega = [A0 A1 B0]^T`` (eq. 2.12) into A0, A1, B0,
+    or MPC's ``[Th1 Th2 Th3 Th4]^T`` into its four matrices."""
+    edges = np.cumsum([0, *sizes])
+    if edges[-1] != W.shape[0]:
+        raise ValueError(f"blocks of {list(sizes)} rows do not tile {W.shape[0]} rows")
+    return [W[lo:hi].T for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def finite_rows(Phi: np.ndarray, target: np.ndarray):
+    """The regression rows without a non-finite entry; ValueError if too few remain."""
+    keep = np.isfinite(Phi).all(axis=1) & np.isfinite(target).all(axis=1)
+    if keep.sum() < Phi.shape[1]:
+        raise ValueError(f"only {int(keep.sum())} of {len(keep)} regression rows are finite: "
+                         f"too few for {Phi.shape[1]} unknowns")
+    return Phi[keep], target[keep]
+
+
 def read_inputs(s, sd_next, ds: int):
     """``(s or None, sd_next)`` as float vectors of shape (ds,).
 

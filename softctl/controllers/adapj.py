@@ -28,23 +28,14 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression
 
-from ._common import JumpGate, check_bounds, fitted, read_inputs, read_start
+from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
 
 __all__ = ["AdapJ"]
 
 
 def _split(W: np.ndarray, ds: int, state_order: int) -> tuple:
     """omega = ``[A0 A1 B0]^T`` (eq. 2.12) -> (A0, A1, B0)."""
-    return W[:ds].T, W[ds: ds * (1 + state_order)].T, W[ds * (1 + state_order):].T
-
-
-def _finite_rows(Phi: np.ndarray, target: np.ndarray):
-    """The regression rows without a non-finite entry; ValueError if too few remain."""
-    keep = np.isfinite(Phi).all(axis=1) & np.isfinite(target).all(axis=1)
-    if keep.sum() < Phi.shape[1]:
-        raise ValueError(f"only {int(keep.sum())} of {len(keep)} regression rows are finite: "
-                         f"too few for {Phi.shape[1]} unknowns")
-    return Phi[keep], target[keep]
+    return tuple(row_blocks(W, [ds, ds * state_order, W.shape[0] - ds * (1 + state_order)]))
 
 # AdapJ's own defaults (the paper's eq. 2.12 rule with a trust region). softctl.experiment.make_controller
 # applies each plant reading's tuned values over them (softctl.experiment.TUNED[reading]["adapj"]).
@@ -144,7 +135,7 @@ class AdapJ:
         t = np.arange(first, n)
         columns = [s[t + 1]] + [s[t - k] for k in range(state_order)] \
             + [a[t - 1 - k] for k in range(action_order)]
-        Phi, target = _finite_rows(np.hstack(columns), a[t])
+        Phi, target = finite_rows(np.hstack(columns), a[t])
         W, _, rank, _ = np.linalg.lstsq(Phi, target, rcond=None)
         if rank < Phi.shape[1]:
             warnings.warn(f"babbling data are rank deficient ({rank} < {Phi.shape[1]}): "

@@ -30,8 +30,7 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
-from ._common import JumpGate, check_bounds, fitted, read_inputs, read_start
-from .adapj import _finite_rows
+from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
 
 __all__ = ["IterativeMPC"]
 
@@ -42,7 +41,7 @@ DEFAULTS = {"horizon": 5, "r_weight": 1.0, "window": 10}
 
 def _split(W: np.ndarray, ds: int, da: int) -> tuple:
     """The regression's weights ``[Th1 Th2 Th3 Th4]^T`` -> (Th1, Th2, Th3, Th4)."""
-    return W[:ds].T, W[ds: 2 * ds].T, W[2 * ds: 2 * ds + da].T, W[2 * ds + da:].T
+    return tuple(row_blocks(W, [ds, ds, da, W.shape[0] - 2 * ds - da]))
 
 
 class IterativeMPC:
@@ -126,7 +125,7 @@ class IterativeMPC:
         data = dataset.head(n_samples)
         s, a = data.s, data.a
         t = np.arange(1, len(data))
-        Phi, target = _finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
+        Phi, target = finite_rows(np.hstack([s[t], s[t - 1], a[t], a[t - 1]]), s[t + 1])
         W = np.linalg.lstsq(Phi, target, rcond=None)[0]
         return fitted(cls(*_split(W, s.shape[1], a.shape[1]), **options), start, len(data), s=s)
 

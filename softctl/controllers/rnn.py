@@ -158,10 +158,7 @@ class RNN:
         self.action_dim = network.head.out_features
         if lstm.input_size != self.state_dim + self.action_dim:
             raise ValueError("network input must be ds + da")
-        self._s_mid = (np.asarray(s_high, float) + np.asarray(s_low, float)) / 2
-        self._s_half = np.maximum((np.asarray(s_high, float) - np.asarray(s_low, float)) / 2, 1e-9)
-        low, high = self.action_bounds
-        self._a_mid, self._a_half = (high + low) / 2, (high - low) / 2
+        self._scale = _Scaler(s_low, s_high, self.action_bounds)
         with torch.no_grad():
             weights = [p.detach().double().numpy().ravel() for p in network.parameters()]
         self._weights = np.concatenate(weights)
@@ -240,6 +237,12 @@ class RNN:
         return controller
 
     @property
+    def state_half_range(self) -> np.ndarray:
+        """Half the range of the states the network was trained on, mm, shape (ds,): inputs
+        are scaled by it (IFC bounds its integral by it); read-only."""
+        return self._scale.s_half
+
+    @property
     def n_params(self) -> int:
         return int(self._weights.size)
 
@@ -249,7 +252,7 @@ class RNN:
         return {"state": {k: v.detach().cpu().numpy().copy() for k, v in self.network.state_dict().items()},
                 "input_size": self.network.lstm.input_size, "output_size": self.action_dim,
                 "hidden": self.hidden, "layers": self.layers,
-                "s_low": self._s_mid - self._s_half, "s_high": self._s_mid + self._s_half,
+                "s_low": self._scale.s_low, "s_high": self._scale.s_high,
                 "action_bounds": self.action_bounds, "name": self.name, "max_jump": self.gate.max_jump,
                 "max_offset": self.gate.max_offset,
                 "fit_time_ms": self.fit_time_ms, "n_fit_samples": self.n_fit_samples,
@@ -273,7 +276,7 @@ class RNN:
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
         """The PyTorch module's output for raw sequences X (N, 5, ds + da): actions (N, da)."""
         torch = _torch()
-        scale = _Scaler(self._s_mid - self._s_half, self._s_mid + self._s_half, self.action_bounds)
+        scale = self._scale
         with torch.no_grad():
             out = self.network.double()(torch.tensor(scale.sequence(X), dtype=torch.float64)).numpy()
         self.network.float()
@@ -283,17 +286,10 @@ class RNN:
         """The controller's own (CasADi) forward pass for raw sequences X (N, 5, ds + da)."""
         out = []
         for seq in np.asarray(X, dtype=float):
-            self._x[:] = self._scaled(seq).ravel()
+            self._x[:] = self._scale.sequence(seq).ravel()
             self._forward()
-            out.append(self._y * self._a_half + self._a_mid)
+            out.append(self._scale.unscale_action(self._y))
         return np.array(out)
-
-    def _scaled(self, seq: np.ndarray) -> np.ndarray:
-        ds = self.state_dim
-        out = np.empty_like(seq)
-        out[:, :ds] = (seq[:, :ds] - self._s_mid) / self._s_half
-        out[:, ds:] = (seq[:, ds:] - self._a_mid) / self._a_half
-        return out
 
     def reset(self, s0) -> None:
         """Start at rest at ``s0``: past states ``s0``, past actions 0."""
@@ -323,27 +319,34 @@ class RNN:
         states[:-2] = states[1:-1]
         states[-2] = s
         states[-1] = target
-        x = self._x.reshape(L, ds + self.action_dim)
-        x[:, :ds] = (states - self._s_mid) / self._s_half
-        x[:, ds:] = (self._actions - self._a_mid) / self._a_half
+        self._scale.into(self._x.reshape(L, ds + self.action_dim), states, self._actions)
         self._forward()
-        return np.clip(self._y * self._a_half + self._a_mid, *self.action_bounds)
+        return np.clip(self._scale.unscale_action(self._y), *self.action_bounds)
 
 
 class _Scaler:
-    """Raw units <-> the network's [-1, 1]."""
+    """Raw units <-> the network's [-1, 1]: the one place the RNN's inputs are scaled (training,
+    the CasADi forward pass, the PyTorch cross-check)."""
 
     def __init__(self, s_low, s_high, action_bounds):
-        self.s_mid = (np.asarray(s_high) + np.asarray(s_low)) / 2
-        self.s_half = np.maximum((np.asarray(s_high) - np.asarray(s_low)) / 2, 1e-9)
+        self.s_low, self.s_high = np.asarray(s_low, float), np.asarray(s_high, float)
+        self.s_mid = (self.s_high + self.s_low) / 2
+        self.s_half = np.maximum((self.s_high - self.s_low) / 2, 1e-9)
+        self.s_half.setflags(write=False)
         low, high = action_bounds
         self.a_mid, self.a_half = (high + low) / 2, (high - low) / 2
 
+    def into(self, out, states, actions) -> None:
+        """Write the scaled ``[states, actions]`` (..., ds + da) into ``out``, in place."""
+        ds = self.s_mid.size
+        out[..., :ds] = (states - self.s_mid) / self.s_half
+        out[..., ds:] = (actions - self.a_mid) / self.a_half
+
     def sequence(self, X):
         ds = self.s_mid.size
-        out = np.array(X, dtype=float)
-        out[..., :ds] = (out[..., :ds] - self.s_mid) / self.s_half
-        out[..., ds:] = (out[..., ds:] - self.a_mid) / self.a_half
+        X = np.asarray(X, dtype=float)
+        out = np.empty_like(X)
+        self.into(out, X[..., :ds], X[..., ds:])
         return out
 
     def action(self, Y):
@@ -396,7 +399,7 @@ class IFC:
         if s is None:
             return self.rnn.act_on(None, sd_next)
         if self._sd is not None:
-            limit = self.rnn._s_half
+            limit = self.rnn.state_half_range
             self._c = np.clip(self._c + self.gain * (self._sd - s), -limit, limit)
         self._sd = sd_next
         return self.rnn.act_on(s, sd_next + self._c)

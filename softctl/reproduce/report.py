@@ -1,11 +1,12 @@
-"""Writing a comparison: the JSON of DESIGN.md and a Markdown table with the paper beside ours."""
+"""Writing a comparison: the JSON (``{"rows", "paper": {"rows"}}``) and our figures beside the
+paper's, built once (:func:`comparison_cells`) for the Markdown file and the CLI's table."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-__all__ = ["write_comparison", "markdown_table"]
+__all__ = ["write_comparison", "markdown_table", "comparison_cells"]
 
 
 def write_comparison(out: Path, name: str, rows: list[dict], paper_rows: list[dict],
@@ -32,22 +33,35 @@ def _paper_row(paper_rows, row):
     return {}
 
 
-def markdown_table(rows, paper_rows, columns=None) -> str:
-    """One line per row: each column as ``ours (paper)``.
+def comparison_cells(rows, paper_rows, columns=None) -> list[dict]:
+    """One dict per row: scenario, controller, then per column ``"H ours"`` and ``"H paper"``
+    (text, "–" if none); columns empty on both sides are left out.
 
     ``columns``: ``[(header, formatter(row) -> str), ...]``; formatter gets
     a row (ours or the paper's) and returns its text, or "" if it has none.
     """
     columns = columns or DEFAULT_COLUMNS
-    header = "| scenario | controller | " + " | ".join(f"{h} ours | paper" for h, _ in columns) + " |"
-    rule = "|" + "---|" * (2 + 2 * len(columns))
-    lines = [header, rule]
+    table = []
     for row in rows:
         paper = _paper_row(paper_rows, row)
-        cells = []
-        for _, fmt in columns:
-            cells += [fmt(row) or "–", (fmt(paper) if paper else "") or "–"]
-        lines.append(f"| {row['scenario']} | {row['controller']} | " + " | ".join(cells) + " |")
+        cells = {"scenario": row["scenario"], "controller": row["controller"]}
+        for header, fmt in columns:
+            cells[f"{header} ours"] = fmt(row) or "–"
+            cells[f"{header} paper"] = (fmt(paper) if paper else "") or "–"
+        table.append(cells)
+    empty = {h for h, _ in columns
+             if all(c[f"{h} ours"] == c[f"{h} paper"] == "–" for c in table)}   # a pair, both sides
+    return [{k: v for k, v in c.items() if k.rsplit(" ", 1)[0] not in empty} for c in table]
+
+
+def markdown_table(rows, paper_rows, columns=None) -> str:
+    """:func:`comparison_cells` as a Markdown table."""
+    table = comparison_cells(rows, paper_rows, columns)
+    if not table:
+        return ""
+    keys = list(table[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(c[k] for k in keys) + " |" for c in table]
     return "\n".join(lines) + "\n"
 
 
