@@ -48,6 +48,7 @@ The firmware (``hil/firmware/``) implements the same format in C.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
@@ -79,12 +80,13 @@ class Frame:
 
 
 def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor.
+
+    The standard library's ``binascii.crc_hqx`` is exactly this CRC (with ``0xFFFF`` as its
+    start value), in C: about 0.1 us a frame against 12 us for a Python loop. The firmware's
+    C version is checked against it in ``tests/test_firmware.py``.
+    """
+    return binascii.crc_hqx(bytes(data), crc)
 
 
 def cobs_encode(data: bytes) -> bytes:

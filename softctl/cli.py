@@ -665,6 +665,8 @@ def _check_paths(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import matplotlib
+    matplotlib.use("Agg")            # the CLI writes figures to files; no screen needed
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command is None:

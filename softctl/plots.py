@@ -1,14 +1,15 @@
-"""Figures the CLI writes. Matplotlib with the Agg backend: no screen needed."""
+"""Figures the CLI writes.
+
+Importing this module leaves matplotlib's backend alone (a notebook keeps its own); the
+``softctl`` command selects Agg, which needs no screen. Every figure is closed once saved.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 __all__ = ["tracking_figure"]
 

@@ -31,3 +31,10 @@ def test_help_texts_work():
     done = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--controller", "nope"],
                           capture_output=True, text=True)
     assert done.returncode == 2 and "invalid choice" in done.stderr
+
+
+def test_importing_the_plots_leaves_matplotlibs_backend_alone():
+    code = ("import matplotlib; matplotlib.use('svg'); import softctl.plots, softctl.reproduce; "
+            "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr

@@ -11,6 +11,20 @@ def test_crc16_ccitt_false_check_value():
     assert p.crc16(b"123456789") == 0x29B1   # the catalogue check value
 
 
+def _crc_bitwise(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE written out bit by bit, independently of the library's."""
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+@given(st.binary(max_size=300))
+def test_crc16_matches_the_bitwise_definition(data):
+    assert p.crc16(data) == _crc_bitwise(data)
+
+
 @given(st.binary(max_size=600))
 def test_cobs_round_trip_and_no_zero_bytes(data):
     encoded = p.cobs_encode(data)
