@@ -62,20 +62,28 @@ def _cmd_run(args) -> int:
         from .experiment import babble_kind
         n = args.fit_samples or CONTROLLERS[args.controller][1]
         kind = args.babble_kind or babble_kind(plant)
-        print(f"initialising {args.controller} on {args.plant} "
-              f"({n} {kind} babbling samples, seed {args.seed})", file=sys.stderr)
+        if not args.quiet:
+            print(f"initialising {args.controller} on {args.plant} "
+                  f"({n} {kind} babbling samples, seed {args.seed})", file=sys.stderr)
         if n and args.controller != "jacobian":      # the Jacobian probes the plant instead
             data = babble(plant, n, seed=args.seed, kind=kind)
         controller = make_controller(args.controller, plant, seed=args.seed, n_samples=n, data=data,
                                      **options)
     from .runner import run
-    result = run(plant, controller, task, seed=args.seed, progress=not args.no_progress)
+    result = run(plant, controller, task, seed=args.seed,
+                 progress=not (args.no_progress or args.json or args.quiet))
     out = result.save(args.out)
+    files = [out / "result.json", out / "result.npz", out / "tracking.png"]
     if data is not None:
         data.save(out / "babble.npz")           # what softctl analyze identifies from
+        files.append(out / "babble.npz")
     from .plots import tracking_figure
     tracking_figure(result, out / "tracking.png")
     summary = result.summary()
+    if args.json or args.quiet:
+        if args.json:
+            print(json.dumps({"summary": summary, "files": [str(f) for f in files]}, default=_plain))
+        return 0
     print(_table([{
         "controller": summary["controller"], "plant": summary["plant"], "task": summary["task"],
         "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -91,8 +99,7 @@ def _cmd_run(args) -> int:
             mats = summary[f"matrices_{when}"]
             text = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4)}" for k, v in mats.items())
             print(f"{when:>7}: {text}")
-    print(f"wrote {out / 'result.json'}, {out / 'result.npz'}, {out / 'tracking.png'}"
-          + (f", {out / 'babble.npz'}" if data is not None else ""))
+    print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
 
@@ -116,6 +123,14 @@ def _plant_params(path: Path) -> tuple[dict, str | None]:
         raise ValueError(f"--plant-params {path}: expected {{\"params\": {{name: number}}}}")
     preset = record.get("preset") if "params" in record else None
     return params, preset if isinstance(preset, str) else None
+
+
+def _add_output_options(parser) -> None:
+    """How a command reports: a table (default), one JSON object (``--json``), or nothing."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--json", action="store_true",
+                       help="print the summary as one JSON object on stdout, nothing else")
+    group.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 
 
 def _add_init_options(parser) -> None:
@@ -278,23 +293,46 @@ def _cmd_reproduce(args) -> int:
     if args.name != "all" and presets and ON[args.name] not in presets:
         raise ValueError(f"{args.name} runs on the {ON[args.name]}; --preset {', '.join(presets.values())} "
                          "is another plant's")
+    loud = not (args.json or args.quiet)
+    say = print if loud else (lambda *a, **k: None)
+    report = {}
     for name in names:
         out = args.out if len(names) == 1 else args.out / name
         options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
-        print(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
-        outcome = REPRODUCTIONS[name](out, progress=not args.no_progress, **options)
+        say(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
+        import contextlib
+        import io
+        # with --json / -q, what a reproduction prints itself goes to stderr / nowhere
+        sink = contextlib.nullcontext() if loud else contextlib.redirect_stdout(
+            sys.stderr if args.json else io.StringIO())
+        with sink:
+            outcome = REPRODUCTIONS[name](out, progress=loud and not args.no_progress, **options)
+        report[name] = {"rows": outcome["rows"], "files": outcome["files"]}
         if not outcome["rows"] or "mae_mm" not in outcome["rows"][0]:
-            print("wrote " + ", ".join(outcome["files"]))
+            say("wrote " + ", ".join(outcome["files"]))
             continue
         from .reproduce.report import comparison_cells
-        print(_table(comparison_cells(outcome["rows"], outcome["paper"])))
-        print("wrote " + ", ".join(outcome["files"]))
+        say(_table(comparison_cells(outcome["rows"], outcome["paper"])))
+        say("wrote " + ", ".join(outcome["files"]))
+    claims = None
     if args.name == "all":
         from .reproduce.claims import write_claims
         files = write_claims(args.out)
-        print(files[1].read_text().rstrip())
-        print("wrote " + ", ".join(str(f) for f in files))
+        claims = json.loads(files[0].read_text())
+        say(files[1].read_text().rstrip())
+        say("wrote " + ", ".join(str(f) for f in files))
+    if args.json:
+        print(json.dumps({"reproductions": report, "claims": claims}, default=_plain))
     return 0
+
+
+def _plain(value):
+    """numpy scalars and arrays as JSON numbers and lists (json.dumps' ``default``)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def _cmd_sweep(args) -> int:
@@ -335,6 +373,11 @@ def _cmd_analyze(args) -> int:
         analyze_data(_load_data(args), args.out, name=args.data.stem)
     else:
         analyze_run(args.run_dir, args.out)
+    if args.json:
+        print(json.dumps(json.loads((args.out / "analysis.json").read_text())))   # one line
+        return 0
+    if args.quiet:
+        return 0
     print((args.out / "analysis.md").read_text())
     print(f"wrote {args.out / 'analysis.json'}, analysis.md and the figures in {args.out}")
     return 0
@@ -445,6 +488,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--plant-params", type=Path, default=None,
                      help="a JSON file of the plant's physical parameters ({\"params\": {...}})")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_output_options(run)
     run.set_defaults(handler=_cmd_run)
 
     fit = sub.add_parser(
@@ -508,6 +552,7 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"], help="what to reproduce")
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
+    _add_output_options(reproduce)
     reproduce.add_argument("--preset", action="append", default=None,
                            help="a plant reading, for the reproductions on that plant; repeat for "
                                 "both (e.g. --preset paper --preset smooth). " + _PRESET_HELP)
@@ -525,6 +570,7 @@ def _parser() -> argparse.ArgumentParser:
                          help="a folder written by softctl run or softctl hil run")
     _add_data_options(analyze, required=False)
     analyze.add_argument("--out", type=Path, default=Path("runs/analysis"), help="output folder")
+    _add_output_options(analyze)
     analyze.set_defaults(handler=_cmd_analyze)
 
     hil = sub.add_parser("hil", help="hardware in the loop: run on the rig, or emulate it",

@@ -38,3 +38,21 @@ def test_importing_the_plots_leaves_matplotlibs_backend_alone():
             "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_json_prints_one_object_and_quiet_prints_nothing(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--task", "tuning", "--out", str(out), "--json"]) == 0
+    printed = capsys.readouterr().out
+    doc = json.loads(printed)                      # the whole of stdout is one JSON object
+    assert doc["summary"]["mae_mm"] == json.loads((out / "result.json").read_text())["mae_mm"]
+    assert str(out / "result.json") in doc["files"]
+    assert main(["analyze", str(out), "--out", str(tmp_path / "a"), "--json"]) == 0
+    analysis = json.loads(capsys.readouterr().out)
+    assert analysis == json.loads((tmp_path / "a" / "analysis.json").read_text())
+    assert main(["reproduce", "table2.1", "--out", str(tmp_path / "t"), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert list(json.loads(captured.out)["reproductions"]) == ["table2.1"]
+    assert "Table 2.1" in captured.err              # what the reproduction says goes to stderr
+    assert main(["run", "--task", "tuning", "--out", str(out), "-q"]) == 0
+    assert capsys.readouterr().out == ""
