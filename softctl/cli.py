@@ -2,7 +2,8 @@
 
     softctl run --plant finger --controller adapj --task sine-steps --out runs/demo
 
-Every command that produces numbers also writes them as JSON under ``--out``.
+Every command that produces numbers also writes them as JSON under ``--out``; ``run``,
+``analyze`` and ``reproduce`` print them as one JSON object with ``--json`` (``-q``: nothing).
 """
 
 from __future__ import annotations
