@@ -282,6 +282,7 @@ class RigPlant:
         return sample.capture_time if math.isfinite(sample.capture_time) else now
 
     def _tracker_wait(self, timeout: float) -> None:
+        timeout = max(0.0, timeout)      # a deadline just passed: poll, never a negative wait
         wait = getattr(self.tracker, "wait", None)
         if wait is not None:
             wait(timeout)

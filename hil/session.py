@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from softctl.dataset import babble
-from softctl.experiment import CONTROLLERS, make_controller, make_task, tuned
+from softctl.experiment import CONTROLLERS, make_controller, make_task
 from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
 
@@ -69,7 +69,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                       + (f"; tracker measured at {rate_hz:.1f} Hz" if rate_hz else ""), flush=True)
             ctrl = loaded if loaded is not None else \
                 make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data,
-                                **({} if tuned_for is None else tuned(tuned_for, controller)))
+                                tuned_for=tuned_for)
             rig.controller = ctrl
             rig.phase = "run"
             reference = make_task(task, rig.dt)

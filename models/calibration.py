@@ -45,7 +45,7 @@ import numpy as np
 __all__ = ["calibrate", "default_params"]
 
 _INTERPRETED: dict = {}
-HESSIANS = ("exact", "gauss-newton", "limited-memory")
+HESSIANS = ("exact", "limited-memory")
 # -O1: measured on 4000 samples, -O0 compiles in 11 s but IPOPT then takes 77 s; -O1 22 s and 29 s
 JIT_FLAGS = "-O1"
 
@@ -122,10 +122,10 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     starts : int
         IPOPT runs: the first from ``start``, the others from log-uniform draws within the
         bounds (seeded by ``seed``); the lowest cost wins.
-    hessian : {"exact", "gauss-newton", "limited-memory"}
+    hessian : {"exact", "limited-memory"}
         IPOPT's Hessian of the Lagrangian: CasADi's exact one (through the Radau step's
-        rootfinder), the Gauss-Newton ``2 J^T J`` of the residual (no second derivatives of the
-        dynamics), or IPOPT's L-BFGS.
+        rootfinder), or IPOPT's L-BFGS (measured slower here: 100 iterations without
+        converging on 2000 samples, where the exact one takes 25).
     compiled : bool, optional
         JIT-compile the step's derivatives with the system C compiler (about 20 s once per
         process, then IPOPT's iterations about 3x faster). Default: when there is a compiler
@@ -221,16 +221,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     lbw, ubw = lbz.ravel(), ubz.ravel()               # vec(Z): node after node
     options = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
                "ipopt.tol": 1e-9, "ipopt.sb": "yes"}
-    if hessian == "gauss-newton":
-        # 2 J^T J of the residual, no second derivatives of the dynamics: the residual of node t
-        # depends on node t alone, so this is block-diagonal and costs next to nothing.
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-        J = ca.jacobian(ca.vec(residual), w)
-        options["hess_lag"] = ca.Function("nlp_hess_l", [w, data, lam_f, lam_g],
-                                          [ca.triu(2 * lam_f * ca.mtimes(J.T, J))],
-                                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    else:
-        options["ipopt.hessian_approximation"] = hessian
+    options["ipopt.hessian_approximation"] = hessian
     solver = ca.nlpsol("calibration", "ipopt", {"x": w, "p": data, "f": ca.sumsqr(residual), "g": g},
                        options)
 

@@ -234,9 +234,6 @@ def _cmd_calibrate(args) -> int:
 
     data = _load_data(args)
     plant = make_plant(args.plant, preset=args.preset, dt=data.dt)
-    if plant.state_dim != data.s.shape[1] or plant.action_dim != data.a.shape[1]:
-        raise ValueError(f"--data {args.data} is {data.s.shape[1]}-D with {data.a.shape[1]} actions; "
-                         f"the {args.plant} is {plant.state_dim}-D with {plant.action_dim}")
     params = args.params.split(",") if args.params else None
     print(f"calibrating {args.plant} ({getattr(plant, 'preset', '')}) on {len(data)} samples of "
           f"{args.data}, {args.holdout:.0%} held out", file=sys.stderr, flush=True)

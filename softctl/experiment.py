@@ -62,8 +62,7 @@ def babble_kind(plant) -> str:
 def reading(plant) -> str:
     """``"finger"``, ``"pneumatic"`` for a plant in its default reading, else ``"NAME:PRESET"``
     (``"finger:paper"``, ``"pneumatic:smooth"``): what ``TUNED`` is keyed by."""
-    name = getattr(plant, "name", "") if not isinstance(plant, str) else plant
-    preset = getattr(plant, "preset", None)
+    name, preset = getattr(plant, "name", ""), getattr(plant, "preset", None)
     if preset is None or preset == PRESETS.get(name, (None,))[0]:
         return name
     return f"{name}:{preset}"
@@ -195,15 +194,17 @@ def make_task(name: str, dt: float):
 
 
 def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = None,
-                    data=None, **options):
+                    data=None, tuned_for: str | None = None, **options):
     """A controller by name, initialised the paper's way on babbling data from ``plant``.
 
     ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100);
     the babbling is of the plant's kind (``babble_kind``); ``data``, a
-    :class:`~softctl.Dataset` already recorded (on the rig, say), replaces it; ``options`` override the tuned hyperparameters (``TUNED``).
+    :class:`~softctl.Dataset` already recorded (on the rig, say), replaces it; ``tuned_for`` names the reading whose tuned
+    hyperparameters apply (default: the plant's own, ``reading(plant)``); ``options`` override
+    them (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
-    options = {**tuned(reading(plant), name), **options}
+    options = {**tuned(tuned_for or reading(plant), name), **options}
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=babble_kind(plant)))
     if builder in (_rnn, _ifc):

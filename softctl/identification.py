@@ -173,13 +173,14 @@ def signature(dataset, n_fit: int = 100) -> dict:
     s, a = dataset.s, dataset.a
     fit = AdapJ.fit(dataset, n_fit, learn=False)
     spread = np.nanstd(s, axis=0)
-    rms = []
+    rms, thetas = [], []
     for k in (1, 2):
+        Theta, _, W = fit_arx(s, a, k)
         Phi, Y = _regressors(s, a, k)
         keep = np.isfinite(Phi).all(axis=1) & np.isfinite(Y).all(axis=1)
-        W = np.linalg.lstsq(Phi[keep], Y[keep], rcond=None)[0]
         rms.append(np.sqrt(np.mean((Y[keep] - Phi[keep] @ W) ** 2, axis=0)))
-    Theta = fit_arx(s, a, 1)[0][0]
+        thetas.append(Theta[0])
+    Theta = thetas[0]
     return {"B0": np.diag(fit.B0[:, : a.shape[1]]).tolist(),
             "A1_over_A0": (np.diag(fit.A1[:, : s.shape[1]]) / np.diag(fit.A0)).tolist()
             if s.shape[1] == a.shape[1] else None,
