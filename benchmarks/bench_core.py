@@ -23,11 +23,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 import softctl
 from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
 from softctl.experiment import make_controller
-from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 
 def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.ndarray:

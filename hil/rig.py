@@ -66,9 +66,9 @@ import signal
 import time
 
 import numpy as np
+from softctl.models.pneumatic import chamber_levels
 
 from softctl._checks import as_vector
-from softctl.models.pneumatic import chamber_levels
 
 from .log import SampleLog
 from .tracker import TrackerSample

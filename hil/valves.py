@@ -130,7 +130,7 @@ class ValveBoard:
         for attempt in range(retries + 1):
             self._seq = (self._seq + 1) & 0xFF
             wire = p.encode_frame(type_, self._seq, payload)
-            self._io(lambda: self._port.write(wire))
+            self._io(lambda wire=wire: self._port.write(wire))
             frame = self._await(self._seq, expect)
             if frame is not None:
                 return frame
@@ -144,7 +144,7 @@ class ValveBoard:
         deadline = time.monotonic() + self.timeout
         while True:
             waiting = self._io(lambda: self._port.in_waiting)
-            data = self._io(lambda: self._port.read(max(1, waiting)))
+            data = self._io(lambda waiting=waiting: self._port.read(max(1, waiting)))
             for frame in self._reader.feed(data):
                 if frame.seq == seq and frame.type == expect:
                     return frame

@@ -11,9 +11,9 @@ numbers), discretised by a CasADi integrator at the plant's ``dt``.
 >>> s1 = finger.step([0.5])          # hold a = 0.5 for dt, tip x in mm
 """
 
-from .plant import SimulatedPlant, SymbolicModel
-from .finger import PseudoRigidFinger
-from .pneumatic import PneumaticManipulator
 from .calibration import calibrate
+from .finger import PseudoRigidFinger
+from .plant import SimulatedPlant, SymbolicModel
+from .pneumatic import PneumaticManipulator
 
 __all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate"]

@@ -30,10 +30,15 @@ Where things live: ``softctl.models`` (plants), ``softctl.controllers``,
 ``softctl.hil`` (the rig), ``softctl.run`` / ``softctl.babble``.
 """
 
+from importlib import metadata as _metadata
+
 from . import tasks
 from .dataset import Dataset, babble
 from .protocols import Controller, Plant
 from .runner import Result, run
 
-__version__ = "0.1.0"
+try:                         # one version source: pyproject.toml, as installed
+    __version__ = _metadata.version("softctl")
+except _metadata.PackageNotFoundError:     # a source tree that was never installed
+    __version__ = "0+unknown"
 __all__ = ["Plant", "Controller", "Dataset", "Result", "babble", "run", "tasks", "__version__"]

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._optional import MissingExtra
 from .dataset import BABBLE_KINDS, babble
 from .experiment import CONTROLLERS, PLANTS, TASKS, TUNED, make_controller, make_plant, make_task
 from .hil.rig import PACINGS, RigSafetyStop
@@ -261,6 +262,7 @@ def _cmd_calibrate(args) -> int:
 
 def _cmd_tune(args) -> int:
     import json
+
     from .tuning import BUDGET, SEARCH_SPACES, tune
 
     def show(trial):
@@ -284,7 +286,8 @@ def _cmd_tune(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .experiment import plant_for_preset
-    from .reproduce import PLANTS as ON, REPRODUCTIONS
+    from .reproduce import PLANTS as ON
+    from .reproduce import REPRODUCTIONS
 
     presets = {plant_for_preset(p): p for p in args.preset or []}
     names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
@@ -722,6 +725,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:          # `softctl ... | head`: the reader left; nothing to report
         sys.stderr.close()
         return 0
+    except MissingExtra as exc:      # one line naming the extra to install
+        print(f"softctl {args.command}: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, KeyError) as exc:
         print(f"softctl {args.command}: error: {exc}", file=sys.stderr)
         return 2

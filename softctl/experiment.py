@@ -13,6 +13,8 @@ import hashlib
 
 import numpy as np
 
+from softctl.controllers import defaults as _defaults
+
 from .dataset import babble
 from .tasks import TASKS
 
@@ -73,10 +75,9 @@ def _adapj(plant, seed, n_samples, data, **options):
     return AdapJ.fit(data(), n_samples, **options)
 
 
-def _jacobian(plant, seed, n_samples, data, *, increment=0.1, settle_steps=1, **options):
+def _jacobian(plant, seed, n_samples, data, **options):
     from softctl.controllers import Jacobian
-    return Jacobian.initialise(plant, increment=increment, settle_steps=settle_steps,
-                               **{"seed": seed, **options})
+    return Jacobian.initialise(plant, **{"seed": seed, **options})
 
 
 def _mpc(plant, seed, n_samples, data, **options):
@@ -106,11 +107,12 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
     return controller
 
 
-def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=1e-3, **options):
+def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=None, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
     rnn_options = {**tuned(reading(plant), "rnn"), **options}
-    return IFC(_rnn(plant, seed, n_samples, data, recorded, **rnn_options), gain=gain)
+    rnn = _rnn(plant, seed, n_samples, data, recorded, **rnn_options)
+    return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
 
 
 # The hyperparameters softctl.tuning chose for each controller, per plant reading
@@ -164,11 +166,11 @@ def tuned(plant_name: str, controller: str) -> dict:
 # nothing: it moves each actuator once.
 CONTROLLERS = {
     "jacobian": (_jacobian, 0),
-    "mpc": (_mpc, 5000),
-    "rnn": (_rnn, 5000),
-    "ifc": (_ifc, 5000),
-    "rnn_100": (_rnn, 100),
-    "adapj": (_adapj, 100),
+    "mpc": (_mpc, _defaults.MPC_DEFAULTS.n_samples),
+    "rnn": (_rnn, _defaults.RNN_DEFAULTS.n_samples),
+    "ifc": (_ifc, _defaults.RNN_DEFAULTS.n_samples),
+    "rnn_100": (_rnn, 100),                 # the paper's RNN_100 (section 4.1): its name is its size
+    "adapj": (_adapj, _defaults.ADAPJ_DEFAULTS.n_samples),
 }
 
 

@@ -32,7 +32,6 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-
 __all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results"]
 
 

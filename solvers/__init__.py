@@ -10,7 +10,7 @@
 Solvers know nothing of plants or tasks.
 """
 
-from .online_regression import OnlineLinearRegression, UPDATE_RULES
+from .online_regression import UPDATE_RULES, OnlineLinearRegression
 from .qp import QP_BACKENDS, ParametricQP, QPSolution
 
 __all__ = ["OnlineLinearRegression", "UPDATE_RULES", "ParametricQP", "QPSolution", "QP_BACKENDS"]

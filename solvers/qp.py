@@ -22,8 +22,10 @@ Backends (``backend=``):
     the last solution (not polished: see ``_solve_osqp``). An update OSQP
     refuses, or a failed solve, is a failure, and the next solve sets OSQP up
     afresh (its iterates may be anything then).
-``"cvxpy"``  the problem rebuilt from the numbers and solved by cvxpy with
-    Clarabel (an interior-point method: an independent cross-check, slower).
+``"cvxpy"``  built once per pattern of finite bounds with ``cp.Parameter`` data
+    (DPP: cvxpy compiles it on the first solve, then only fills in numbers) and
+    solved by Clarabel (an interior-point method: an independent cross-check,
+    slower). Needs the ``cvxpy`` extra: ``pip install 'softctl[cvxpy]'``.
 ``"qpsol"``  CasADi's ``conic`` (qpsol) interface to qpOASES, an active-set
     method (a third, independent one); after a failed solve it is rebuilt,
     so that its hot start never starts from an unsolved problem.
@@ -53,6 +55,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.sparse as sparse
+
+from .._optional import require
 
 __all__ = ["ParametricQP", "QPSolution", "QP_BACKENDS"]
 
@@ -150,6 +154,7 @@ class ParametricQP:
         self.settings = dict(settings or {})
         self.n_theta = int(theta.numel())
         self._solver = None
+        self._cvxpy_problems: dict = {}      # cvxpy's DPP problems by bound pattern
         self._backend_solve = getattr(self, f"_solve_{backend}")
         self._last_Px = self._last_Ax = None
         self.n_solves = 0
@@ -167,6 +172,7 @@ class ParametricQP:
             raise ValueError(f"invalid OSQP settings {self.settings}: {exc}") from None
 
     def _check_settings_cvxpy(self) -> None:
+        require("cvxpy")                   # Clarabel comes with it
         import clarabel
         known = {n for n in dir(clarabel.DefaultSettings()) if not n.startswith("_")}
         known |= {"solver", "verbose", "warm_start"}
@@ -306,23 +312,18 @@ class ParametricQP:
         return x, ok, info.status, float(info.run_time)
 
     def _solve_cvxpy(self, d):
-        import cvxpy as cp
-
-        x = cp.Variable(self.n)
-        H = _csc(self._H_sparsity, d["Hx"]).toarray()
-        H = 0.5 * (H + H.T)
-        objective = 0.5 * cp.quad_form(x, cp.psd_wrap(H)) + d["q"] @ x
+        cp = require("cvxpy")
         A, l, u = _csc(self._A_sparsity, d["Ax"]).toarray(), d["l"], d["u"]
-        cons = []
         eq = np.isfinite(l) & (l == u)
-        if eq.any():
-            cons.append(A[eq] @ x == l[eq])
         lo, hi = np.isfinite(l) & ~eq, np.isfinite(u) & ~eq
-        if lo.any():
-            cons.append(A[lo] @ x >= l[lo])
-        if hi.any():
-            cons.append(A[hi] @ x <= u[hi])
-        problem = cp.Problem(cp.Minimize(objective), cons)
+        problem, x, params = self._cvxpy_problem(cp, eq, lo, hi)
+        H = _csc(self._H_sparsity, d["Hx"]).toarray()
+        w, V = np.linalg.eigh(0.5 * (H + H.T))
+        params["F"].value = np.sqrt(np.maximum(w, 0.0))[:, None] * V.T     # 0.5 x'Hx = 0.5 |F x|^2
+        params["q"].value = d["q"]
+        for name, rows, bound in (("eq", eq, l), ("lo", lo, l), ("hi", hi, u)):
+            if rows.any():
+                params["A_" + name].value, params["b_" + name].value = A[rows], bound[rows]
         settings = {"solver": cp.CLARABEL, "tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11,
                     "tol_feas": 1e-11, "tol_ktratio": 1e-9}
         settings.update(self.settings)
@@ -330,6 +331,27 @@ class ParametricQP:
         ok = problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
         solve_time = problem.solver_stats.solve_time if problem.solver_stats else 0.0
         return (x.value if ok else None), ok, problem.status, float(solve_time or 0.0)
+
+    def _cvxpy_problem(self, cp, eq, lo, hi):
+        """The cvxpy problem for one pattern of equality / lower / upper rows, built
+        once with ``cp.Parameter`` data (DPP: compiled on its first solve, then only
+        re-filled); a new pattern of finite bounds builds, and caches, another."""
+        key = (eq.tobytes(), lo.tobytes(), hi.tobytes())
+        if key not in self._cvxpy_problems:
+            x = cp.Variable(self.n)
+            params = {"F": cp.Parameter((self.n, self.n)), "q": cp.Parameter(self.n)}
+            cons = []
+            for name, rows in (("eq", eq), ("lo", lo), ("hi", hi)):
+                k = int(rows.sum())
+                if k:
+                    A_, b_ = cp.Parameter((k, self.n)), cp.Parameter(k)
+                    params["A_" + name], params["b_" + name] = A_, b_
+                    cons.append({"eq": A_ @ x == b_, "lo": A_ @ x >= b_, "hi": A_ @ x <= b_}[name])
+            objective = 0.5 * cp.sum_squares(params["F"] @ x) + params["q"] @ x
+            problem = cp.Problem(cp.Minimize(objective), cons)
+            assert problem.is_dpp()
+            self._cvxpy_problems[key] = (problem, x, params)
+        return self._cvxpy_problems[key]
 
     def _solve_qpsol(self, d):
         if self._solver is None:

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-
-import softctl
-from softctl.controllers import AdapJ
+from conftest import ArxPlant
 from softctl.models import PseudoRigidFinger
 from softctl.solvers import UPDATE_RULES
 
-from conftest import ArxPlant
+import softctl
+from softctl.controllers import AdapJ
 
 
 @pytest.mark.parametrize("plant_fixture", ["arx_1d", "arx_2d"])

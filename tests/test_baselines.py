@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl.controllers import IFC, RNN, IterativeMPC, Jacobian
 from softctl.controllers.rnn import sequences
-from softctl.models import PseudoRigidFinger
 
 
 class StaticPlant:

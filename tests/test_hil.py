@@ -11,13 +11,13 @@ import time
 
 import numpy as np
 import pytest
-
-import softctl
-from softctl.experiment import make_controller
 from softctl.hil import protocol as p
 from softctl.hil.log import read_log
 from softctl.hil.valves import ValveBoard, ValveBoardError
 from softctl.models import PneumaticManipulator
+
+import softctl
+from softctl.experiment import make_controller
 
 
 def free_udp_port() -> int:
@@ -170,7 +170,7 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
                       f"dropouts {t['tracker_dropouts_by_reason']} age p99 {t['age_ms_p99']:.2f} ms"
                       for c, mae, sim, t, _ in results)
     print("\n" + table)
-    for (rate, tracker, seed, faults), mae, sim, timing, steps in results:
+    for (rate, tracker, _seed, faults), mae, sim, timing, steps in results:
         assert steps == 100 + round(60 * rate), table        # babbling, then the 60 s spiral
         limit = 1.5 if "--tracker-drop" in faults else 1.3
         if rate != 10:

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-
-import softctl
 from softctl.models import PneumaticManipulator
 from softctl.models.pneumatic import action_from_levels, chamber_levels, chamber_setpoints
+
+import softctl
 
 
 def quiet(robot=1, **kw):

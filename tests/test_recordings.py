@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 import pytest
+from softctl.models import PneumaticManipulator
 
 import softctl
 from softctl import Dataset
-from softctl.models import PneumaticManipulator
 
 
 def cli(*args, timeout=300):

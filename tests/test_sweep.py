@@ -88,8 +88,9 @@ def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path):
     proc.wait()
     finished = {p.name: p.read_text() for p in folder.glob("*.json")}
     assert 4 <= len(finished) < 24
-    from softctl.sweep import cases_from_config
     import tomllib
+
+    from softctl.sweep import cases_from_config
     cases = cases_from_config(tomllib.loads(config.read_text()))
     results = run_sweep(cases, out, n_jobs=1, progress=False)
     assert len(results) == 24 and all(r["status"] == "ok" for r in results)

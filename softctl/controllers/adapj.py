@@ -29,6 +29,7 @@ import numpy as np
 from softctl.solvers import OnlineLinearRegression
 
 from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
+from .defaults import ADAPJ_DEFAULTS, sources
 
 __all__ = ["AdapJ"]
 
@@ -37,9 +38,8 @@ def _split(W: np.ndarray, ds: int, state_order: int) -> tuple:
     """omega = ``[A0 A1 B0]^T`` (eq. 2.12) -> (A0, A1, B0)."""
     return tuple(row_blocks(W, [ds, ds * state_order, W.shape[0] - ds * (1 + state_order)]))
 
-# AdapJ's own defaults (the paper's eq. 2.12 rule with a trust region). softctl.experiment.make_controller
-# applies each plant reading's tuned values over them (softctl.experiment.TUNED[reading]["adapj"]).
-DEFAULT_UPDATE = {"rule": "lm", "trust_radius": 1e-4, "step_size": 1.0, "damping": 1.0}
+# AdapJ's update defaults, with their sources: softctl.controllers.defaults.ADAPJ_DEFAULTS.
+DEFAULT_UPDATE = {k: v for k, (v, _) in sources(ADAPJ_DEFAULTS).items() if k != "n_samples"}
 
 
 class AdapJ:
@@ -64,7 +64,8 @@ class AdapJ:
     **update
         Options of :class:`softctl.solvers.OnlineLinearRegression` (``rule``,
         ``trust_radius``, ``step_size``, ``damping``, ``window``,
-        ``forgetting``, ...); defaults in ``DEFAULT_UPDATE``.
+        ``forgetting``, ...); defaults in
+        :data:`softctl.controllers.defaults.ADAPJ_DEFAULTS`.
 
     Notes
     -----
@@ -111,7 +112,7 @@ class AdapJ:
 
     # -- construction from data (eq. 2.10) -----------------------------------------------
     @classmethod
-    def fit(cls, dataset, n_samples: int = 100, *, state_order: int = 1, action_order: int = 1,
+    def fit(cls, dataset, n_samples: int = ADAPJ_DEFAULTS.n_samples, *, state_order: int = 1, action_order: int = 1,
             **options) -> AdapJ:
         """Batch least squares on the first ``n_samples`` of ``dataset`` (eq. 2.10).
 

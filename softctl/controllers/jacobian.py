@@ -33,12 +33,13 @@ import numpy as np
 from softctl.solvers import ParametricQP
 
 from ._common import JUMP_FACTOR, JumpGate, check_bounds, fitted, read_inputs, read_start
+from .defaults import JACOBIAN_DEFAULTS
 
 __all__ = ["Jacobian"]
 
-# Generic defaults; the values the tuning chose for the paper's comparison are
-# softctl.experiment.TUNED[plant]["jacobian"].
-DEFAULTS = {"form": "qp", "beta": (1.0, 1e-2), "rate_limit": 1.0}
+# Defaults, with their sources: softctl.controllers.defaults.JACOBIAN_DEFAULTS; the values the
+# tuning chose for the paper's comparison are softctl.experiment.TUNED[reading]["jacobian"].
+D = JACOBIAN_DEFAULTS
 
 
 class Jacobian:
@@ -70,9 +71,9 @@ class Jacobian:
 
     name = "jacobian"
 
-    def __init__(self, J, *, form: str = DEFAULTS["form"], alpha=(1.0, 0.0),
-                 beta=DEFAULTS["beta"], rate_limit: float = DEFAULTS["rate_limit"],
-                 deadband: float = 1e-3, backend: str = "osqp", learn: bool = True,
+    def __init__(self, J, *, form: str = D.form, alpha=D.alpha,
+                 beta=D.beta, rate_limit: float = D.rate_limit,
+                 deadband: float = D.deadband, backend: str = "osqp", learn: bool = True,
                  action_bounds=(-1.0, 1.0), max_jump: float | None = None,
                  max_offset: float | None = None):
         J = np.atleast_2d(np.asarray(J, dtype=float))
@@ -114,7 +115,8 @@ class Jacobian:
         return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend)
 
     @classmethod
-    def initialise(cls, plant, increment: float = 0.1, settle_steps: int = 1, *, seed: int = 0,
+    def initialise(cls, plant, increment: float = D.increment, settle_steps: int = D.settle_steps, *,
+                   seed: int = 0,
                    **options) -> Jacobian:
         """Measure ``J`` by moving each actuator alone by ``increment`` from rest.
 

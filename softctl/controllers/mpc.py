@@ -31,12 +31,13 @@ import numpy as np
 from softctl.solvers import OnlineLinearRegression, ParametricQP
 
 from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
+from .defaults import MPC_DEFAULTS
 
 __all__ = ["IterativeMPC"]
 
-# Generic defaults; the values the tuning chose for the paper's comparison are
-# softctl.experiment.TUNED[plant]["mpc"].
-DEFAULTS = {"horizon": 5, "r_weight": 1.0, "window": 10}
+# Defaults, with their sources: softctl.controllers.defaults.MPC_DEFAULTS; the values the
+# tuning chose for the paper's comparison are softctl.experiment.TUNED[reading]["mpc"].
+D = MPC_DEFAULTS
 
 
 def _split(W: np.ndarray, ds: int, da: int) -> tuple:
@@ -70,9 +71,9 @@ class IterativeMPC:
 
     name = "mpc"
 
-    def __init__(self, Th1, Th2, Th3, Th4, *, horizon: int = DEFAULTS["horizon"],
-                 r_weight: float = DEFAULTS["r_weight"], window: int = DEFAULTS["window"],
-                 damping: float = 1e-3, trust_radius: float = np.inf, backend: str = "osqp",
+    def __init__(self, Th1, Th2, Th3, Th4, *, horizon: int = D.horizon,
+                 r_weight: float = D.r_weight, window: int = D.window,
+                 damping: float = D.damping, trust_radius: float = D.trust_radius, backend: str = "osqp",
                  learn: bool = True, action_bounds=(-1.0, 1.0), max_jump: float | None = None,
                  max_offset: float | None = None):
         Th = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (Th1, Th2, Th3, Th4)]
@@ -116,7 +117,7 @@ class IterativeMPC:
                             high * np.ones(da * N), backend=backend)
 
     @classmethod
-    def fit(cls, dataset, n_samples: int = 5000, **options) -> IterativeMPC:
+    def fit(cls, dataset, n_samples: int = D.n_samples, **options) -> IterativeMPC:
         """Least squares of the forward model on the first ``n_samples`` of ``dataset``
         (rows holding a missing, NaN, measurement are left out)."""
         if len(dataset) < n_samples:

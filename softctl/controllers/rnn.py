@@ -30,15 +30,17 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._optional import require
 from ._common import JumpGate, check_bounds, plausible_moves, read_inputs, read_start
+from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
 
 __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
 
 SEQUENCE_LENGTH = 5
 # Generic defaults (the paper's architecture); the values the tuning chose for
 # the paper's comparison are softctl.experiment.TUNED[plant]["rnn"], ["rnn_100"], ["ifc"].
-DEFAULTS = {"learning_rate": 1e-3, "batch_size": 32, "hidden": 32, "layers": 2}
-IFC_DEFAULTS = {"gain": 1e-3}
+# Defaults, with their sources: softctl.controllers.defaults (RNN_DEFAULTS, IFC_DEFAULTS).
+D = RNN_DEFAULTS
 
 
 @dataclass
@@ -51,8 +53,7 @@ class TrainingReport:
 
 
 def _torch():
-    import torch
-    return torch
+    return require("torch")
 
 
 def make_network(input_size: int, output_size: int, hidden: int, layers: int, seed: int):
@@ -176,10 +177,10 @@ class RNN:
         self.reset(np.zeros(self.state_dim))
 
     @classmethod
-    def fit(cls, dataset, n_samples: int = 5000, *, hidden: int = DEFAULTS["hidden"],
-            layers: int = DEFAULTS["layers"], learning_rate: float = DEFAULTS["learning_rate"],
-            batch_size: int = DEFAULTS["batch_size"], max_epochs: int = 300, patience: int = 30,
-            validation_fraction: float = 0.2, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
+    def fit(cls, dataset, n_samples: int = D.n_samples, *, hidden: int = D.hidden,
+            layers: int = D.layers, learning_rate: float = D.learning_rate,
+            batch_size: int = D.batch_size, max_epochs: int = D.max_epochs, patience: int = D.patience,
+            validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
         """Train on the first ``n_samples`` of ``dataset``; ``fit_time_ms`` is the training time."""
         torch = _torch()
         if len(dataset) < n_samples:
@@ -369,7 +370,7 @@ class IFC:
 
     name = "ifc"
 
-    def __init__(self, rnn: RNN, gain: float = IFC_DEFAULTS["gain"]):
+    def __init__(self, rnn: RNN, gain: float = IFC_DEFAULTS.gain):
         if not np.isfinite(gain) or gain < 0:
             raise ValueError(f"gain must be finite and >= 0, got {gain}")
         self.rnn, self.gain = rnn, float(gain)

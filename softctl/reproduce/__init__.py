@@ -7,11 +7,11 @@ its figure. Whatever comes out is reported as it is.
 
 from __future__ import annotations
 
+from .fig4_2 import reproduce_fig4_2
+from .fig4_4 import reproduce_fig4_4
 from .table2_1 import reproduce_table2_1
 from .table4_1 import reproduce_table4_1
 from .table4_2 import reproduce_table4_2
-from .fig4_2 import reproduce_fig4_2
-from .fig4_4 import reproduce_fig4_4
 
 REPRODUCTIONS = {"table2.1": reproduce_table2_1, "table4.1": reproduce_table4_1, "fig4.2": reproduce_fig4_2,
                  "table4.2": reproduce_table4_2, "fig4.4": reproduce_fig4_4}

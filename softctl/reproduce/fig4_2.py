@@ -43,7 +43,7 @@ CLAIMS = [
 def cases(seed: int = 0, preset: str | None = None) -> list[Case]:
     out = []
     options = {} if preset is None else {"preset": preset}
-    for sweep, (param, default) in SWEPT.items():
+    for param, default in SWEPT.values():
         for ratio in RATIOS:
             for name in ORDER:
                 out.append(Case("finger", {param: default * ratio}, name, "sine-steps", seed,
