@@ -19,10 +19,9 @@ from __future__ import annotations
 import argparse
 import time
 
+import softctl
 from softctl.models import PneumaticManipulator, calibrate
 from softctl.models.calibration import default_params
-
-import softctl
 
 
 def main() -> None:

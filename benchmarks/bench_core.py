@@ -23,11 +23,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 import softctl
 from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
 from softctl.experiment import make_controller
+from softctl.models import PneumaticManipulator, PseudoRigidFinger
+from softctl.protocols import Previewing
 
 
 def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.ndarray:
@@ -37,8 +38,9 @@ def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.
     and the CPU's clock settle there).
     """
     controller.reset(s[0])
-    if hasattr(controller, "preview"):
-        controller.preview(sd)
+    if isinstance(controller, Previewing):
+        task = softctl.tasks.Task("replay", sd, 1.0)
+        controller.set_reference(task.targets)
     T = sd.shape[0] - 1
     times = np.empty(warm_up + steps)
     clock = time.perf_counter_ns

@@ -5,11 +5,11 @@
 
 import control as ct
 import numpy as np
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl import analysis
 from softctl.controllers import AdapJ
+from softctl.models import PseudoRigidFinger
 
 plant = PseudoRigidFinger()
 data = softctl.babble(plant, 1000, seed=0)

@@ -4,10 +4,10 @@
 """
 
 import numpy as np
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl.controllers import AdapJ
+from softctl.models import PseudoRigidFinger
 
 # The plant: the paper's pseudo-rigid finger, with 0.2 mm of tracker-like noise.
 plant = PseudoRigidFinger(noise_std=0.2, seed=0)

@@ -11,11 +11,11 @@ paying `smooth` for each change:
 
 import casadi as ca
 import numpy as np
-from softctl.models import PseudoRigidFinger
-from softctl.solvers import ParametricQP
 
 import softctl
 from softctl.controllers import AdapJ
+from softctl.models import PseudoRigidFinger
+from softctl.solvers import ParametricQP
 
 
 class RateLimitedAdapJ:

@@ -46,6 +46,7 @@ import tty
 from urllib.parse import urlparse
 
 import numpy as np
+
 from softctl.models.pneumatic import action_from_levels
 
 from . import protocol as p

@@ -66,9 +66,9 @@ import signal
 import time
 
 import numpy as np
-from softctl.models.pneumatic import chamber_levels
 
 from softctl._checks import as_vector
+from softctl.models.pneumatic import chamber_levels
 
 from .log import SampleLog
 from .tracker import TrackerSample
@@ -164,8 +164,7 @@ class RigPlant:
         self._log = SampleLog(log, {"dt_s": dt, "time_scale": time_scale, "slew_limit": slew_limit,
                                     "pacing": pacing, "workspace_mm": workspace,
                                     **(log_header or {})}) if log else None
-        self.controller = None          # set by the caller to log its parameters
-        self.reference = None           # set by the caller to log sd_{t+1} with each step
+        self._annotation: dict = {}     # the runner's fields for the next step's record
         self._a = np.zeros(2)
         self.applied_action = np.zeros(2)
         self._next = None               # clock: the next tick; tracker: the last capture
@@ -244,9 +243,9 @@ class RigPlant:
             self._delay.append(delay)
         self._exec.append(used - entered)
         if self._log is not None:
-            params = getattr(self.controller, "parameters", None)
+            annotation, self._annotation = self._annotation, {}
             self._log.sample(t=self._t, phase=self.phase, reset=self._resets, time_s=used,
-                             sd=self.reference, a=a,
+                             sd=annotation.get("sd"), a=a,
                              setpoints=chamber_setpoints(a), s=s, sent_time=sent,
                              frame=sample.frame, tracker_time=sample.timestamp,
                              capture_time=captured if sample.is_frame else None,
@@ -255,9 +254,17 @@ class RigPlant:
                              valid=sample.valid, reason=sample.reason or None,
                              jitter_us=jitter * 1e6, exec_us=self._exec[-1] * 1e6,
                              overrun=overrun, board_faults=status.faults if status else None,
-                             params=params)
+                             params=annotation.get("params"))
         self._t += 1
         return s
+
+    def annotate(self, **fields) -> None:
+        """Fields to write with the next step's log record (:class:`softctl.protocols.Annotated`):
+        ``softctl.run`` gives ``sd`` (the target, mm) and ``params`` (an adaptive
+        controller's parameters). The rig knows nothing of controllers; without a log,
+        nothing is kept."""
+        if self._log is not None:
+            self._annotation = fields
 
     # -- pacing ---------------------------------------------------------------------------
     def _watch(self, until: float, need_frame: bool = False):

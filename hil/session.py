@@ -70,14 +70,9 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
             ctrl = loaded if loaded is not None else \
                 make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data,
                                 tuned_for=tuned_for)
-            rig.controller = ctrl
             rig.phase = "run"
-            reference = make_task(task, rig.dt)
-
-            def log_reference(t, plant):
-                plant.reference = reference.sd[t + 1]
-
-            result = run(rig, ctrl, reference, seed=seed, progress=progress, before_step=log_reference)
+            # the runner gives the rig's log each step's target and parameters (RigPlant.annotate)
+            result = run(rig, ctrl, make_task(task, rig.dt), seed=seed, progress=progress)
             timing = rig.timing()
     finally:
         source.close()

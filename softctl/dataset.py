@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .protocols import Actuated
+
 __all__ = ["BABBLE_KINDS", "Dataset", "babble"]
 
 
@@ -132,7 +134,7 @@ def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tupl
 
     def apply(level):
         s.append(plant.step(level))
-        a.append(np.array(getattr(plant, "applied_action", level), dtype=float))
+        a.append(np.array(plant.applied_action if isinstance(plant, Actuated) else level, dtype=float))
 
     if kind == "walk":
         level = np.zeros(plant.action_dim)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .protocols import Adaptive, Annotated, Previewing, describe, fault_counts, matrices
+
 __all__ = ["Result", "run"]
 
 
@@ -118,24 +120,6 @@ class Result:
             return cls(f["s"], f["a"], f["sd"], float(f["dt"]), f["step_time"], params, info)
 
 
-def _fault_counts(controller) -> dict:
-    """What the controller counts of its failures so far: QP solves and failed solves (each a
-    fallback to its documented safe action), and measurements its outlier gate rejected."""
-    counts = {}
-    qp = getattr(controller, "qp", None)
-    if qp is not None:
-        counts.update(qp_solves=qp.n_solves, qp_failures=qp.n_failures)
-    gate = getattr(controller, "gate", None)
-    if gate is not None:
-        counts["outliers_rejected"] = gate.n_rejected
-    return counts
-
-
-def _matrices(controller) -> dict | None:
-    get = getattr(controller, "matrices", None)
-    return {k: np.asarray(v).tolist() for k, v in get().items()} if get else None
-
-
 def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False,
         before_step=None) -> Result:
     """Close the loop: ``a_t = controller.act(s_t, sd_{t+1})``, ``s_{t+1} = plant.step(a_t)``.
@@ -169,24 +153,19 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
     s = np.empty((T + 1, plant.state_dim))
     a = np.empty((T, plant.action_dim))
     step_time = np.empty(T)
-    has_params = hasattr(controller, "parameters")
-    params = None
-    if hasattr(controller, "preview"):   # controllers that plan ahead (MPC) see the task
-        controller.preview(sd)
+    adaptive, annotated = isinstance(controller, Adaptive), isinstance(plant, Annotated)
+    params: np.ndarray | None = None
+    if isinstance(controller, Previewing):     # controllers that plan ahead (MPC) see the task
+        controller.set_reference(task.targets)
     s[0] = plant.reset(seed=seed)
     controller.reset(s[0])
-    if has_params:
+    if adaptive:
         params = np.empty((T + 1, np.asarray(controller.parameters).size))
         params[0] = controller.parameters
-    info = {"controller": getattr(controller, "name", type(controller).__name__),
-            "plant": getattr(plant, "name", type(plant).__name__),
-            "task": task.name, "n_params": int(controller.n_params),
-            "fit_time_ms": float(getattr(controller, "fit_time_ms", 0.0)),
-            "n_fit_samples": int(getattr(controller, "n_fit_samples", 0))}
-    if hasattr(controller, "state_order"):
-        info["orders"] = [controller.state_order, controller.action_order]
-    initial = _matrices(controller)
-    counted = _fault_counts(controller)
+    info = describe(controller)
+    info.update(plant=getattr(plant, "name", type(plant).__name__), task=task.name)
+    initial = matrices(controller)
+    counted = fault_counts(controller)
     steps = range(T)
     if progress:
         from tqdm import tqdm
@@ -200,11 +179,13 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
         a[t] = a_t
         if before_step is not None:
             before_step(t, plant)
-        s[t + 1] = plant.step(a_t)
-        if has_params:
+        if adaptive:
             params[t + 1] = controller.parameters
+        if annotated:        # a plant with a log of its own (the rig) records the loop's side too
+            plant.annotate(sd=sd[t + 1], params=params[t + 1] if adaptive else None)
+        s[t + 1] = plant.step(a_t)
     if initial is not None:
         info["matrices_initial"] = initial
-        info["matrices_final"] = _matrices(controller)
-    info.update({k: v - counted[k] for k, v in _fault_counts(controller).items()})   # this run's
+        info["matrices_final"] = matrices(controller)
+    info.update({k: v - counted[k] for k, v in fault_counts(controller).items()})   # this run's
     return Result(s, a, sd.copy(), plant.dt, step_time, params, info)

@@ -32,6 +32,8 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .protocols import Inspectable
+
 __all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results"]
 
 
@@ -155,7 +157,7 @@ def run_case(case: Case) -> dict:
     plant.set_params(**{**defaults, **case.params})
     result = run(plant, controller, make_task(case.task, plant.dt), seed=case.seed)
     out = {"case": asdict(case), "id": case.id, "status": "ok", **result.summary()}
-    if result.parameters is not None and hasattr(controller, "matrices"):
+    if result.parameters is not None and isinstance(controller, Inspectable):
         out["parameters_mean"] = result.parameters.mean(axis=0).tolist()
         out["parameters_final"] = result.parameters[-1].tolist()
     out["seconds"] = time.perf_counter() - start

@@ -64,6 +64,21 @@ class Task:
         """Time of each row of ``sd``, s, shape (T + 1,)."""
         return np.arange(self.sd.shape[0]) * self.dt
 
+    def targets(self, t: int, n: int) -> np.ndarray:
+        """The targets ``sd_{t+1} .. sd_{t+n}`` of step ``t``, shape ``(n, ds)``, mm; past the
+        end, the last row is held. What a :class:`~softctl.protocols.Previewing` controller
+        plans on.
+
+        >>> Task("ramp", [0.0, 1.0, 2.0], 0.1).targets(1, 3).ravel().tolist()
+        [2.0, 2.0, 2.0]
+        """
+        rows = self.sd[t + 1: t + 1 + n]
+        if rows.shape[0] == 0:
+            rows = self.sd[-1:]
+        if rows.shape[0] < n:
+            rows = np.vstack([rows, np.repeat(rows[-1:], n - rows.shape[0], axis=0)])
+        return rows
+
     def __add__(self, other: Task) -> Task:
         """``self`` then ``other``; ``other``'s first row is dropped (it is ``self``'s last time)."""
         if other.dt != self.dt or other.sd.shape[1] != self.sd.shape[1]:

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 from conftest import ArxPlant
-from softctl.models import PseudoRigidFinger
-from softctl.solvers import UPDATE_RULES
 
 import softctl
 from softctl.controllers import AdapJ
+from softctl.models import PseudoRigidFinger
+from softctl.solvers import UPDATE_RULES
 
 
 @pytest.mark.parametrize("plant_fixture", ["arx_1d", "arx_2d"])

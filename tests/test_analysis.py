@@ -4,11 +4,11 @@ import casadi as ca
 import control as ct
 import numpy as np
 import pytest
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl import analysis
 from softctl.controllers import AdapJ, Jacobian
+from softctl.models import PseudoRigidFinger
 
 
 def plant_as_system(plant):

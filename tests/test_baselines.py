@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl.controllers import IFC, RNN, IterativeMPC, Jacobian
 from softctl.controllers.rnn import sequences
+from softctl.models import PseudoRigidFinger
 
 
 class StaticPlant:
@@ -96,6 +96,29 @@ def test_mpc_tracks_its_own_model_class_and_uses_the_preview():
     result = softctl.run(plant, controller, task)
     assert result.mae < 1e-4
     assert controller.qp.n_failures == 0
+
+
+def test_mpc_plans_on_the_reference_function_it_is_given():
+    plant = Arx2Plant()
+    task = softctl.tasks.sine(30, 5, 20)
+    seen = []
+
+    def reference(t, n):
+        seen.append((t, n))
+        return task.targets(t, n)
+
+    controller = IterativeMPC(*plant.theta, horizon=4, r_weight=0.0, learn=False)
+    controller.set_reference(reference)
+    controller.reset(plant.reset())
+    s = plant.reset()
+    for t in range(5):
+        s = plant.step(controller.act(s, task.sd[t + 1]))
+    assert seen == [(t, 4) for t in range(5)]       # asked by step index, never found by value
+    with pytest.raises(TypeError):
+        controller.set_reference(task.sd)
+    controller.set_reference(lambda t, n: np.full((n, 1), np.nan))
+    with pytest.raises(ValueError, match="non-finite"):
+        controller.act(s, task.sd[1])
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ import sys
 
 import numpy as np
 import pytest
-from softctl.models import PneumaticManipulator, calibrate
 
 import softctl
+from softctl.models import PneumaticManipulator, calibrate
 
 
 def test_calibration_recovers_the_parameters_of_the_model_itself():

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
+from softctl.models import PseudoRigidFinger
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from softctl.models import PseudoRigidFinger
 from softctl.models.finger import antagonistic_units
 

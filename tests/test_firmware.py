@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from softctl.hil import protocol as p
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "hil" / "firmware"

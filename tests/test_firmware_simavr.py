@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from softctl.hil import protocol as p
 from softctl.hil.valves import ValveBoard
 

@@ -11,13 +11,13 @@ import time
 
 import numpy as np
 import pytest
+
+import softctl
+from softctl.experiment import make_controller
 from softctl.hil import protocol as p
 from softctl.hil.log import read_log
 from softctl.hil.valves import ValveBoard, ValveBoardError
 from softctl.models import PneumaticManipulator
-
-import softctl
-from softctl.experiment import make_controller
 
 
 def free_udp_port() -> int:
@@ -238,6 +238,12 @@ def test_tracker_dropouts_are_counted_and_the_run_finishes(emulator, tmp_path):
     result = softctl.Result.load(tmp_path)
     assert np.isfinite(result.parameters).all()
     assert np.isnan(result.s).any(axis=1).sum() == timing["tracker_dropouts"] - _babble_dropouts(tmp_path)
+    # the runner, not the rig, gives the log each step's target and parameters
+    samples = read_log(tmp_path / "log.jsonl")["samples"]
+    run_samples = samples[len(samples) - result.a.shape[0]:]
+    assert np.allclose([r["sd"] for r in run_samples], result.sd[1:])
+    assert np.allclose([r["params"] for r in run_samples], result.parameters[1:])
+    assert all(r["sd"] is None and r["params"] is None for r in samples[: len(samples) - len(run_samples)])
 
 
 def _babble_dropouts(out):

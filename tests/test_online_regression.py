@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+
 from softctl.solvers import UPDATE_RULES, OnlineLinearRegression
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from softctl.models import PneumaticManipulator
-from softctl.models.pneumatic import action_from_levels, chamber_levels, chamber_setpoints
 
 import softctl
+from softctl.models import PneumaticManipulator
+from softctl.models.pneumatic import action_from_levels, chamber_levels, chamber_setpoints
 
 
 def quiet(robot=1, **kw):

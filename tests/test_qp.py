@@ -3,9 +3,9 @@
 import casadi as ca
 import numpy as np
 import pytest
-from softctl.solvers import QP_BACKENDS, ParametricQP
 
 from softctl.controllers import IterativeMPC, Jacobian
+from softctl.solvers import QP_BACKENDS, ParametricQP
 
 
 def solve_all(make_qp, thetas):

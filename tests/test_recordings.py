@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 import pytest
-from softctl.models import PneumaticManipulator
 
 import softctl
 from softctl import Dataset
+from softctl.models import PneumaticManipulator
 
 
 def cli(*args, timeout=300):
@@ -40,8 +40,9 @@ def test_csv_and_npz_round_trips_are_exact(tmp_path):
 
 
 def test_a_dataset_written_through_the_rig_log_reads_back_exactly(tmp_path):
-    from softctl.hil.rig import RigPlant
     from test_hil import FakeTracker, FakeValves
+
+    from softctl.hil.rig import RigPlant
 
     data = simulated(60)
     rig = RigPlant(FakeValves(), FakeTracker([list(p) for p in data.s]), dt=0.005, settle=0.0,

@@ -8,11 +8,11 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from softctl.models import PneumaticManipulator, PseudoRigidFinger
-from softctl.solvers import QP_BACKENDS, OnlineLinearRegression, ParametricQP
 
 import softctl
 from softctl.experiment import make_controller
+from softctl.models import PneumaticManipulator, PseudoRigidFinger
+from softctl.solvers import QP_BACKENDS, OnlineLinearRegression, ParametricQP
 
 
 # -- the QP layer ---------------------------------------------------------------------------

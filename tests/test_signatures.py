@@ -7,11 +7,11 @@ checked for the sign or a looser range.
 
 import numpy as np
 import pytest
-from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 import softctl
 from softctl.controllers import AdapJ
 from softctl.identification import signature
+from softctl.models import PneumaticManipulator, PseudoRigidFinger
 
 
 def _signatures(preset, seeds=range(4), n=5000):

@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
-from softctl.models import PseudoRigidFinger
 
 import softctl
 from softctl import tasks
 from softctl.controllers import AdapJ
+from softctl.models import PseudoRigidFinger
 
 
 def test_sine_steps_is_the_papers_task():

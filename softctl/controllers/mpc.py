@@ -16,9 +16,9 @@ next ``horizon`` actions::
 
 built once in CasADi (:class:`softctl.solvers.ParametricQP`), its model,
 state and references passed as numbers each step. The references are the
-task's next ``N`` when the runner gives the controller a preview
-(:meth:`IterativeMPC.preview`); without one, ``sd_{t+1}`` is held over the
-horizon. A failed solve holds the last action.
+task's next ``N`` when the runner gives the controller a reference function
+(:meth:`IterativeMPC.set_reference`, the :class:`softctl.protocols.Previewing`
+protocol); without one, ``sd_{t+1}`` is held over the horizon. A failed solve holds the last action.
 """
 
 from __future__ import annotations
@@ -143,15 +143,17 @@ class IterativeMPC:
         return dict(zip(("Th1", "Th2", "Th3", "Th4"),
                         _split(self._model.weights, self.state_dim, self.action_dim)))
 
-    def preview(self, sd) -> None:
-        """Give the whole reference ``sd`` (T + 1, ds) of the coming run; ``act`` then plans on it."""
-        sd = np.asarray(sd, dtype=float)
-        if sd.ndim != 2 or sd.shape[1] != self.state_dim or not np.isfinite(sd).all():
-            raise ValueError(f"preview needs a finite (T + 1, {self.state_dim}) reference")
-        self._reference = sd
+    def set_reference(self, reference) -> None:
+        """Plan on the coming targets (:class:`softctl.protocols.Previewing`):
+        ``reference(t, N)`` -> ``(N, ds)``, the targets ``sd_{t+1} .. sd_{t+N}`` of step ``t``,
+        the ``t``-th ``act`` since ``reset`` (``softctl.run`` gives its task's
+        :meth:`~softctl.tasks.Task.targets`). ``None``: hold ``sd_{t+1}`` over the horizon."""
+        if reference is not None and not callable(reference):
+            raise TypeError("set_reference takes a function reference(t, N) -> (N, ds), or None")
+        self._reference = reference
 
     def reset(self, s0) -> None:
-        """Start a run at ``s0`` from the fitted model, at rest; the preview is kept."""
+        """Start a run at ``s0`` from the fitted model, at rest; the reference function is kept."""
         s0 = read_start(s0, self.state_dim)
         self._model = OnlineLinearRegression(self._W0, **self._update_options)
         self._s, self._s_prev = s0.copy(), s0.copy()
@@ -162,14 +164,15 @@ class IterativeMPC:
         self.qp.reset()          # no warm start carried over from the last run
 
     def _references(self, sd_next: np.ndarray) -> np.ndarray:
-        """sd_{t+1} .. sd_{t+N}, (ds, N): from the preview when it agrees with ``sd_next``."""
-        N, ref = self.horizon, self._reference
-        if ref is not None and self._t + 1 < ref.shape[0] and np.allclose(ref[self._t + 1], sd_next):
-            rows = ref[self._t + 1: self._t + 1 + N]
-            if rows.shape[0] < N:
-                rows = np.vstack([rows, np.repeat(rows[-1:], N - rows.shape[0], axis=0)])
-            return rows.T
-        return np.repeat(sd_next[:, None], N, axis=1)
+        """sd_{t+1} .. sd_{t+N}, (ds, N): the reference function's, its first row ``sd_next``."""
+        N = self.horizon
+        if self._reference is None:
+            return np.repeat(sd_next[:, None], N, axis=1)
+        rows = np.array(self._reference(self._t, N), dtype=float).reshape(N, self.state_dim)
+        if not np.isfinite(rows).all():
+            raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
+        rows[0] = sd_next               # the target act was given is the one it is asked to reach
+        return rows.T
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
