@@ -86,7 +86,7 @@ class RigEmulator:
         self._rng = np.random.default_rng(seed)
         self.tracker_phase = float(self._rng.uniform(0.0, self._frame_interval))   # simulated s
         self._wake = threading.Event()                  # a command arrived: integrate up to now
-        self._outbox = collections.deque()              # (due, datagram): the tracker's latency
+        self._outbox: collections.deque = collections.deque()              # (due, datagram): the tracker's latency
         self._outbox_ready = threading.Condition()
         self._lock = threading.Lock()
         self.setpoints = np.zeros(4)
@@ -97,7 +97,7 @@ class RigEmulator:
         self.n_tracker_frames = self.n_tracker_dropped = 0
         self._last_command = time.monotonic()
         self._stop = threading.Event()
-        self._threads = []
+        self._threads: list[threading.Thread] = []
         target = urlparse(tracker)
         if target.scheme != "udp":
             raise ValueError(f"the tracker stream goes to udp://host:port, got {tracker!r}")
@@ -164,10 +164,10 @@ class RigEmulator:
                 if self.latency > 0:
                     time.sleep(self.latency)
                 if self._rng.random() < self.faults["corrupt"]:
-                    reply = bytearray(reply)
-                    i = int(self._rng.integers(0, len(reply) - 1))
-                    reply[i] = (reply[i] ^ 0x5A) or 0x01
-                    reply = bytes(reply)
+                    damaged = bytearray(reply)
+                    i = int(self._rng.integers(0, len(damaged) - 1))
+                    damaged[i] = (damaged[i] ^ 0x5A) or 0x01
+                    reply = bytes(damaged)
                     self.n_corrupted += 1
                 try:
                     write(reply)

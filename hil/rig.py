@@ -152,26 +152,30 @@ class RigPlant:
         self.dt, self.slew_limit = float(dt), float(slew_limit)
         self.time_scale = float(time_scale)
         self.period = self.dt / self.time_scale      # wall-clock seconds per step
-        self.requested_pacing, self.pacing = pacing, None
+        self.requested_pacing = pacing
+        self.pacing: str | None = None
         self.workspace, self.max_dropouts = tuple(workspace), int(max_dropouts)
         self.settle, self.spin, self.phase_margin = float(settle), float(spin), float(phase_margin)
-        self.origin = None if origin is None else as_vector(origin, 2, "origin").copy()
-        self.phase = None       # what the caller is doing ("babble", "run"): logged with each step
+        self.origin: np.ndarray | None = None if origin is None else as_vector(origin, 2, "origin").copy()
+        self.phase: str | None = None       # what the caller is doing ("babble", "run"): logged with each step
         self._resets = 0
         self.frame_wait = 0.3 * self.period
-        self.tracker_rate = None        # frames per wall-clock second, measured by reset
-        self.frames_per_step = None     # k, with tracker pacing
+        self.tracker_rate: float | None = None        # frames per wall-clock second, measured by reset
+        self.frames_per_step: int | None = None     # k, with tracker pacing
         self._log = SampleLog(log, {"dt_s": dt, "time_scale": time_scale, "slew_limit": slew_limit,
                                     "pacing": pacing, "workspace_mm": workspace,
                                     **(log_header or {})}) if log else None
         self._annotation: dict = {}     # the runner's fields for the next step's record
         self._a = np.zeros(2)
         self.applied_action = np.zeros(2)
-        self._next = None               # clock: the next tick; tracker: the last capture
+        self._next = math.nan               # clock: the next tick; tracker: the last capture (nan: no reset yet)
         self._t = 0
-        self._jitter, self._exec, self._age, self._delay = [], [], [], []
+        self._jitter: list[float] = []
+        self._exec: list[float] = []
+        self._age: list[float] = []
+        self._delay: list[float] = []
         self._overruns = 0
-        self.dropouts = {}              # reason -> count
+        self.dropouts: dict[str, int] = {}              # reason -> count
         self.n_dropouts = self._consecutive = self.max_consecutive_dropouts = 0
         self._closed = False
 
@@ -221,7 +225,7 @@ class RigPlant:
         a = as_vector(a, 2, "action")
         if not np.isfinite(a).all() or np.abs(a).max() > 1.0 + 1e-9:
             raise ValueError(f"action must be finite and within [-1, 1], got {a}")
-        if self._next is None:
+        if math.isnan(self._next):
             raise RuntimeError("call reset() before step()")
         a = self._a + np.clip(np.clip(a, -1, 1) - self._a, -self.slew_limit, self.slew_limit)
         status = self._send(a)
@@ -237,8 +241,10 @@ class RigPlant:
         self._jitter.append(jitter)
         s = self._measure(sample)
         captured = self._capture(sample, used) if sample.is_frame else math.nan
-        age, delay = (used - captured, captured - sent) if sample.valid else (None, None)
+        age: float | None = None
+        delay: float | None = None
         if sample.valid:
+            age, delay = used - captured, captured - sent
             self._age.append(age)
             self._delay.append(delay)
         self._exec.append(used - entered)
@@ -312,13 +318,13 @@ class RigPlant:
         if pacing == "auto":
             pacing = "tracker" if whole else "clock"
         elif pacing == "tracker" and not whole:
-            rate = "unmeasured (fewer than 4 frames while settling)" if per_step is None else \
+            rate = "unmeasured (fewer than 4 frames while settling)" if self.tracker_rate is None else \
                 f"{self.tracker_rate / self.time_scale:.4g} Hz"
             self._stop(f"tracker pacing needs the control rate to divide the tracker's rate, "
                        f"which is {rate}; the control rate is {1 / self.dt:.4g} Hz. Use a rate of "
                        "tracker rate / k for a whole k, or pacing 'clock'")
         self.pacing = pacing
-        self.frames_per_step = int(round(per_step)) if pacing == "tracker" else None
+        self.frames_per_step = int(round(per_step)) if pacing == "tracker" and per_step is not None else None
         if self._log is not None:
             self._log.write({"kind": "pacing", "pacing": pacing,
                              "tracker_rate_hz": None if self.tracker_rate is None
@@ -342,10 +348,11 @@ class RigPlant:
     def _tracker_sample(self, entered: float, sent: float):
         """Frame pacing: the first frame captured after ``sent`` and at least ``k - 1/2`` frame
         periods after the last measurement's (``self._next``)."""
-        frame_period = 1.0 / self.tracker_rate
-        due = self._next + self.frames_per_step * frame_period     # expected capture
+        assert self.tracker_rate is not None and self.frames_per_step is not None   # set by reset
+        frame_period, k = 1.0 / self.tracker_rate, self.frames_per_step
+        due = self._next + k * frame_period     # expected capture
         overrun = entered > due
-        earliest = max(self._next + (self.frames_per_step - 0.5) * frame_period, sent)
+        earliest = max(self._next + (k - 0.5) * frame_period, sent)
         deadline = max(due, sent + frame_period) + max(0.5 * frame_period, self.frame_wait)
         sample = self._fresh(sent, earliest, deadline)
         now = time.monotonic()
@@ -399,6 +406,7 @@ class RigPlant:
                 self._stop(f"{self._consecutive} tracker dropouts in a row ({reason})")
             return np.full(2, np.nan)
         self._consecutive = 0
+        assert self.origin is not None          # set by reset before any measurement
         s = sample.position - self.origin
         lo, hi = self.workspace
         if np.any(s < lo) or np.any(s > hi):

@@ -52,7 +52,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                    slew_limit=slew_limit, pacing=pacing,
                    max_dropouts=max_dropouts, log=out / "log.jsonl",
                    log_header={"controller": controller, "task": task, "serial": serial,
-                               "tracker": tracker, "firmware": list(valves.hello.version)})
+                               "tracker": tracker, "firmware": list(valves.hello.version) if valves.hello else None})
     vent_on_signals(rig)
     try:
         with rig:

@@ -239,7 +239,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     rng = np.random.default_rng(seed)
     firsts = [np.ones(len(params))] + [np.exp(rng.uniform(np.log(lo), np.log(hi)))
                                        for _ in range(starts - 1)]
-    tried, best = [], None
+    tried: list[dict] = []
+    best: tuple | None = None
     if progress:
         progress(f"problem built in {built - began:.1f} s: {N + 1} nodes, {w.numel()} variables"
                  + (", derivatives compiled" if compiled else "") + "; solving with IPOPT")
@@ -259,6 +260,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         rank = (bool(stats.get("success")), -cost)     # a converged start beats any other
         if best is None or rank > best[0]:
             best = (rank, sol["x"].full().ravel(), stats)
+    assert best is not None            # firsts holds at least the given start
     _, w_opt, stats = best
     node0 = w_opt[: nx + nu]                          # node 0: x_0 and the unknowns
     estimate = node0[nx: nx + n_theta] * scale

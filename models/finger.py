@@ -40,6 +40,8 @@ measurement ``s = [tip x]`` in mm, ``x_tip = L (1 - cos q) / q``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
@@ -131,7 +133,7 @@ def _finger_model(actuator: bool = False) -> SymbolicModel:
 # builds its torque over 0.1 s (the order of a pneumatic muscle's or the rig's valves'
 # fill time, 0.07-0.1 s), not at once. Measured (100 "hold" babbling samples, seeds 0-7):
 # "paper" gives A1/A0 and B0 in the table of tests/test_signatures.py.
-PRESETS = {
+PRESETS: dict[str, dict[str, Any]] = {
     "default": {"dt": 0.1, "actuator": False},
     "paper": {"dt": 0.2, "actuator": True},
 }

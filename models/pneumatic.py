@@ -54,6 +54,8 @@ Each modelling choice, with its numbers (SI inside, mm at the output):
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
@@ -201,7 +203,7 @@ def _model() -> SymbolicModel:
 # Faster valves (Camozzi K8P regulators, fill 70 ms / vent 140 ms) and a faster bending
 # (damping 0.007 N m s/rad, time constant 0.16 s) keep the pressure lag from making ARX(2,2)
 # better by a third, as it does in "smooth", and bring A1/A0 to the rig's.
-PRESETS = {
+PRESETS: dict[str, dict[str, Any]] = {
     "rig": {"params": {"fill_time": 0.07, "vent_time": 0.14, "damping": 0.007},
             "pressure_noise": 0.1},
     "smooth": {"params": {}, "pressure_noise": 0.0},

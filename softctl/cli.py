@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -286,11 +287,11 @@ def _cmd_tune(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .experiment import plant_for_preset
-    from .reproduce import PLANTS as ON
-    from .reproduce import REPRODUCTIONS
+    from .reproduce import PLANTS, REPRODUCTIONS
 
     presets = {plant_for_preset(p): p for p in args.preset or []}
     names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
+    ON: dict[str, Any] = dict(PLANTS)
     if args.name != "all" and presets and ON[args.name] not in presets:
         raise ValueError(f"{args.name} runs on the {ON[args.name]}; --preset {', '.join(presets.values())} "
                          "is another plant's")
@@ -337,9 +338,9 @@ def _plain(value):
 
 
 def _cmd_sweep(args) -> int:
-    try:
+    if sys.version_info >= (3, 11):
         import tomllib
-    except ImportError:   # Python 3.10
+    else:                 # Python 3.10
         import tomli as tomllib
     from .sweep import cases_from_config, run_sweep
 

@@ -33,6 +33,7 @@ def controller_record(controller, dt: float | None = None) -> dict:
     from .controllers.adapj import _split as adapj_split
     from .controllers.mpc import _split as mpc_split
 
+    names: tuple[str, ...]
     if isinstance(controller, AdapJ):
         names, mats = ("A0", "A1", "B0"), adapj_split(controller._W0, controller.state_dim,
                                                       controller.state_order)

@@ -10,6 +10,7 @@ names such as ``finger``, ``sine-steps`` and ``adapj`` into objects:
 from __future__ import annotations
 
 import hashlib
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,7 @@ def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=None, **options):
 # --controller all` regenerates them, with every trial, into runs/tuning/READING/;
 # the records of the runs that chose these are docs/tuning/READING/).
 # make_controller applies them unless the caller overrides them.
-TUNED = {
+TUNED: dict[str, dict[str, dict[str, Any]]] = {
     "finger": {
         "adapj": {"rule": "lm", "trust_radius": 1e-4},
         "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},

@@ -171,7 +171,7 @@ def fault_counts(controller) -> dict:
     """What a controller counts of its failures so far: QP solves and failed solves (each a
     fallback to its documented safe action) of a :class:`Solving` one, measurements the
     outlier gate of a :class:`Gated` one rejected."""
-    counts = {}
+    counts: dict[str, int] = {}
     if isinstance(controller, Solving) and controller.qp is not None:
         qp: Any = controller.qp
         counts.update(qp_solves=qp.n_solves, qp_failures=qp.n_failures)

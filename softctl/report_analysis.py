@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -68,7 +69,7 @@ def analyze_data(data, out, name: str = "data") -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     record, _ = _identified(name, data, out)
-    report = {"data": name, "identification": {name: record}}
+    report: dict[str, Any] = {"data": name, "identification": {name: record}}
     (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out / "analysis.md").write_text(_markdown_identification(report["identification"]))
     return report
@@ -85,7 +86,7 @@ def analyze_run(run_dir, out) -> dict:
     info = result.info
     out.mkdir(parents=True, exist_ok=True)
     dt = result.dt
-    report = {"run": str(run_dir), "controller": info.get("controller"), "plant": info.get("plant"),
+    report: dict[str, Any] = {"run": str(run_dir), "controller": info.get("controller"), "plant": info.get("plant"),
               "dt_s": dt, "identification": {}}
     identified = {}
     sources = {"run": Dataset(result.s, result.a, dt), "babbling": _recorded_babbling(run_dir)}

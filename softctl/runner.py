@@ -11,6 +11,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -104,7 +105,7 @@ class Result:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "result.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
-        arrays = dict(s=self.s, a=self.a, sd=self.sd, dt=self.dt, step_time=self.step_time)
+        arrays: dict[str, Any] = dict(s=self.s, a=self.a, sd=self.sd, dt=self.dt, step_time=self.step_time)
         if self.parameters is not None:
             arrays["parameters"] = self.parameters
         np.savez(out / "result.npz", **arrays)
@@ -179,10 +180,10 @@ def run(plant, controller, task, *, seed: int | None = 0, progress: bool = False
         a[t] = a_t
         if before_step is not None:
             before_step(t, plant)
-        if adaptive:
+        if params is not None:
             params[t + 1] = controller.parameters
         if annotated:        # a plant with a log of its own (the rig) records the loop's side too
-            plant.annotate(sd=sd[t + 1], params=params[t + 1] if adaptive else None)
+            plant.annotate(sd=sd[t + 1], params=None if params is None else params[t + 1])
         s[t + 1] = plant.step(a_t)
     if initial is not None:
         info["matrices_initial"] = initial

@@ -205,17 +205,18 @@ def load_results(out_dir, problems: list | None = None) -> dict:
     ``problems`` is a list, named there as ``(path, reason)``.
     """
     folder = Path(out_dir) / "cases"
-    results = {}
+    results: dict[str, dict] = {}
     for path in sorted(folder.glob("*.json")):
         try:
             record = json.loads(path.read_bytes().decode("utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             reason = f"unreadable ({type(exc).__name__})"
         else:
-            reason = _case_file_problem(path, record)
-            if reason is None:
+            problem = _case_file_problem(path, record)
+            if problem is None:
                 results[path.stem] = record
                 continue
+            reason = problem
         if problems is not None:
             problems.append((path, reason))
     return results
@@ -230,7 +231,7 @@ def run_sweep(cases, out_dir, *, n_jobs: int = -1, scheduler: str | None = None,
     """
     folder = Path(out_dir) / "cases"
     folder.mkdir(parents=True, exist_ok=True)
-    problems = []
+    problems: list[tuple[Path, str]] = []
     done = {k for k, v in load_results(out_dir, problems).items() if v.get("status") == "ok"}
     for path, reason in problems:
         print(f"sweep: {path} is {reason}: its case runs again", file=sys.stderr, flush=True)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ BUDGET = 18
 _RNN_SPACE = {"learning_rate": [1e-3, 3e-3, 1e-2], "batch_size": [32, 64, 128],
               "patience": [10, 30]}
 
-SEARCH_SPACES = {
+SEARCH_SPACES: dict[str, dict[str, Any]] = {
     "adapj": {"rule": ["lm", "nlms", "rls"],
               "trust_radius": [1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2]},
     "jacobian": {"form": ["qp", "inverse"], "settle_steps": [1, 3, 10],
@@ -88,7 +89,7 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
-    trials = []
+    trials: list[dict[str, Any]] = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
         p = make_plant(plant, preset=preset)

@@ -240,7 +240,7 @@ class ParametricQP:
         if not ok:
             self.n_failures += 1
             x = np.zeros(self.n) if fallback is None else np.array(fallback, dtype=float)
-        return QPSolution(x, ok, status, solver_time, time.perf_counter() - start)
+        return QPSolution(np.asarray(x), ok, status, solver_time, time.perf_counter() - start)
 
     def _refusal(self, d: dict) -> str | None:
         """Why the data at hand cannot be solved (non-finite, badly scaled, infeasible bounds),

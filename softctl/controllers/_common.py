@@ -96,7 +96,8 @@ class JumpGate:
                 raise ValueError(f"{name} must be > 0 mm (or None), got {value}")
         self.max_jump, self.max_offset = max_jump, max_offset
         self.n_rejected = 0
-        self._last, self._steps = None, 1
+        self._last: np.ndarray | None = None
+        self._steps = 1
 
     def reset(self, s0: np.ndarray) -> None:
         self._last, self._steps = s0.copy(), 1

@@ -30,7 +30,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from softctl.solvers import ParametricQP
+from softctl.solvers import ParametricQP, QPSolution
 
 from ._common import JUMP_FACTOR, JumpGate, check_bounds, fitted, read_inputs, read_start
 from .defaults import JACOBIAN_DEFAULTS
@@ -94,7 +94,7 @@ class Jacobian:
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
         self.qp = self._build_qp(backend) if form == "qp" else None
-        self.last_solution = None
+        self.last_solution: QPSolution | None = None
         self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(self.state_dim))
 
@@ -200,7 +200,7 @@ class Jacobian:
             if self.qp is not None:
                 theta = np.concatenate([self._J.ravel(order="F"), s, sd_next, self._a_prev])
                 self.last_solution = self.qp.solve(theta)
-            if self.qp is not None and self.last_solution.ok:
+            if self.qp is not None and self.last_solution is not None and self.last_solution.ok:
                 a = np.clip(self.last_solution.x, *self.action_bounds)
             else:
                 try:

@@ -28,7 +28,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from softctl.solvers import OnlineLinearRegression, ParametricQP
+from softctl.solvers import OnlineLinearRegression, ParametricQP, QPSolution
 
 from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
 from .defaults import MPC_DEFAULTS
@@ -93,7 +93,7 @@ class IterativeMPC:
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
         self._reference = None
-        self.last_solution = None
+        self.last_solution: QPSolution | None = None
         self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(ds))
 

@@ -60,7 +60,7 @@ def make_network(input_size: int, output_size: int, hidden: int, layers: int, se
     """The LSTM + Linear inverse model, initialised from ``seed``."""
     torch = _torch()
 
-    class InverseLSTM(torch.nn.Module):
+    class InverseLSTM(torch.nn.Module):   # type: ignore[name-defined]  # torch: imported at run time
         def __init__(self):
             super().__init__()
             self.lstm = torch.nn.LSTM(input_size, hidden, num_layers=layers, batch_first=True)
@@ -172,7 +172,7 @@ class RNN:
         self._buffer.set_res(0, memoryview(self._y))
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
-        self.report = None
+        self.report: TrainingReport | None = None
         self.gate = JumpGate(max_jump, max_offset)   # the outlier policy (controllers._common)
         self.reset(np.zeros(self.state_dim))
 

@@ -34,7 +34,7 @@ def check_claims(out) -> list[dict]:
     t41 = _load(out, "table4.1")
     if t41:
         mae = {r["controller"]: r["mae_mm"] for r in t41["rows"]}
-        best = min(mae, key=mae.get)
+        best = min(mae, key=lambda k: mae[k])
         add("Table 4.1", "AdapJ has the lowest MAE of the six controllers",
             f"lowest: {best} ({mae[best]:.2f} mm); AdapJ {mae['adapj']:.2f} mm", best == "adapj")
         for other in ("jacobian", "mpc", "rnn", "ifc", "rnn_100"):
@@ -55,7 +55,7 @@ def check_claims(out) -> list[dict]:
         wins = 0
         for sc in scenarios:
             cell = {r["controller"]: r["mae_mm"] for r in rows if r["scenario"] == sc}
-            wins += min(cell, key=cell.get) == "adapj"
+            wins += min(cell, key=lambda k: cell[k]) == "adapj"
         add("Table 4.2", "AdapJ has the lowest MAE in every row (10 of 10 in the paper)",
             f"{wins} of {len(scenarios)} rows", wins == len(scenarios))
         mae = {(r["scenario"], r["controller"]): r["mae_mm"] for r in rows}

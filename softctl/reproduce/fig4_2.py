@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.stats import spearmanr
@@ -66,8 +67,9 @@ def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, prese
     if failed:
         raise RuntimeError(f"{len(failed)} sweep cases failed, e.g. {failed[0]['error']}; "
                            f"their files are in {out / 'cases'}")
-    rows, curves = [], {s: {n: [] for n in ORDER} for s in SWEPT}
-    adapj = {s: {"mean": [], "final": []} for s in SWEPT}
+    rows: list[dict] = []
+    curves: dict[str, dict[str, list]] = {s: {n: [] for n in ORDER} for s in SWEPT}
+    adapj: dict[str, dict[str, list]] = {s: {"mean": [], "final": []} for s in SWEPT}
     for case in all_cases:
         r = by_id[case.id]
         sweep = "stiffness" if "bending_stiffness" in case.params else "damping"
@@ -79,7 +81,7 @@ def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, prese
         if case.controller == "adapj":
             for which in ("mean", "final"):
                 adapj[sweep][which].append((ratio, _matrices(r, which)))
-    trends = []
+    trends: list[dict[str, Any]] = []
     for quantity, sweep, sign, text in CLAIMS:
         for which in ("mean", "final"):
             ratios = [x for x, _ in adapj[sweep][which]]
@@ -97,9 +99,9 @@ def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, prese
     (out / "fig4.2.json").write_text(json.dumps(doc, indent=2) + "\n")
     lines = ["| claim (Sec. 4.1.2) | matrices | Spearman rho | ours agrees |", "|---|---|---|---|"]
     for t in trends:
-        rho = "–" if t["spearman_rho"] is None else f"{t['spearman_rho']:+.2f}"
+        shown = "–" if t["spearman_rho"] is None else f"{t['spearman_rho']:+.2f}"
         extra = f" (worst {t['worst_mae_mm']:.2f} mm)" if "worst_mae_mm" in t else ""
-        lines.append(f"| {t['claim']}{extra} | {t['matrices']} | {rho} | {'yes' if t['agrees'] else 'no'} |")
+        lines.append(f"| {t['claim']}{extra} | {t['matrices']} | {shown} | {'yes' if t['agrees'] else 'no'} |")
     (out / "fig4.2.md").write_text("\n".join(lines) + "\n")
     figure(curves, adapj, out / "fig4.2.png")
     if progress:
@@ -127,9 +129,9 @@ def figure(curves, adapj, path: Path) -> Path:
         ax = axes[1, col]
         for which, style in (("final", "-"), ("mean", "--")):
             points = sorted(adapj[sweep][which], key=lambda p: p[0])
-            x = [p[0] for p in points]
+            ratios = [p[0] for p in points]
             for key, colour in (("A0", "tab:red"), ("A1", "tab:blue"), ("B0", "tab:green")):
-                ax.plot(x, [p[1][key] for p in points], style, color=colour, marker="o", ms=3,
+                ax.plot(ratios, [p[1][key] for p in points], style, color=colour, marker="o", ms=3,
                         label=f"{key} ({'end of run' if which == 'final' else 'run average'})")
         ax.set_xscale("log", base=2)
         ax.set_xlabel(f"{sweep} ratio")

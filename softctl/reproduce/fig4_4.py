@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ def reproduce_fig4_4(out: Path, *, seed: int = 1, progress: bool = True, preset:
 
     result = run(plant, controller, task, seed=seed, progress=progress, before_step=events)
     t = task.time[1:]
-    per_round = []
+    per_round: list[dict[str, Any]] = []
     for i, (start, end) in enumerate(rounds, 1):
         inside = (t > start) & (t <= end)
         per_round.append({"round": i, "condition": ["free", "random disturbance", "free",

@@ -110,7 +110,7 @@ def fig_2_2(path: Path) -> Path:
             ax.plot(p, f(p), "bo", ms=4)
         err = np.mean(np.abs(f(x) - np.piecewise(
             x, [(x >= lo) & (x <= hi) for lo, hi in zip(edges[:-1], edges[1:])],
-            [lambda xs, p=p: f(p) - p / 3 * (xs - p) for p in points])))
+            [lambda xs, p=p: f(p) - p / 3 * (xs - p) for p in points])))  # type: ignore[call-overload]
         ax.set_title(f"({label}) {n} linear functions, mean error {err * 1e3:.1f}e-3")
         ax.set_xlabel("x")
         ax.grid(alpha=0.3)

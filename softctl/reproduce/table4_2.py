@@ -19,6 +19,7 @@ weights travel, as numbers (:meth:`softctl.controllers.RNN.export`).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -39,7 +40,7 @@ SCENARIOS = {
     "Robot 2": {"robot": 2, "dt": 0.1},
     "Robot 3": {"robot": 3, "dt": 0.1},
 }
-TASKS = {"spiral": tasks.spiral, "star": tasks.star}
+TASKS: dict[str, Callable[..., tasks.Task]] = {"spiral": tasks.spiral, "star": tasks.star}
 TRIALS = (1, 2, 3)
 COLOURS = {"mpc": "purple", "rnn": "tab:blue", "ifc": "tab:green", "adapj": "tab:red"}
 
@@ -141,7 +142,7 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
 
 
 def _lowest_per_row(rows) -> dict:
-    best = {}
+    best: dict[str, tuple[str, float]] = {}
     for row in rows:
         if row["scenario"] not in best or row["mae_mm"] < best[row["scenario"]][1]:
             best[row["scenario"]] = (row["controller"], row["mae_mm"])
