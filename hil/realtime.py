@@ -1,7 +1,9 @@
 """Real-time scheduling for the rig loop: SCHED_FIFO, locked memory, a pinned CPU.
 
->>> for line in enable_realtime(priority=50, cpu=1):
-...     print(line)              # what could not be had, one line each
+Usage (it changes the calling process's scheduling)::
+
+    for line in enable_realtime(priority=50, cpu=1):
+        print(line)              # what could not be had, one line each
 
 Each part is tried on its own and may be refused (no ``CAP_SYS_NICE`` /
 ``CAP_IPC_LOCK``, a container, another OS); the run goes on without it.

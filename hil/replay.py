@@ -36,7 +36,7 @@ def replay(log_path, out=None) -> dict:
     if log["skipped"]:
         lines = ", ".join(f"{n} ({why})" for n, why in log["skipped"][:5])
         table["skipped lines"] = f"{len(log['skipped'])}: {lines}" + (" ..." if len(log["skipped"]) > 5 else "")
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
     out = Path(out) if out else Path(log_path).parent
     out.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), constrained_layout=True)

@@ -1,8 +1,10 @@
 """The pneumatic rig as a :class:`softctl.Plant`: valves + tracker + a paced loop + safety.
 
->>> with RigPlant(ValveBoard(url), UdpTracker(port=9000), dt=0.1, log="runs/rig/log.jsonl") as rig:
-...     result = softctl.run(rig, controller, task)
->>> rig.timing()            # jitter, overruns, dropouts, measurement age, serial retries
+Usage (needs the rig, or ``softctl hil emulate``)::
+
+    with RigPlant(ValveBoard(url), UdpTracker(port=9000), dt=0.1, log="runs/rig/log.jsonl") as rig:
+        result = softctl.run(rig, controller, task)
+    rig.timing()            # jitter, overruns, dropouts, measurement age, serial retries
 
 Sampling semantics (the rule every step enforces). ``step(a_t)`` sends
 ``a_t`` at once, at ``sent_t`` on the monotonic clock, and returns

@@ -1,8 +1,10 @@
 """The valve board's driver: set-points out, echoed status back, over any pyserial URL.
 
->>> with ValveBoard("/dev/ttyACM0") as board:          # or socket://127.0.0.1:7000, loop://
-...     board.hello.version                          # (1, 0, 0)
-...     status = board.send([0.5, 0.0, 0.2, 0.0])    # chambers I..IV in [0, 1]
+Usage (needs a board, or ``softctl hil emulate`` on a socket)::
+
+    with ValveBoard("/dev/ttyACM0") as board:          # or socket://127.0.0.1:7000, loop://
+        board.hello.version                          # (1, 0, 0)
+        status = board.send([0.5, 0.0, 0.2, 0.0])    # chambers I..IV in [0, 1]
 
 Each command waits for the reply carrying its sequence number, within
 ``timeout``; a missing or bad reply is retried (``retries`` times) before

@@ -1,7 +1,9 @@
 """Calibration: a simulated plant's physical parameters estimated from recorded data (CasADi + IPOPT).
 
->>> report = calibrate(PneumaticManipulator(), dataset, params=["pressure_gain", "damping"])
->>> report["params"], report["stderr"], report["fit_percent_free_run"]
+Usage (tens of seconds: see ``benchmarks/bench_calibration.py``)::
+
+    report = calibrate(PneumaticManipulator(), dataset, params=["pressure_gain", "damping"])
+    report["params"], report["stderr"], report["fit_percent_free_run"]
 
 ``softctl calibrate --plant pneumatic --data FILE --out DIR`` runs it on a recording and
 writes ``calibration.json`` and plots (:mod:`softctl.report_calibration`).

@@ -257,5 +257,10 @@ class SimulatedPlant:
         return s
 
     def __repr__(self) -> str:
-        params = ", ".join(f"{k}={v:g}" for k, v in self.params.items())
-        return f"{type(self).__name__}(dt={self.dt:g}, noise_std={self.noise_std:g}, {params})"
+        """The class, its reading, ``dt`` and noise, and only the parameters that differ from
+        the model's defaults (``plant.params`` has them all)."""
+        changed = [f"{k}={v:g}" for k, v in self.params.items() if v != self.model.parameters[k]]
+        preset = getattr(self, "preset", None)
+        head = [f"preset={preset!r}"] if preset is not None else []
+        return (f"{type(self).__name__}(" + ", ".join(head + [f"dt={self.dt:g}", f"noise_std={self.noise_std:g}"]
+                                                       + changed) + ")")

@@ -6,7 +6,8 @@
 >>> plant = PseudoRigidFinger()
 >>> controller = AdapJ.fit(softctl.babble(plant, n=100, seed=0))
 >>> result = softctl.run(plant, controller, softctl.tasks.sine_steps())
->>> result.mae, result.std                                     # mm
+>>> round(result.mae, 3), round(result.std, 3)                 # mm
+(0.168, 3.476)
 
 Time-series convention (used by every part of softctl)
 ------------------------------------------------------

@@ -1,11 +1,19 @@
 """Linear-systems analysis of what the controllers identify, with python-control.
 
+>>> import softctl
 >>> from softctl import analysis
+>>> from softctl.models import PseudoRigidFinger
+>>> from softctl.controllers import AdapJ
+>>> dataset = softctl.babble(PseudoRigidFinger(), 500, seed=0)
+>>> adapj = AdapJ.fit(dataset, 100)
 >>> K = analysis.controller_system(adapj, dt=0.1)      # a_t from (sd_{t+1}, s_t); state a_{t-1}
->>> K.poles(), analysis.is_stable(K)
+>>> K.poles().round(3), analysis.is_stable(K)
+(array([-0.008+0.j]), True)
 >>> P = analysis.implied_plant(adapj, dt=0.1)          # s_{t+1} = A0^-1 (a_t - A1 s_t - B0 a_{t-1})
 >>> model = analysis.identify_arx(dataset)             # ARX by least squares; .ss, .tf, .fit_percent
 >>> loop = analysis.closed_loop(adapj, model.ss)       # poles, step response, margins
+>>> loop.stable, loop.poles.shape
+(True, (3,))
 
 Every system is a discrete-time ``control.StateSpace`` with the plant's
 ``dt`` and named signals: ``s[i]`` (mm), ``sd_next[i]`` (mm), ``a[i]``,

@@ -1,7 +1,14 @@
 """A fitted controller as a JSON file: fit it on the rig's data, run it in simulation, and back.
 
->>> save_controller(controller, "controller.json")
->>> controller = load_controller("controller.json")      # the same matrices, options and limits
+>>> import tempfile, pathlib, softctl
+>>> from softctl.models import PseudoRigidFinger
+>>> from softctl.controllers import AdapJ
+>>> controller = AdapJ.fit(softctl.babble(PseudoRigidFinger(), 100, seed=0))
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "controller.json"
+>>> _ = save_controller(controller, path)
+>>> loaded = load_controller(path)      # the same matrices, options and limits
+>>> bool((loaded.parameters == controller.parameters).all())
+True
 
 The file holds plain numbers only (nothing is unpickled)::
 

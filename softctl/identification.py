@@ -1,7 +1,11 @@
 """ARX identification scored the honest way: free-run simulation on held-out data, order selection.
 
+>>> import softctl
+>>> from softctl.models import PseudoRigidFinger
+>>> dataset = softctl.babble(PseudoRigidFinger(), 1000, seed=0)
 >>> report = identify(dataset, orders=(1, 2, 3), holdout=0.2)
->>> report["chosen"]["order"], report["chosen"]["fit_percent_free_run"]
+>>> report["chosen"]["order"], [round(f, 1) for f in report["fit_percent_free_run"]]
+(3, [96.5])
 
 For each order ``k`` the model is ARX(k, k),
 ``s_{t+1} = sum_{i<k} Th_i s_{t-i} + sum_{j<k} Ps_j a_{t-j}``, fitted by least

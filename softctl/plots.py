@@ -1,25 +1,50 @@
-"""Figures the CLI writes.
+"""Figures of softctl's results, for notebooks and for the files the CLI writes.
 
-Importing this module leaves matplotlib's backend alone (a notebook keeps its own); the
-``softctl`` command selects Agg, which needs no screen. Every figure is closed once saved.
+Every function builds a :class:`matplotlib.figure.Figure` without pyplot (no
+global figure state, nothing to close, any backend: importing this module
+leaves matplotlib's backend alone, and the ``softctl`` command selects Agg)
+and returns it, saving it too when given a path. In Jupyter the returned
+figure shows inline.
+
+>>> import numpy as np, softctl
+>>> from softctl.plots import tracking_figure
+>>> task = softctl.tasks.sine(10, 2, 5)
+>>> result = softctl.Result(task.sd.copy(), np.zeros((task.steps, 1)), task.sd, task.dt,
+...                         np.zeros(task.steps))
+>>> fig = tracking_figure(result, title="a perfect run")
+>>> [ax.get_ylabel() for ax in fig.axes]
+['tip x (mm)', '|error| (mm)']
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = ["tracking_figure"]
 
 
-def tracking_figure(result, path, title: str | None = None) -> Path:
-    """Target against measured (one panel per state dimension) and the error, to ``path``."""
+def tracking_figure(result, path=None, title: str | None = None) -> Figure:
+    """Target against measured (one panel per state dimension) and the error.
+
+    Parameters
+    ----------
+    result : softctl.Result
+    path : str or Path, optional
+        Where to save it (PNG, 110 dpi); not saved when None.
+    title : str, optional
+        Defaults to "CONTROLLER on PLANT, task TASK" from ``result.info``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     ds = result.s.shape[1]
     t = result.time
-    fig, axes = plt.subplots(ds + 1, 1, figsize=(11, 2.6 * (ds + 1)), sharex=True,
-                             constrained_layout=True)
+    fig = Figure(figsize=(11, 2.6 * (ds + 1)), layout="constrained")
+    axes = fig.subplots(ds + 1, 1, sharex=True)
     axes = np.atleast_1d(axes)
     for i in range(ds):
         ax = axes[i]
@@ -42,7 +67,6 @@ def tracking_figure(result, path, title: str | None = None) -> Path:
     err.set_title(f"MAE {result.mae:.2f} ± {result.std:.2f} mm", fontsize=9, loc="left")
     info = result.info
     fig.suptitle(title or f"{info.get('controller')} on {info.get('plant')}, task {info.get('task')}")
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(Path(path), dpi=110)
+    return fig

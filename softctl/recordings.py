@@ -1,10 +1,24 @@
 """Recordings in and out: a :class:`~softctl.Dataset` from a CSV file made by any tool, from a
 rig run's ``log.jsonl``, or from softctl's own ``.npz``; and a Dataset to CSV.
 
->>> data = Dataset.from_csv("rig.csv", s_columns=["x", "y"], a_columns=["a_h", "a_v"],
-...                         time_column="t", action_scale=50)          # a rig logging +-50
->>> data = Dataset.from_log("runs/rig/log.jsonl", phase="babble")
->>> data = load_dataset("anything.csv" | "log.jsonl" | "data.npz", ...)  # by the file's kind
+Usage (with files of your own)::
+
+    data = Dataset.from_csv("rig.csv", s_columns=["x", "y"], a_columns=["a_h", "a_v"],
+                            time_column="t", action_scale=50)          # a rig logging +-50
+    data = Dataset.from_log("runs/rig/log.jsonl", phase="babble")
+    data = load_dataset("anything.csv" | "log.jsonl" | "data.npz", ...)  # by the file's kind
+
+A round trip through CSV:
+
+>>> import tempfile, pathlib, numpy as np
+>>> from softctl import Dataset
+>>> data = Dataset(np.arange(6.0).reshape(3, 2), np.array([[0.1, -0.2], [0.3, 0.4]]), dt=0.1)
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "data.csv"
+>>> _ = data.to_csv(path)                       # columns t, s0, s1, a0, a1
+>>> back = load_dataset(path, s_columns=["s0", "s1"], a_columns=["a0", "a1"], time_column="t",
+...                     s_origin="none")
+>>> np.allclose(back.s, data.s) and np.allclose(back.a, data.a)
+True
 
 CSV convention. A header row names the columns; row ``t`` holds ``s_t`` and the
 action ``a_t`` applied from ``t`` on, so the last row's action is dropped (the

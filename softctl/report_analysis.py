@@ -188,7 +188,7 @@ def _markdown(r) -> str:
 
 
 def _figures(out, K, P, arx, loop, traj):
-    from .plots import plt
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 6), constrained_layout=True)
     theta = np.linspace(0, 2 * np.pi, 200)

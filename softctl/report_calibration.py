@@ -27,7 +27,7 @@ def calibration_record(report: dict, **extra) -> dict:
 
 
 def write_calibration(report: dict, out, **extra) -> list[Path]:
-    from .plots import plt
+    import matplotlib.pyplot as plt
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -36,7 +36,7 @@ def identification_record(report: dict) -> dict:
 
 
 def write_identification(report: dict, out) -> list[Path]:
-    from .plots import plt
+    import matplotlib.pyplot as plt
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,16 @@
 """The closed-loop runner and what it records.
 
->>> result = softctl.run(plant, controller, task)
->>> result.mae, result.std, np.median(result.step_time)   # mm, mm, s
->>> result.save("runs/demo")                               # result.json + result.npz
+>>> import tempfile, softctl
+>>> from softctl.models import PseudoRigidFinger
+>>> from softctl.controllers import AdapJ
+>>> plant = PseudoRigidFinger()
+>>> controller = AdapJ.fit(softctl.babble(plant, 100, seed=0))
+>>> result = softctl.run(plant, controller, softctl.tasks.sine_steps())
+>>> round(result.mae, 3), round(result.std, 3)             # mm, mm
+(0.168, 3.476)
+>>> folder = result.save(tempfile.mkdtemp())               # result.json + result.npz
+>>> sorted(p.name for p in folder.iterdir())
+['result.json', 'result.npz']
 """
 
 from __future__ import annotations
@@ -49,6 +57,49 @@ class Result:
     step_time: np.ndarray
     parameters: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        info = self.info
+        who = f"{info.get('controller', '?')} on {info.get('plant', '?')}, task {info.get('task', '?')}"
+        return (f"Result({who}: {self.a.shape[0]} steps of {self.dt:g} s, "
+                f"MAE {self.mae:.3g} ± {self.std:.3g} mm)")
+
+    def to_frame(self):
+        """The run as a pandas DataFrame, one row per step ``t = 0..T``: ``time_s``,
+        ``sd_i``, ``s_i`` (mm), ``a_i`` (the action chosen at ``t``; empty at ``T``),
+        ``error_mm`` (empty at 0) and ``step_time_s``. Needs pandas (not a dependency of
+        softctl: ``pip install pandas``); :meth:`to_csv` needs nothing."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Result.to_frame needs pandas (pip install pandas); "
+                              "Result.to_csv writes the same table without it") from None
+        names, columns = self._columns()
+        return pd.DataFrame(dict(zip(names, columns)))
+
+    def to_csv(self, path) -> Path:
+        """Write :meth:`to_frame`'s table as CSV (a header row, then one row per step;
+        empty cells for what a step does not have)."""
+        names, columns = self._columns()
+        table = np.column_stack(columns)
+        path = Path(path)
+        with path.open("w") as f:
+            f.write(",".join(names) + "\n")
+            for row in table:
+                f.write(",".join("" if not np.isfinite(v) else repr(float(v)) for v in row) + "\n")
+        return path
+
+    def _columns(self) -> tuple[list[str], list[np.ndarray]]:
+        T1, nan = self.s.shape[0], np.full(1, np.nan)
+        names, columns = ["t", "time_s"], [np.arange(T1, dtype=float), self.time]
+        for label, arr in (("sd", self.sd), ("s", self.s)):
+            names += [f"{label}_{i}" for i in range(arr.shape[1])]
+            columns += list(arr.T)
+        names += [f"a_{i}" for i in range(self.a.shape[1])]
+        columns += [np.concatenate([col, nan]) for col in self.a.T]
+        names += ["error_mm", "step_time_s"]
+        columns += [np.concatenate([nan, self.error]), np.concatenate([self.step_time, nan])]
+        return names, columns
 
     @property
     def time(self) -> np.ndarray:

@@ -10,8 +10,11 @@ updated online as an inverse model: once ``s_{t+1}`` is measured, the sample
 ``([s_{t+1}, s_t, a_{t-1}], a_t)`` is one step of an online regression with a
 trust region (eq. 2.11-2.12, :class:`softctl.solvers.OnlineLinearRegression`).
 
->>> controller = AdapJ.fit(softctl.babble(plant, 100))      # eq. 2.10
->>> controller.A0, controller.A1, controller.B0
+>>> import softctl
+>>> from softctl.models import PseudoRigidFinger
+>>> controller = AdapJ.fit(softctl.babble(PseudoRigidFinger(), 100, seed=0))      # eq. 2.10
+>>> {k: v.shape for k, v in controller.matrices().items()}   # (da, ds), (da, ds ns), (da, da na)
+{'A0': (1, 1), 'A1': (1, 1), 'B0': (1, 1)}
 
 Orders: with ``state_order = ns`` and ``action_order = na`` the law uses
 ``s_t .. s_{t-ns+1}`` and ``a_{t-1} .. a_{t-na}``; ``A1`` is then the block row

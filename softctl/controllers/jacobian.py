@@ -149,6 +149,10 @@ class Jacobian:
     def n_params(self) -> int:
         return self._J0.size
 
+    def __repr__(self) -> str:
+        return (f"Jacobian(ds={self.state_dim}, da={self.action_dim}, form={self.form!r}, "
+                f"beta={self.beta}, learn={self.learn})")
+
     @property
     def J(self) -> np.ndarray:
         """The current Jacobian (ds, da), mm per unit action; a copy."""

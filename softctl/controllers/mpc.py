@@ -134,6 +134,10 @@ class IterativeMPC:
     def n_params(self) -> int:
         return self._W0.size
 
+    def __repr__(self) -> str:
+        return (f"IterativeMPC(ds={self.state_dim}, da={self.action_dim}, horizon={self.horizon}, "
+                f"r_weight={self.r_weight:g}, window={self._update_options['window']}, learn={self.learn})")
+
     @property
     def parameters(self) -> np.ndarray:
         return self._model.weights.ravel()

@@ -7,7 +7,8 @@ target: the last step is ``[sd_{t+1}, a_{t-1}]``. The network is
 ``LSTM(ds + da, 32, num_layers=2)`` followed by ``Linear(32, da)`` on the last
 step's output (13089 parameters in 1-D), trained in PyTorch on babbling data
 rescaled to [-1, 1] with MSE loss, Adam, mini-batches and early stopping on a
-validation split, seeded and deterministic on the CPU.
+validation split, seeded and deterministic on the CPU
+(:mod:`softctl.controllers.rnn_training`; this module is inference).
 
 Inference does not go through PyTorch's per-call overhead (~150 us for this
 tiny network): the trained forward pass is rebuilt as a CasADi function of
@@ -23,9 +24,7 @@ limited to the range the network was trained on (anti-windup).
 
 from __future__ import annotations
 
-import copy
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -33,61 +32,13 @@ import numpy as np
 from .._optional import require
 from ._common import JumpGate, check_bounds, plausible_moves, read_inputs, read_start
 from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
+from .rnn_training import SEQUENCE_LENGTH, TrainingReport, make_network, sequences, train_network
 
-__all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH"]
+__all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH", "sequences"]
 
-SEQUENCE_LENGTH = 5
-# Generic defaults (the paper's architecture); the values the tuning chose for
-# the paper's comparison are softctl.experiment.TUNED[plant]["rnn"], ["rnn_100"], ["ifc"].
-# Defaults, with their sources: softctl.controllers.defaults (RNN_DEFAULTS, IFC_DEFAULTS).
+# Defaults, with their sources: softctl.controllers.defaults (RNN_DEFAULTS, IFC_DEFAULTS); the values
+# the tuning chose for the paper's comparison are softctl.experiment.TUNED[reading]["rnn"], ["ifc"].
 D = RNN_DEFAULTS
-
-
-@dataclass
-class TrainingReport:
-    epochs: int
-    best_epoch: int
-    train_loss: float
-    validation_loss: float
-    seconds: float
-
-
-def _torch():
-    return require("torch")
-
-
-def make_network(input_size: int, output_size: int, hidden: int, layers: int, seed: int):
-    """The LSTM + Linear inverse model, initialised from ``seed``."""
-    torch = _torch()
-
-    class InverseLSTM(torch.nn.Module):   # type: ignore[name-defined]  # torch: imported at run time
-        def __init__(self):
-            super().__init__()
-            self.lstm = torch.nn.LSTM(input_size, hidden, num_layers=layers, batch_first=True)
-            self.head = torch.nn.Linear(hidden, output_size)
-
-        def forward(self, x):           # x: (batch, seq, input) -> (batch, output)
-            return self.head(self.lstm(x)[0][:, -1])
-
-    torch.manual_seed(seed)
-    return InverseLSTM()
-
-
-def sequences(s: np.ndarray, a: np.ndarray):
-    """Training pairs from data: X (N, 5, ds + da) in raw units, Y = a_t (N, da).
-
-    For each ``t`` with ``t - 5 >= 0`` and ``t + 1 <= n``: step ``j`` is
-    ``[s_{t-3+j}, a_{t-5+j}]``, so the last is ``[s_{t+1}, a_{t-1}]``.
-    """
-    n = a.shape[0]
-    L = SEQUENCE_LENGTH
-    t = np.arange(L, n)
-    if t.size == 0:
-        raise ValueError(f"need more than {L} samples to build sequences")
-    j = np.arange(L)
-    S = s[t[:, None] - (L - 2) + j]          # s_{t-3} .. s_{t+1}
-    A = a[t[:, None] - L + j]                # a_{t-5} .. a_{t-1}
-    return np.concatenate([S, A], axis=2), a[t]
 
 
 def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
@@ -150,7 +101,7 @@ class RNN:
 
     def __init__(self, network, s_low, s_high, *, action_bounds=(-1.0, 1.0),
                  max_jump: float | None = None, max_offset: float | None = None):
-        torch = _torch()
+        torch = require("torch")
         self.network = network.eval()
         lstm = network.lstm
         self.hidden, self.layers = lstm.hidden_size, lstm.num_layers
@@ -181,8 +132,8 @@ class RNN:
             layers: int = D.layers, learning_rate: float = D.learning_rate,
             batch_size: int = D.batch_size, max_epochs: int = D.max_epochs, patience: int = D.patience,
             validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
-        """Train on the first ``n_samples`` of ``dataset``; ``fit_time_ms`` is the training time."""
-        torch = _torch()
+        """Train on the first ``n_samples`` of ``dataset`` (:func:`softctl.controllers.rnn_training.train_network`);
+        ``fit_time_ms`` is the training time."""
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
         start = time.perf_counter()
@@ -194,47 +145,19 @@ class RNN:
         if len(X) < 10:
             raise ValueError(f"only {len(X)} finite training sequences")
         ds, da = data.s.shape[1], data.a.shape[1]
-        model = make_network(ds + da, da, hidden, layers, seed)
         scale = _Scaler(s_low, s_high, action_bounds)
-        Xs = torch.tensor(scale.sequence(X), dtype=torch.float32)
-        Ys = torch.tensor(scale.action(Y), dtype=torch.float32)
-        gen = torch.Generator().manual_seed(seed)
-        order = torch.randperm(len(Xs), generator=gen)
-        n_val = max(1, int(round(validation_fraction * len(Xs))))
-        val, train = order[:n_val], order[n_val:]
-        optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
-        loss_fn = torch.nn.MSELoss()
-        best, best_state, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
-        train_loss = np.nan
-        for epoch in range(1, max_epochs + 1):
-            model.train()
-            perm = train[torch.randperm(len(train), generator=gen)]
-            total = 0.0
-            for i in range(0, len(perm), batch_size):
-                idx = perm[i: i + batch_size]
-                optimiser.zero_grad()
-                loss = loss_fn(model(Xs[idx]), Ys[idx])
-                loss.backward()
-                optimiser.step()
-                total += loss.item() * len(idx)
-            train_loss = total / len(perm)
-            model.eval()
-            with torch.no_grad():
-                val_loss = loss_fn(model(Xs[val]), Ys[val]).item()
-            if val_loss < best - 1e-7:
-                best, best_state, best_epoch, stale = val_loss, copy.deepcopy(model.state_dict()), epoch, 0
-            else:
-                stale += 1
-                if stale >= patience:
-                    break
-        model.load_state_dict(best_state)
+        model, report = train_network(scale.sequence(X), scale.action(Y), ds + da, da, hidden=hidden,
+                                      layers=layers, learning_rate=learning_rate, batch_size=batch_size,
+                                      max_epochs=max_epochs, patience=patience,
+                                      validation_fraction=validation_fraction, seed=seed)
         elapsed = time.perf_counter() - start
         max_jump, max_offset = plausible_moves(data.s)
         controller = cls(model, s_low, s_high, action_bounds=action_bounds,
                          max_jump=max_jump, max_offset=max_offset)
         controller.fit_time_ms = elapsed * 1e3
         controller.n_fit_samples = len(data)
-        controller.report = TrainingReport(epoch, best_epoch, train_loss, best, elapsed)
+        controller.report = TrainingReport(report.epochs, report.best_epoch, report.train_loss,
+                                           report.validation_loss, time.perf_counter() - start)
         return controller
 
     @property
@@ -246,6 +169,10 @@ class RNN:
     @property
     def n_params(self) -> int:
         return int(self._weights.size)
+
+    def __repr__(self) -> str:
+        return (f"RNN(ds={self.state_dim}, da={self.action_dim}, LSTM {self.layers} x {self.hidden}, "
+                f"{self.n_params} parameters)")
 
     def export(self) -> dict:
         """Everything that defines the trained controller, as plain numbers (picklable, JSON-able
@@ -261,7 +188,7 @@ class RNN:
 
     @classmethod
     def from_export(cls, exported: dict) -> RNN:
-        torch = _torch()
+        torch = require("torch")
         network = make_network(exported["input_size"], exported["output_size"],
                                exported["hidden"], exported["layers"], seed=0)
         network.load_state_dict({k: torch.tensor(v) for k, v in exported["state"].items()})
@@ -276,7 +203,7 @@ class RNN:
 
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
         """The PyTorch module's output for raw sequences X (N, 5, ds + da): actions (N, da)."""
-        torch = _torch()
+        torch = require("torch")
         scale = self._scale
         with torch.no_grad():
             out = self.network.double()(torch.tensor(scale.sequence(X), dtype=torch.float64)).numpy()
@@ -383,6 +310,9 @@ class IFC:
     @property
     def n_params(self) -> int:
         return self.rnn.n_params + 1
+
+    def __repr__(self) -> str:
+        return f"IFC({self.rnn!r}, gain={self.gain:g})"
 
     @property
     def compensation(self) -> np.ndarray:

@@ -111,7 +111,7 @@ def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, prese
 
 
 def figure(curves, adapj, path: Path) -> Path:
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
     for col, sweep in enumerate(SWEPT):

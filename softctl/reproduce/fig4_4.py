@@ -84,7 +84,7 @@ def reproduce_fig4_4(out: Path, *, seed: int = 1, progress: bool = True, preset:
 
 
 def figure(result, task, rounds, per_round, obstacle_y, path: Path) -> Path:
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(15, 6.5), constrained_layout=True)
     grid = fig.add_gridspec(2, 5, height_ratios=[1.3, 1])

@@ -95,7 +95,7 @@ def reproduce_table2_1(out: Path, *, progress: bool = True) -> dict:
 
 def fig_2_2(path: Path) -> Path:
     """z = -(x^2 + 1)/6 approximated by 3, 5 and 7 local linearisations over [-3, 3]."""
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     f = lambda x: -(x**2 + 1) / 6
     x = np.linspace(-3, 3, 400)
@@ -123,7 +123,7 @@ def fig_2_2(path: Path) -> Path:
 
 def fig_2_3(path: Path) -> Path:
     """The surface, its y = 1 section, and the coupled (A) and independent (B) planes at (-2, 1)."""
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     X, Y = np.meshgrid(np.linspace(-3, -1, 30), np.linspace(0, 2, 30))
     fig = plt.figure(figsize=(12, 5), constrained_layout=True)

@@ -83,7 +83,7 @@ def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, prese
 
 def figure(results: dict, task, path: Path) -> Path:
     """Fig. 4.1: (A) the whole task, (B) the hold at 26 mm, (C) the transition -52 -> 78 mm."""
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(14, 8), constrained_layout=True)
     grid = fig.add_gridspec(2, 2, height_ratios=[1.1, 1])

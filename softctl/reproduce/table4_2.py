@@ -151,7 +151,7 @@ def _lowest_per_row(rows) -> dict:
 
 def figure(runs, scenarios, path: Path, preset: str | None = None) -> Path:
     """Fig. 4.3: per scenario (rows) and task (columns), target and first-trial trajectories."""
-    from softctl.plots import plt
+    import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(scenarios), len(TASKS), figsize=(9, 4.2 * len(scenarios)),
                              constrained_layout=True, squeeze=False)
