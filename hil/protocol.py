@@ -19,21 +19,23 @@ is not the one its type requires; it never acts on one.
 
 Messages
 --------
-host -> board:
+::
 
-``HELLO`` (0x01, 0 bytes)       ask for the firmware's identity
-``SETPOINTS`` (0x02, 8 bytes)   four chamber set-points, uint16 each, 0 = vented,
-                                65535 = full supply pressure, chambers I, II, III, IV
-``VENT`` (0x03, 0 bytes)        vent every chamber now
-``STATUS`` (0x04, 0 bytes)      ask for the status
+  host -> board:
 
-board -> host:
+  HELLO (0x01, 0 bytes)       ask for the firmware's identity
+  SETPOINTS (0x02, 8 bytes)   four chamber set-points, uint16 each, 0 = vented,
+                                  65535 = full supply pressure, chambers I, II, III, IV
+  VENT (0x03, 0 bytes)        vent every chamber now
+  STATUS (0x04, 0 bytes)      ask for the status
 
-``HELLO_REPLY`` (0x81, 6 bytes) firmware version major, minor, patch (uint8 each),
-                                number of chambers (uint8), watchdog period in ms (uint16)
-``STATUS_REPLY`` (0x82, 11 bytes) the set-points applied now (4 x uint16), the
-                                fault flags (uint8, below), and the count of frames
-                                rejected since power-up (uint16)
+  board -> host:
+
+  HELLO_REPLY (0x81, 6 bytes) firmware version major, minor, patch (uint8 each),
+                                  number of chambers (uint8), watchdog period in ms (uint16)
+  STATUS_REPLY (0x82, 11 bytes) the set-points applied now (4 x uint16), the
+                                  fault flags (uint8, below), and the count of frames
+                                  rejected since power-up (uint16)
 
 The board answers every valid frame with one reply carrying the same ``seq``:
 ``HELLO_REPLY`` to ``HELLO``, ``STATUS_REPLY`` to the others.

@@ -55,6 +55,8 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
+from .._optional import require
+
 __all__ = ["TrackerSample", "UdpTracker", "ViconTracker", "SimulatedTracker", "open_tracker",
            "pack_datagram", "DATAGRAM"]
 
@@ -179,11 +181,7 @@ class ViconTracker:
     """
 
     def __init__(self, host: str, subject: str, segment: str | None = None):
-        try:
-            import pyvicon_datastream as pv
-        except ImportError as exc:
-            raise ImportError("the Vicon tracker needs pyvicon-datastream: "
-                              "pip install 'softctl[vicon]'") from exc
+        pv = require("pyvicon_datastream")
         self._pv = pv
         # the class is PyVicon in some releases, PyViconDatastream in others
         client_class = getattr(pv, "PyViconDatastream", None) or pv.PyVicon

@@ -15,6 +15,8 @@ from types import ModuleType
 EXTRAS = {
     "torch": ("rnn", "the RNN and IFC controllers train with PyTorch"),
     "cvxpy": ("cvxpy", "the QP layer's cvxpy backend"),
+    "distributed": ("dask", "sweeps on a Dask cluster (--scheduler)"),
+    "pyvicon_datastream": ("vicon", "the Vicon tracker (vicon://)"),
 }
 
 

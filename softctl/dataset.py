@@ -100,7 +100,7 @@ def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tupl
 
     ``kind="walk"``: the rig-safe excitation real rigs use -- levels that drift
     by independent increments uniform in ``[-step, step]`` per period, clipped
-    to ``[-1, 1]`` (a public real-rig recording: |increments| up to 0.14,
+    to ``[-1, 1]`` (a public real-rig recording: ``|increments|`` up to 0.14,
     about 1.4 % of samples at the bounds).
 
     A plant that limits what it applies (the rig's slew limit) and says so in

@@ -8,19 +8,19 @@ Beyond the two contracts, a block may declare more, and the runner
 (``softctl.run``), babbling (``softctl.babble``) and the reports use it
 through these protocols only, read in one place (:func:`describe`):
 
-=====================  ================================================  =========================
-protocol               what it offers                                    met by
-=====================  ================================================  =========================
-:class:`Adaptive`      ``parameters``: flat, logged every step            AdapJ, Jacobian, MPC
-:class:`Inspectable`   ``matrices()``: named, at the start and the end     AdapJ
-:class:`Previewing`    ``set_reference(fn)``: the coming targets          MPC
-:class:`Initialised`   ``name``, ``fit_time_ms``, ``n_fit_samples``       every softctl controller
-:class:`Ordered`       ``state_order``, ``action_order``                  AdapJ
-:class:`Annotated`     ``annotate(**fields)``: written with the next step  the rig (its log)
-:class:`Actuated`      ``applied_action``: what the actuators took         the rig (its slew limit)
-:class:`Solving`       ``qp``: its solves and failures are reported        Jacobian, MPC
-:class:`Gated`         ``gate``: the outliers it rejected are reported     AdapJ, Jacobian, MPC, RNN
-=====================  ================================================  =========================
+====================  ==================================================  =========================
+protocol              what it offers                                      met by
+====================  ==================================================  =========================
+:class:`Adaptive`     ``parameters``: flat, logged every step             AdapJ, Jacobian, MPC
+:class:`Inspectable`  ``matrices()``: named, at the start and the end     AdapJ
+:class:`Previewing`   ``set_reference(fn)``: the coming targets           MPC
+:class:`Initialised`  ``name``, ``fit_time_ms``, ``n_fit_samples``        every softctl controller
+:class:`Ordered`      ``state_order``, ``action_order``                   AdapJ
+:class:`Annotated`    ``annotate(**fields)``: written with the next step  the rig (its log)
+:class:`Actuated`     ``applied_action``: what the actuators took         the rig (its slew limit)
+:class:`Solving`      ``qp``: its solves and failures are reported        Jacobian, MPC
+:class:`Gated`        ``gate``: the outliers it rejected are reported     AdapJ, Jacobian, MPC, RNN
+====================  ==================================================  =========================
 
 >>> from softctl.models import PseudoRigidFinger
 >>> isinstance(PseudoRigidFinger(), Plant), isinstance(PseudoRigidFinger(), Annotated)

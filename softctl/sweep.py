@@ -1,9 +1,14 @@
 """Sweeps: plant parameters x controllers x seeds, on local processes or a Dask cluster.
 
 >>> cases = grid_cases(plant="finger", grid={"bending_stiffness": [0.2, 0.4, 0.8]},
-...                    controllers=["adapj", "mpc"], seeds=[0, 1], task="sine-steps")
->>> results = run_sweep(cases, "runs/sweep", n_jobs=2)                   # joblib, both cores
->>> results = run_sweep(cases, "runs/sweep", scheduler="tcp://host:8786")  # Dask distributed
+...                    controllers=["adapj"], seeds=[0], task="sine-steps")
+>>> results = run_sweep(cases, "runs/sweep", n_jobs=2, progress=False)   # joblib, both cores
+>>> [r["status"] for r in results]
+['ok', 'ok', 'ok']
+
+On a Dask cluster instead (``softctl[dask]``)::
+
+    results = run_sweep(cases, "runs/sweep", scheduler="tcp://host:8786")
 
 A :class:`Case` is a small picklable description. The plant, the controller
 and its solvers are built inside the worker that runs it (CasADi objects do
@@ -32,6 +37,7 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ._optional import require
 from .protocols import Inspectable
 
 __all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results"]
@@ -262,11 +268,8 @@ def _joblib(cases, n_jobs):
 def _dask(cases, scheduler):
     if not cases:
         return
-    try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        raise ImportError("a Dask scheduler needs the 'distributed' package: "
-                          "pip install 'softctl[dask]'") from exc
+    distributed = require("distributed")
+    Client, as_completed = distributed.Client, distributed.as_completed
     with Client(scheduler) as client:
         futures = client.map(_safe_run, cases, pure=False)
         for future in as_completed(futures):

@@ -93,7 +93,7 @@ class ParametricQP:
         Extra solver settings (OSQP's, Clarabel's via cvxpy, or qpOASES's
         through CasADi), checked at construction: an unknown name raises.
     max_magnitude : float
-        The largest |value| of ``P``, ``q``, ``A`` a solve accepts (default
+        The largest ``|value|`` of ``P``, ``q``, ``A`` a solve accepts (default
         1e10): beyond it a double-precision solver's answer cannot be trusted
         to 1e-4, so the solve fails ("badly scaled data"). A bound beyond it
         is infinite on its open side (``lower < -max_magnitude``,

@@ -55,11 +55,11 @@ class Jacobian:
         Eq. 2.1 weights on ``|a|^2`` and ``|a - a_{t-1}|^2`` (only matter when
         da > ds; Yip & Camarillo use (1, 0)).
     beta : (float, float)
-        Eq. 2.3 weights (beta1 > 0 on the secant error, beta2 >= 0 on |dJ|^2).
+        Eq. 2.3 weights (beta1 > 0 on the secant error, beta2 >= 0 on ``|dJ|^2``).
     rate_limit : float
-        Largest |a_t - a_{t-1}| per step, per actuator.
+        Largest ``|a_t - a_{t-1}|`` per step, per actuator.
     deadband : float
-        No update while |a_{t-1} - a_{t-2}| is at most this.
+        No update while ``|a_{t-1} - a_{t-2}|`` is at most this.
     backend : str
         QP backend (``"osqp"``, ``"cvxpy"``, ``"qpsol"``).
     max_jump, max_offset : float, optional
