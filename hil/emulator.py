@@ -31,7 +31,13 @@ The chamber set-points drive the model through the inverse of eq. 3.2,
 Fault injection (each a probability per frame, seeded): ``drop`` (a command
 is lost: no reply), ``corrupt`` (one byte of a reply flipped: the driver must
 reject it), ``tracker_drop`` (a tracker frame not sent), ``occlude`` (sent
-flagged occluded), and ``latency`` (s, before each reply).
+flagged occluded), and ``latency`` (s, before each reply). Events at a
+simulated instant: ``tracker_restart_at`` (s: the streamer restarts, its
+frame numbers begin again at 0) and ``tracker_glitch`` ((s, mm): the frame
+captured first at or after that instant reports x displaced by that much).
+
+The tracker URL's ``key_env=NAME`` signs every datagram (format v2 of
+:mod:`softctl.hil.tracker`) with the key in the environment variable ``NAME``.
 """
 
 from __future__ import annotations
@@ -43,18 +49,18 @@ import socket
 import threading
 import time
 import tty
-from urllib.parse import urlparse
+from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
 from softctl.models.pneumatic import action_from_levels
 
 from . import protocol as p
-from .tracker import pack_datagram
+from .tracker import key_from_env, pack_datagram
 
 __all__ = ["RigEmulator"]
 
-FIRMWARE_VERSION = (1, 0, 0)
+FIRMWARE_VERSION = (1, 1, 0)
 WATCHDOG_S = 0.250
 
 
@@ -67,7 +73,9 @@ class RigEmulator:
                  tracker_clock_offset: float = 0.0, tracker_clock_drift: float = 0.0,
                  tracker_origin=(0.0, 0.0),
                  drop: float = 0.0, corrupt: float = 0.0, tracker_drop: float = 0.0,
-                 occlude: float = 0.0, latency: float = 0.0, seed: int = 0, **plant_params):
+                 occlude: float = 0.0, latency: float = 0.0, seed: int = 0,
+                 tracker_restart_at: float | None = None, tracker_glitch=None,
+                 setpoint_ceiling: int = p.LIMIT_CEILING, **plant_params):
         if not tracker_rate > 0 or not time_scale > 0 or not tracker_latency >= 0:
             raise ValueError("tracker_rate and time_scale must be > 0 and tracker_latency >= 0")
         from softctl.models import PneumaticManipulator
@@ -91,6 +99,8 @@ class RigEmulator:
         self._lock = threading.Lock()
         self.setpoints = np.zeros(4)
         self.flags = 0
+        self.ceiling = int(setpoint_ceiling)          # the firmware's build ceiling (make CEILING=)
+        self.limit = self.ceiling                     # the set-point limit in force
         self.reader = p.FrameReader()
         self.n_replies = self.n_dropped = self.n_corrupted = 0
         self.n_watchdog_vents = self.n_vent_commands = 0
@@ -101,6 +111,10 @@ class RigEmulator:
         target = urlparse(tracker)
         if target.scheme != "udp":
             raise ValueError(f"the tracker stream goes to udp://host:port, got {tracker!r}")
+        key_env = parse_qs(target.query).get("key_env")
+        self._key = key_from_env(key_env[-1]) if key_env else None
+        self.restart_at = None if tracker_restart_at is None else float(tracker_restart_at)
+        self.glitch = None if tracker_glitch is None else (float(tracker_glitch[0]), float(tracker_glitch[1]))
         self._tracker_to = (target.hostname or "127.0.0.1", target.port or 9000)
         self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._open_serial(serial)
@@ -176,7 +190,7 @@ class RigEmulator:
                     break
 
     def _handle(self, frame: p.Frame) -> bytes | None:
-        if frame.type not in (p.HELLO, p.SETPOINTS, p.VENT, p.STATUS):
+        if frame.type not in (p.HELLO, p.SETPOINTS, p.VENT, p.STATUS, p.SET_LIMIT):
             return None
         if self._rng.random() < self.faults["drop"]:
             self.n_dropped += 1
@@ -185,13 +199,26 @@ class RigEmulator:
             self._last_command = time.monotonic()
             if frame.type == p.HELLO:
                 return p.encode_frame(p.HELLO_REPLY, frame.seq,
-                                      p.pack_hello(FIRMWARE_VERSION, 4, int(WATCHDOG_S * 1000)))
+                                      p.pack_hello(FIRMWARE_VERSION, 4, int(WATCHDOG_S * 1000), self.limit))
             if frame.type == p.SETPOINTS:
-                # the firmware's 10-bit PWM: what it applies is s >> 6 << 6
-                raw = np.frombuffer(frame.payload, dtype="<u2").astype(int)
+                # the firmware's clamp to its limit, then its 10-bit PWM: it applies s >> 6 << 6
+                raw, clamped = p.clamp_setpoints(np.frombuffer(frame.payload, dtype="<u2"), self.limit)
+                self.flags = self.flags | p.FAULT_CLAMPED if clamped else self.flags & ~p.FAULT_CLAMPED
                 self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
                 self.flags &= ~(p.FAULT_WATCHDOG | p.FAULT_VENTED)
                 self._wake.set()
+            elif frame.type == p.SET_LIMIT:
+                requested = p.unpack_limit(frame.payload)
+                if p.limit_accepted(requested, self.ceiling):
+                    self.limit = requested
+                    applied = np.round(self.setpoints * p.SETPOINT_FULL_SCALE)
+                    raw, clamped = p.clamp_setpoints(applied, self.limit)
+                    if clamped:                       # a lower limit applies now
+                        self.flags |= p.FAULT_CLAMPED
+                        self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
+                        self._wake.set()
+                else:
+                    self.flags |= p.FAULT_LIMIT_REFUSED
             elif frame.type == p.VENT:
                 self.setpoints = np.zeros(4)
                 self.flags |= p.FAULT_VENTED
@@ -199,7 +226,7 @@ class RigEmulator:
                 self._wake.set()
             reply = p.encode_frame(p.STATUS_REPLY, frame.seq,
                                    p.pack_status(self.setpoints, self.flags, self.reader.n_rejected))
-            self.flags &= ~p.FAULT_BAD_FRAME
+            self.flags &= ~(p.FAULT_BAD_FRAME | p.FAULT_LIMIT_REFUSED)
             return reply
 
     # -- the manipulator and the tracker ---------------------------------------------------
@@ -240,12 +267,16 @@ class RigEmulator:
             while next_frame_at <= sim_time + 1e-9:
                 next_frame_at += self._frame_interval
             frame += 1
+            if self.restart_at is not None and sim_time >= self.restart_at:
+                frame, self.restart_at = 0, None           # the streamer restarts: numbers begin again
             if self._rng.random() < self.faults["tracker_drop"]:
                 self.n_tracker_dropped += 1
                 continue
             occluded = self._rng.random() < self.faults["occlude"]
             x, y = s + self.tracker_origin
-            datagram = pack_datagram(frame, self.tracker_clock(now), x, y, occluded)
+            if self.glitch is not None and sim_time >= self.glitch[0]:
+                x, self.glitch = x + self.glitch[1], None  # one frame, displaced
+            datagram = pack_datagram(frame, self.tracker_clock(now), x, y, occluded, key=self._key)
             if self.tracker_latency > 0:
                 with self._outbox_ready:
                     self._outbox.append((now + self.tracker_latency / self.time_scale, datagram))

@@ -71,7 +71,8 @@ class SampleLog:
 
 
 def read_log(path) -> dict:
-    """``{"header", "samples", "resets", "summary" (or None), "truncated", "skipped"}``.
+    """``{"header", "samples", "resets", "events", "summary" (or None), "truncated", "skipped"}``;
+    ``events`` are the tracker's (``"kind": "tracker"``: a new stream).
 
     Reads every complete, valid record, whatever else the file holds: a line
     that is not UTF-8, not JSON, not an object or has no known ``kind`` is
@@ -81,6 +82,7 @@ def read_log(path) -> dict:
     rig log) and ``OSError`` when the file cannot be read.
     """
     header, samples, summary, truncated, skipped, resets = None, [], None, False, [], []
+    events: list[dict] = []
     with open(path, "rb") as f:
         lines = f.read().split(b"\n")
     last = max((i for i, line in enumerate(lines) if line.strip()), default=-1)
@@ -104,9 +106,11 @@ def read_log(path) -> dict:
             summary = record
         elif kind == "reset":
             resets.append(record)
+        elif kind == "tracker":
+            events.append(record)
         elif kind not in ("header", "pacing"):
             skipped.append((i + 1, "not a log record"))
     if header is None:
         raise ValueError(f"{path} has no header line: not a softctl rig log")
     return {"header": header, "samples": samples, "summary": summary, "truncated": truncated,
-            "skipped": skipped, "resets": resets}
+            "skipped": skipped, "resets": resets, "events": events}

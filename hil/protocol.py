@@ -28,11 +28,13 @@ Messages
                                   65535 = full supply pressure, chambers I, II, III, IV
   VENT (0x03, 0 bytes)        vent every chamber now
   STATUS (0x04, 0 bytes)      ask for the status
+  SET_LIMIT (0x05, 2 bytes)   the set-point limit, uint16 (see below)
 
   board -> host:
 
-  HELLO_REPLY (0x81, 6 bytes) firmware version major, minor, patch (uint8 each),
-                                  number of chambers (uint8), watchdog period in ms (uint16)
+  HELLO_REPLY (0x81, 8 bytes) firmware version major, minor, patch (uint8 each),
+                                  number of chambers (uint8), watchdog period in ms (uint16),
+                                  the set-point limit in force (uint16)
   STATUS_REPLY (0x82, 11 bytes) the set-points applied now (4 x uint16), the
                                   fault flags (uint8, below), and the count of frames
                                   rejected since power-up (uint16)
@@ -43,7 +45,17 @@ The board answers every valid frame with one reply carrying the same ``seq``:
 Fault flags: bit 0 ``WATCHDOG``: the board vented because no valid command
 arrived within the watchdog period (cleared by the next ``SETPOINTS``); bit 1
 ``VENTED``: a ``VENT`` command vented it (cleared likewise); bit 2
-``BAD_FRAME``: a frame was rejected since the last reply.
+``BAD_FRAME``: a frame was rejected since the last reply; bit 3 ``CLAMPED``:
+a set-point above the limit was clamped to it (cleared by a ``SETPOINTS``
+within the limit); bit 4 ``LIMIT_REFUSED``: the last ``SET_LIMIT`` was out of
+range and changed nothing (reported once).
+
+Set-point limit (defence in depth beside the host's own checks): the board
+clamps every set-point to a limit it keeps itself. It starts at the build's
+ceiling (``SETPOINT_LIMIT_CEILING``, ``make CEILING=N``, full scale by
+default); ``SET_LIMIT`` sets it within ``[LIMIT_MIN, ceiling]`` (``LIMIT_MIN``
+= 64, one PWM step), else it is refused. :func:`clamp_setpoints` and
+:func:`limit_accepted` are the rule, in Python and (``protocol.c``) in C.
 
 The firmware (``hil/firmware/``) implements the same format in C.
 """
@@ -57,17 +69,22 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["HELLO", "SETPOINTS", "VENT", "STATUS", "HELLO_REPLY", "STATUS_REPLY",
-           "FAULT_WATCHDOG", "FAULT_VENTED", "FAULT_BAD_FRAME", "PAYLOAD_LENGTHS",
+           "SET_LIMIT", "FAULT_WATCHDOG", "FAULT_VENTED", "FAULT_BAD_FRAME", "FAULT_CLAMPED",
+           "FAULT_LIMIT_REFUSED", "PAYLOAD_LENGTHS", "LIMIT_MIN", "LIMIT_CEILING", "limit_accepted",
+           "clamp_setpoints", "pack_limit", "unpack_limit",
            "Frame", "ProtocolError", "crc16", "cobs_encode", "cobs_decode", "encode_frame",
            "decode_packet", "FrameReader", "pack_setpoints", "unpack_setpoints", "Status",
            "unpack_status", "pack_status", "Hello", "unpack_hello", "pack_hello"]
 
-HELLO, SETPOINTS, VENT, STATUS = 0x01, 0x02, 0x03, 0x04
+HELLO, SETPOINTS, VENT, STATUS, SET_LIMIT = 0x01, 0x02, 0x03, 0x04, 0x05
 HELLO_REPLY, STATUS_REPLY = 0x81, 0x82
-PAYLOAD_LENGTHS = {HELLO: 0, SETPOINTS: 8, VENT: 0, STATUS: 0, HELLO_REPLY: 6, STATUS_REPLY: 11}
+PAYLOAD_LENGTHS = {HELLO: 0, SETPOINTS: 8, VENT: 0, STATUS: 0, SET_LIMIT: 2, HELLO_REPLY: 8,
+                   STATUS_REPLY: 11}
 FAULT_WATCHDOG, FAULT_VENTED, FAULT_BAD_FRAME = 0x01, 0x02, 0x04
+FAULT_CLAMPED, FAULT_LIMIT_REFUSED = 0x08, 0x10
 MAX_PACKET = 3 + max(PAYLOAD_LENGTHS.values()) + 2
 SETPOINT_FULL_SCALE = 65535
+LIMIT_MIN, LIMIT_CEILING = 64, SETPOINT_FULL_SCALE   # the firmware's defaults (protocol.h)
 
 
 class ProtocolError(ValueError):
@@ -230,6 +247,38 @@ class Status:
     def vented(self) -> bool:
         return bool(self.faults & FAULT_VENTED)
 
+    @property
+    def clamped(self) -> bool:
+        """A set-point of the last SETPOINTS (or a new lower limit) was clamped by the board."""
+        return bool(self.faults & FAULT_CLAMPED)
+
+    @property
+    def limit_refused(self) -> bool:
+        return bool(self.faults & FAULT_LIMIT_REFUSED)
+
+
+def limit_accepted(requested: int, ceiling: int = LIMIT_CEILING) -> bool:
+    """Whether ``SET_LIMIT requested`` is taken: ``LIMIT_MIN <= requested <= ceiling``."""
+    return LIMIT_MIN <= int(requested) <= ceiling
+
+
+def clamp_setpoints(raw, limit: int) -> tuple[np.ndarray, bool]:
+    """Raw uint16 set-points clamped to ``limit``, and whether any was above it (the firmware's
+    rule: ``protocol.c``'s ``clamp_setpoints``)."""
+    raw = np.asarray(raw, dtype=np.int64)
+    return np.minimum(raw, int(limit)), bool((raw > int(limit)).any())
+
+
+def pack_limit(fraction: float) -> bytes:
+    """A limit in (0, 1] of full scale -> the SET_LIMIT payload (rounded to 1/65535)."""
+    if not (np.isfinite(fraction) and 0.0 < fraction <= 1.0):
+        raise ValueError(f"the set-point limit is a fraction of full scale in (0, 1], got {fraction!r}")
+    return struct.pack("<H", int(round(fraction * SETPOINT_FULL_SCALE)))
+
+
+def unpack_limit(payload: bytes) -> int:
+    return struct.unpack("<H", payload)[0]
+
 
 def pack_status(setpoints, faults: int, rejected: int) -> bytes:
     return pack_setpoints(setpoints) + struct.pack("<BH", faults & 0xFF, rejected & 0xFFFF)
@@ -245,12 +294,18 @@ class Hello:
     version: tuple
     chambers: int
     watchdog_ms: int
+    limit: int = LIMIT_CEILING          # the set-point limit in force, uint16
+
+    @property
+    def limit_fraction(self) -> float:
+        return self.limit / SETPOINT_FULL_SCALE
 
 
-def pack_hello(version=(1, 0, 0), chambers: int = 4, watchdog_ms: int = 250) -> bytes:
-    return struct.pack("<BBBBH", *version, chambers, watchdog_ms)
+def pack_hello(version=(1, 1, 0), chambers: int = 4, watchdog_ms: int = 250,
+               limit: int = LIMIT_CEILING) -> bytes:
+    return struct.pack("<BBBBHH", *version, chambers, watchdog_ms, limit)
 
 
 def unpack_hello(payload: bytes) -> Hello:
-    major, minor, patch, chambers, watchdog = struct.unpack("<BBBBH", payload)
-    return Hello((major, minor, patch), chambers, watchdog)
+    major, minor, patch, chambers, watchdog, limit = struct.unpack("<BBBBHH", payload)
+    return Hello((major, minor, patch), chambers, watchdog, limit)

@@ -53,7 +53,11 @@ Pacing: what sets the instant of ``s_{t+1}``.
 Safety. Actions outside [-1, 1] raise ``ValueError`` (as a simulated plant's
 do); each step moves every actuator by at most ``slew_limit``; chambers follow
 eq. 3.2. A tracker frame that is missing, stale or occluded gives ``s = NaN``
-(the controllers hold their action and learn nothing); more than
+(the controllers hold their action and learn nothing), and so does an
+*implausible* one: a position farther from the last accepted one than
+``max_speed`` (mm/s, plant time) times the time between their captures, plus
+``position_tolerance`` (mm) -- a glitch, a swapped marker or a forged
+datagram, never a measurement (reason ``"implausible"``); more than
 ``max_dropouts`` in a row, or a valid position outside ``workspace`` (mm),
 vents the chambers and raises :class:`RigSafetyStop`. Every chamber is
 vented on any exit: ``close()``, the ``with`` block ending normally or by an
@@ -88,6 +92,10 @@ chamber_setpoints = chamber_levels
 
 
 PACINGS = ("auto", "clock", "tracker")
+# The plausibility limit's default, mm/s of plant time: about twice the simulated manipulator's
+# top speed, 245 mm/s under full-range action steps on each robot of softctl.models.pneumatic in
+# its rig reading (176 in the smooth one; tests/test_security.py measures it and checks this bound).
+MAX_SPEED_MM_S = 500.0
 # Clock pacing: the first tick falls ``phase_margin`` after a frame's arrival, at most this
 # fraction of a tracker period, so that arrival jitter does not toss ticks to either side of a frame.
 LOCK_FRACTION = 0.25
@@ -135,6 +143,12 @@ class RigPlant:
         position the first ``reset`` measures, vented: positions are then
         relative to rest, as in simulation (see :mod:`softctl.recordings` on
         why AdapJ's fit needs it). ``workspace`` applies in this frame.
+    max_speed : float or None
+        The end's top plausible speed, mm/s of plant time (module docstring); None
+        checks nothing. The default, :data:`MAX_SPEED_MM_S`, is twice the simulated
+        manipulator's own top speed.
+    position_tolerance : float
+        What a position may move beyond ``max_speed`` allows, mm (tracker noise).
     """
 
     name = "rig"
@@ -145,11 +159,17 @@ class RigPlant:
                  slew_limit: float = 2.0, workspace=(-50.0, 50.0), max_dropouts: int = 5,
                  settle: float = 1.0, log=None, log_header: dict | None = None,
                  spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003,
-                 origin=None):
+                 origin=None, max_speed: float | None = MAX_SPEED_MM_S, position_tolerance: float = 2.0):
         if not dt > 0 or not time_scale > 0:
             raise ValueError(f"dt and time_scale must be > 0, got {dt}, {time_scale}")
         if pacing not in PACINGS:
             raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
+        if not ((max_speed is None or max_speed > 0) and position_tolerance >= 0):
+            raise ValueError(f"max_speed must be > 0 mm/s (or None) and position_tolerance >= 0 mm, got "
+                             f"{max_speed}, {position_tolerance}")
+        self.max_speed = None if max_speed is None else float(max_speed)
+        self.position_tolerance = float(position_tolerance)
+        self._accepted: tuple[np.ndarray, float] | None = None   # the last plausible (s, capture time)
         self.valves, self.tracker = valves, tracker
         self.dt, self.slew_limit = float(dt), float(slew_limit)
         self.time_scale = float(time_scale)
@@ -208,7 +228,8 @@ class RigPlant:
         if self.origin is None:
             self.origin = sample.position.copy()    # at rest, vented: s = 0 here
         self._resets += 1
-        s0 = self._measure(sample)
+        s0 = self._measure(sample)      # s_0 is the reference the next steps are judged against
+        self._accepted = (sample.position.copy(), self._capture(sample, time.monotonic()))
         if self._log is not None:
             self._log.write({"kind": "reset", "reset": self._resets, "phase": self.phase,
                              "s0": s0, "origin": self.origin, "frame": sample.frame})
@@ -241,6 +262,7 @@ class RigPlant:
         used = time.monotonic()
         self._overruns += overrun
         self._jitter.append(jitter)
+        sample = self._plausible(sample)
         s = self._measure(sample)
         captured = self._capture(sample, used) if sample.is_frame else math.nan
         age: float | None = None
@@ -280,7 +302,7 @@ class RigPlant:
         (their capture times, the newest valid sample, or a no-data one)."""
         captures, newest = [], _NO_FRAME
         while time.monotonic() < until:
-            sample = self.tracker.read()
+            sample = self._read()
             if sample.is_frame:
                 captures.append(self._capture(sample, time.monotonic()))
                 if sample.valid:
@@ -371,7 +393,7 @@ class RigPlant:
         ``deadline`` for one; else a dropout, ``"stale"`` when a frame older than the action came."""
         stale = False
         while True:
-            sample = self.tracker.read()
+            sample = self._read()
             if sample.is_frame:
                 captured = self._capture(sample, time.monotonic())
                 if captured >= earliest:
@@ -407,13 +429,37 @@ class RigPlant:
             if self._consecutive > self.max_dropouts:
                 self._stop(f"{self._consecutive} tracker dropouts in a row ({reason})")
             return np.full(2, np.nan)
-        self._consecutive = 0
         assert self.origin is not None          # set by reset before any measurement
         s = sample.position - self.origin
+        self._consecutive = 0
         lo, hi = self.workspace
         if np.any(s < lo) or np.any(s > hi):
             self._stop(f"the end left the workspace: {s.round(2)} mm from the origin {self.origin.round(2)}")
         return s
+
+    def _read(self):
+        """The tracker's next sample; an event it reports (a new stream) goes into the log as
+        its own record, whether or not the sample becomes a measurement."""
+        sample = self.tracker.read()
+        if getattr(sample, "event", "") and self._log is not None:
+            self._log.write({"kind": "tracker", "event": sample.event, "frame": sample.frame,
+                             "t": self._t, "time_s": time.monotonic()})
+        return sample
+
+    def _plausible(self, sample):
+        """``sample``, or a dropout ``"implausible"`` in its place when its position is farther
+        from the last accepted one than ``max_speed`` allows since that one's capture."""
+        if not sample.valid:
+            return sample
+        captured = self._capture(sample, time.monotonic())
+        if self._accepted is not None and self.max_speed is not None:
+            last, when = self._accepted
+            reach = self.max_speed * max(0.0, captured - when) * self.time_scale + self.position_tolerance
+            if float(np.linalg.norm(sample.position - last)) > reach:
+                return TrackerSample(np.full(2, np.nan), sample.timestamp, sample.frame, False,
+                                     "implausible", sample.capture_time)
+        self._accepted = (sample.position.copy(), captured)
+        return sample
 
     def _stop(self, why: str):
         self.close(summary={"stopped": why})
@@ -444,7 +490,10 @@ class RigPlant:
                 "serial_commands": getattr(self.valves, "n_commands", None),
                 "serial_retries": getattr(self.valves, "n_retries", None),
                 "serial_timeouts": getattr(self.valves, "n_timeouts", None),
-                "serial_rejected_frames": getattr(self.valves, "n_rejected", None)}
+                "serial_rejected_frames": getattr(self.valves, "n_rejected", None),
+                "serial_clamped_commands": getattr(self.valves, "n_clamped", None),
+                "tracker_rejected_datagrams": dict(getattr(self.tracker, "rejected", {})),
+                "tracker_restarts": getattr(self.tracker, "n_restarts", None)}
 
     def close(self, summary: dict | None = None) -> None:
         """Vent every chamber (best effort), close the valves and the log. Idempotent."""

@@ -15,7 +15,7 @@ from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
 
 from .realtime import enable_realtime
-from .rig import RigPlant, vent_on_signals
+from .rig import MAX_SPEED_MM_S, RigPlant, vent_on_signals
 from .tracker import open_tracker
 from .valves import ValveBoard
 
@@ -26,14 +26,17 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
             time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False,
-            babble_kind: str | None = None, controller_file=None, tuned_for: str | None = None) -> dict:
+            babble_kind: str | None = None, controller_file=None, tuned_for: str | None = None,
+            setpoint_limit: float | None = None, max_speed: float | None = MAX_SPEED_MM_S) -> dict:
     """``rate`` is in control steps per *plant* second; with an emulator at
     ``time_scale`` k the loop ticks k times as often on the wall clock.
     ``pacing``: see :mod:`softctl.hil.rig`. ``realtime``: ask for SCHED_FIFO,
     mlockall and a pinned CPU (:mod:`softctl.hil.realtime`); what is refused is
     printed in one line and the run goes on. ``controller_file``: a controller
     saved by ``softctl fit --save``, run instead of one fitted on fresh babbling
-    (the rig still rests and settles first)."""
+    (the rig still rests and settles first). ``setpoint_limit``: the valve board's own
+    set-point limit, a fraction of full scale (:meth:`ValveBoard.set_limit`; None leaves the
+    board's). ``max_speed``: the rig's plausibility limit, mm/s (:class:`RigPlant`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     loaded = None
@@ -48,8 +51,15 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
             print("realtime: not permitted here, running without: " + "; ".join(refused), flush=True)
     source = open_tracker(tracker)
     valves = ValveBoard(serial)
+    if setpoint_limit is not None:
+        try:
+            valves.set_limit(setpoint_limit)
+        except ValueError:
+            valves.close()
+            source.close()
+            raise
     rig = RigPlant(valves, source, dt=1.0 / rate, time_scale=time_scale, settle=settle,
-                   slew_limit=slew_limit, pacing=pacing,
+                   slew_limit=slew_limit, pacing=pacing, max_speed=max_speed,
                    max_dropouts=max_dropouts, log=out / "log.jsonl",
                    log_header={"controller": controller, "task": task, "serial": serial,
                                "tracker": tracker, "firmware": list(valves.hello.version) if valves.hello else None})

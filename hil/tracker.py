@@ -30,21 +30,58 @@ Sources: :class:`UdpTracker` (any streamer that sends the datagram below),
 ``pyvicon-datastream`` package: ``pip install "softctl[vicon]"``) and
 :class:`SimulatedTracker` (reads a simulated plant in the same process).
 
-UDP datagram (little-endian, 29 bytes)::
+UDP datagram, format v1 (little-endian, 29 bytes, unauthenticated)::
 
     offset size  field
     0      4     magic b"STRK"
-    4      4     frame number, uint32, increasing
+    4      4     frame number, uint32, increasing (wraps at 2^32)
     8      8     timestamp, float64, seconds (the sender's clock)
     16     4     x, float32, mm
     20     4     y, float32, mm
     24     4     z, float32, mm (0 when planar)
     28     1     flags, uint8: bit 0 = occluded (no position this frame)
+
+Format v2 (45 bytes, authenticated): the same 29 bytes with the magic
+b"STR2", then a 16-byte tag, the first 16 bytes of HMAC-SHA256 over those 29
+bytes with a key shared by the streamer and the loop. :func:`pack_datagram`
+makes either (``key=`` for v2).
+
+**Who may speak** (:class:`UdpTracker`, ``udp://HOST:PORT?from=ADDR[:PORT]&key_env=NAME``):
+
+- ``from=`` (repeatable): only datagrams from these senders are read; a port
+  left out admits any port of that address. Without ``from=``, any sender is
+  read, which the tracker allows only when it binds to loopback (only this
+  machine's processes reach it): binding to all interfaces (``0.0.0.0``)
+  without ``from=`` is refused.
+- ``key_env=NAME``: the key is the environment variable ``NAME``'s value
+  (UTF-8, at least 16 bytes); only v2 datagrams whose tag verifies are read;
+  v1 datagrams are refused. Without a key, v1 and v2 are both read and a v2
+  tag is not checked.
+- Everything refused is counted by reason (:attr:`UdpTracker.rejected`):
+  ``sender``, ``malformed``, ``unauthenticated`` (v1 where a key is set),
+  ``tag`` (a v2 tag that does not verify), ``out of order``, ``jump``.
+
+**Frame numbers** follow one rule (:class:`FrameOrder`): a frame is *in
+order* when it is 1 to ``limit`` frames after the last accepted one,
+counted modulo 2^32 (so the wrap from 2^32 - 1 to 0 is in order), where
+``limit`` is what the stream's measured rate allows since then plus
+``max_ahead_s`` (10 s) of frames. Any other frame (a repeat, an older one, a
+jump ahead) is refused and never becomes the reference for order, unless it
+begins a *new stream*: the next frame follows it in order (a restarted
+streamer, whose numbers begin again), or the old stream has been silent for
+``restart_gap_s`` (0.5 s). A new stream is counted (``n_restarts``) and
+reported with its first accepted frame (``TrackerSample.event``), which the
+rig's log records; the frame that announced it is one dropout.
 """
 
 from __future__ import annotations
 
+import collections
+import hashlib
+import hmac
+import ipaddress
 import math
+import os
 import select
 import socket
 import struct
@@ -58,10 +95,12 @@ import numpy as np
 from .._optional import require
 
 __all__ = ["TrackerSample", "UdpTracker", "ViconTracker", "SimulatedTracker", "open_tracker",
-           "pack_datagram", "DATAGRAM"]
+           "pack_datagram", "DATAGRAM", "FrameOrder", "key_from_env"]
 
 DATAGRAM = struct.Struct("<4sIdfffB")
-MAGIC = b"STRK"
+MAGIC, MAGIC_V2 = b"STRK", b"STR2"
+TAG_BYTES = 16                  # HMAC-SHA256 truncated to 128 bits (RFC 2104's minimum is half of 256)
+MIN_KEY_BYTES = 16
 OCCLUDED = 0x01
 DEFAULT_LATENCY = 0.001     # s, capture to delivery (module docstring)
 
@@ -74,6 +113,7 @@ class TrackerSample:
     valid: bool
     reason: str = ""           # why not valid: "no data", "occluded"
     capture_time: float = math.nan   # s, this process's monotonic clock; NaN: unknown
+    event: str = ""            # what the source noticed with this frame (a new stream), for the log
 
     @property
     def is_frame(self) -> bool:
@@ -97,22 +137,142 @@ def _realtime_to_monotonic() -> float:
     return time.monotonic() - time.time()
 
 
-def pack_datagram(frame: int, timestamp: float, x: float, y: float, occluded: bool = False) -> bytes:
-    return DATAGRAM.pack(MAGIC, frame & 0xFFFFFFFF, timestamp, x, y, 0.0, OCCLUDED if occluded else 0)
+def pack_datagram(frame: int, timestamp: float, x: float, y: float, occluded: bool = False,
+                  key: bytes | None = None) -> bytes:
+    """The datagram of the module docstring: v1, or v2 signed with ``key``."""
+    body = DATAGRAM.pack(MAGIC if key is None else MAGIC_V2, frame & 0xFFFFFFFF, timestamp, x, y, 0.0,
+                         OCCLUDED if occluded else 0)
+    return body if key is None else body + _tag(key, body)
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    return hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def key_from_env(name: str) -> bytes:
+    """The shared key in the environment variable ``name`` (UTF-8), checked for length."""
+    value = os.environ.get(name)
+    if not value:
+        raise ValueError(f"key_env={name}: the environment variable {name} is not set")
+    key = value.encode()
+    if len(key) < MIN_KEY_BYTES:
+        raise ValueError(f"key_env={name}: the key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+    return key
+
+
+class FrameOrder:
+    """The frame-number rule of the module docstring, for one source.
+
+    ``check(frame, now)`` -> ``(accepted, reason)``: ``reason`` is ``""`` for a frame
+    in order, ``"restart"`` for the first accepted frame of a new stream, else why the
+    frame is refused (``"out of order"``, ``"jump"``). ``now`` is the receive time, s.
+    """
+
+    WRAP = 1 << 32
+
+    def __init__(self, *, max_rate_hz: float = 2000.0, max_ahead_s: float = 10.0,
+                 restart_gap_s: float = 0.5):
+        if not (max_rate_hz > 0 and max_ahead_s > 0 and restart_gap_s > 0):
+            raise ValueError("max_rate_hz, max_ahead_s and restart_gap_s must be > 0")
+        self.max_rate_hz, self.max_ahead_s, self.restart_gap_s = max_rate_hz, max_ahead_s, restart_gap_s
+        self.last: int | None = None
+        self.last_time = 0.0
+        self._rates: collections.deque = collections.deque(maxlen=32)  # frames/s between accepted frames
+        self._candidate: tuple[int, float] | None = None
+        self.n_restarts = 0
+
+    @property
+    def rate(self) -> float:
+        """The stream's measured frame rate (frames/s; the median of the last 32 accepted
+        steps), or ``max_rate_hz`` until it has been measured."""
+        return float(sorted(self._rates)[len(self._rates) // 2]) if len(self._rates) >= 3 else self.max_rate_hz
+
+    def _limit(self, since: float) -> int:
+        return max(1, math.ceil(min(self.rate, self.max_rate_hz) * (max(0.0, since) + self.max_ahead_s)))
+
+    def _ahead(self, frame: int, of: int) -> int:
+        return (frame - of) % self.WRAP
+
+    def check(self, frame: int, now: float) -> tuple[bool, str]:
+        if self.last is None:
+            self._accept(frame, now, first=True)
+            return True, ""
+        step = self._ahead(frame, self.last)
+        if 0 < step <= self._limit(now - self.last_time):
+            self._accept(frame, now)
+            return True, ""
+        new_stream = now - self.last_time >= self.restart_gap_s
+        if not new_stream and self._candidate is not None:
+            first, seen = self._candidate
+            new_stream = 0 < self._ahead(frame, first) <= self._limit(now - seen) and \
+                self._ahead(frame, first) < self.WRAP // 2
+        if new_stream:
+            self.n_restarts += 1
+            self._accept(frame, now, first=True)
+            return True, "restart"
+        self._candidate = (frame, now)
+        return False, "jump" if 0 < step < self.WRAP // 2 else "out of order"
+
+    def _accept(self, frame: int, now: float, first: bool = False) -> None:
+        if first:
+            self._rates.clear()
+        elif now > self.last_time and self.last is not None:
+            self._rates.append(self._ahead(frame, self.last) / (now - self.last_time))
+        self.last, self.last_time, self._candidate = frame, now, None
+
+
+def _sender(text: str) -> tuple[str, int | None]:
+    """``ADDR[:PORT]`` -> (IP address, port or None); a host name is resolved once."""
+    host, _, port = text.rpartition(":") if text.count(":") == 1 else (text, "", "")
+    host = host or text
+    try:
+        address = str(ipaddress.ip_address(host))
+    except ValueError:
+        try:
+            address = socket.gethostbyname(host)
+        except OSError:
+            raise ValueError(f"from={text}: {host!r} is neither an IP address nor a known host") from None
+    if port and not (port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"from={text}: the port must be 1..65535")
+    return address, int(port) if port else None
 
 
 class UdpTracker:
-    """Listens on ``udp://host:port`` for the datagram of the module docstring.
+    """Listens on ``udp://host:port`` for the datagrams of the module docstring.
 
-    Datagrams of the wrong size or magic are counted (``n_malformed``) and
-    dropped, as are frames older than the newest seen (``n_out_of_order``).
-    ``latency`` (s) is the tracker's capture-to-delivery latency, subtracted
-    from the receive time to give ``capture_time``.
+    Parameters
+    ----------
+    host, port
+        Where to listen. Loopback admits any local sender; any other address needs
+        ``senders``.
+    latency : float
+        The tracker's capture-to-delivery latency, s, subtracted from the receive time
+        to give ``capture_time``.
+    senders : list of "ADDR[:PORT]", optional
+        Who may speak (the URL's ``from=``); the rest are refused.
+    key : bytes, optional
+        The v2 key (the URL's ``key_env=``): only v2 datagrams with a valid tag are read.
+    order : FrameOrder, optional
+        The frame-number rule's limits.
+
+    Everything refused is counted in :attr:`rejected` by reason (the module
+    docstring lists them) and never reaches the loop.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0, *, latency: float = DEFAULT_LATENCY):
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, *, latency: float = DEFAULT_LATENCY,
+                 senders=None, key: bytes | None = None, order: FrameOrder | None = None):
         if not (math.isfinite(latency) and latency >= 0):
             raise ValueError(f"tracker latency must be >= 0 s, got {latency}")
+        self.senders = [_sender(x) if isinstance(x, str) else (str(x[0]), x[1]) for x in (senders or [])]
+        if not self.senders and not _is_loopback(host):
+            raise ValueError(f"udp://{host or '0.0.0.0'}:{port} would read datagrams from any host on the "
+                             "network: name the tracker's address with ?from=ADDR[:PORT] "
+                             "(or listen on 127.0.0.1)")
+        if key is not None and len(key) < MIN_KEY_BYTES:
+            raise ValueError(f"the tracker key must be at least {MIN_KEY_BYTES} bytes")
+        self.key = key
+        self.order = order or FrameOrder()
+        self.rejected: collections.Counter = collections.Counter()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
         self._sock.setblocking(False)
@@ -125,46 +285,84 @@ class UdpTracker:
                 pass
         self.address = self._sock.getsockname()
         self.latency = float(latency)
-        self._last_frame = -1
-        self.n_frames = self.n_malformed = self.n_out_of_order = 0
+        self.n_frames = 0
+
+    @property
+    def n_malformed(self) -> int:
+        return self.rejected["malformed"]
+
+    @property
+    def n_out_of_order(self) -> int:
+        return self.rejected["out of order"] + self.rejected["jump"]
+
+    @property
+    def n_restarts(self) -> int:
+        return self.order.n_restarts
 
     def _receive(self):
-        """(datagram, receive time on the monotonic clock), or None when nothing is waiting."""
+        """(datagram, sender address, receive time on the monotonic clock), or None when
+        nothing is waiting."""
         try:
             if not self.kernel_timestamps:
-                return self._sock.recv(64), time.monotonic()
-            data, ancillary, _, _ = self._sock.recvmsg(64, socket.CMSG_SPACE(_TIMESPEC.size))
+                data, sender = self._sock.recvfrom(64)
+                return data, sender, time.monotonic()
+            data, ancillary, _, sender = self._sock.recvmsg(64, socket.CMSG_SPACE(_TIMESPEC.size))
         except BlockingIOError:
             return None
         for level, kind, payload in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
                 sec, nsec = _TIMESPEC.unpack_from(payload)
-                return data, sec + nsec * 1e-9 + _realtime_to_monotonic()
-        return data, time.monotonic()
+                return data, sender, sec + nsec * 1e-9 + _realtime_to_monotonic()
+        return data, sender, time.monotonic()
+
+    def _admitted(self, sender) -> bool:
+        return not self.senders or any(sender[0] == host and port in (None, sender[1])
+                                       for host, port in self.senders)
+
+    def _body(self, data: bytes) -> bytes | None:
+        """The 29 bytes to read, or None (counted) for a datagram this source must refuse."""
+        if len(data) == DATAGRAM.size and data[:4] == MAGIC:
+            if self.key is not None:
+                self.rejected["unauthenticated"] += 1
+                return None
+            return data
+        if len(data) == DATAGRAM.size + TAG_BYTES and data[:4] == MAGIC_V2:
+            body = data[:DATAGRAM.size]
+            if self.key is not None and not hmac.compare_digest(_tag(self.key, body), data[DATAGRAM.size:]):
+                self.rejected["tag"] += 1
+                return None
+            return body
+        self.rejected["malformed"] += 1
+        return None
 
     def read(self) -> TrackerSample:
-        newest = None
+        newest, event = None, ""
         while True:
             received = self._receive()
             if received is None:
                 break
-            data, received_at = received
-            if len(data) != DATAGRAM.size or data[:4] != MAGIC:
-                self.n_malformed += 1
+            data, sender, received_at = received
+            if not self._admitted(sender):
+                self.rejected["sender"] += 1
                 continue
-            _, frame, stamp, x, y, _z, flags = DATAGRAM.unpack(data)
-            if frame <= self._last_frame:
-                self.n_out_of_order += 1
+            body = self._body(data)
+            if body is None:
                 continue
-            self._last_frame = frame
+            _, frame, stamp, x, y, _z, flags = DATAGRAM.unpack(body)
+            accepted, reason = self.order.check(frame, received_at)
+            if not accepted:
+                self.rejected[reason] += 1
+                continue
+            if reason == "restart":
+                event = f"new stream at frame {frame} (restart {self.order.n_restarts})"
             self.n_frames += 1
             newest = (frame, stamp, x, y, flags, received_at - self.latency)
         if newest is None:
             return _no_data("no data")
         frame, stamp, x, y, flags, captured = newest
         if flags & OCCLUDED or not (math.isfinite(x) and math.isfinite(y)):
-            return _no_data("occluded", frame, stamp, captured)
-        return TrackerSample(np.array([x, y], dtype=float), stamp, frame, True, "", captured)
+            return TrackerSample(np.full(2, np.nan), stamp, frame, False, "occluded", captured, event)
+        return TrackerSample(np.array([x, y], dtype=float), stamp, frame, True, "", captured, event)
 
     def wait(self, timeout: float) -> None:
         """Block until a datagram is readable or ``timeout`` s have passed."""
@@ -244,21 +442,30 @@ class SimulatedTracker:
         pass
 
 
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host or "0.0.0.0").is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def open_tracker(url: str):
-    """``udp://host:port[?latency_ms=L]`` -> :class:`UdpTracker`;
+    """``udp://host:port[?latency_ms=L&from=ADDR[:PORT]&key_env=NAME]`` -> :class:`UdpTracker`;
     ``vicon://host/subject[/segment]`` -> :class:`ViconTracker`."""
     parsed = urlparse(url)
     if parsed.scheme == "udp":
         query = parse_qs(parsed.query)
-        unknown = set(query) - {"latency_ms"}
+        unknown = set(query) - {"latency_ms", "from", "key_env"}
         if unknown:
             raise ValueError(f"unknown option(s) {sorted(unknown)} in tracker URL {url!r}: "
-                             "udp://host:port takes ?latency_ms=")
+                             "udp://host:port takes ?latency_ms=, from= and key_env=")
         try:
             latency = float(query.get("latency_ms", [DEFAULT_LATENCY * 1e3])[-1]) / 1e3
         except ValueError:
             raise ValueError(f"latency_ms in {url!r} must be a number of milliseconds") from None
-        return UdpTracker(parsed.hostname or "127.0.0.1", parsed.port or 0, latency=latency)
+        key = key_from_env(query["key_env"][-1]) if "key_env" in query else None
+        host = parsed.hostname if parsed.hostname is not None else "127.0.0.1"
+        return UdpTracker(host, parsed.port or 0, latency=latency, senders=query.get("from"), key=key)
     if parsed.scheme == "vicon":
         parts = [x for x in parsed.path.split("/") if x]
         if not parts:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import serial
 
 from . import protocol as p
@@ -69,7 +70,8 @@ class ValveBoard:
         time.sleep(reset_wait)
         self._reader = p.FrameReader()
         self._seq = 0
-        self.n_commands = self.n_retries = self.n_timeouts = 0
+        self.n_commands = self.n_retries = self.n_timeouts = self.n_clamped = 0
+        self._limit = p.LIMIT_CEILING
         self.last_status: p.Status | None = None
         self.hello: p.Hello | None = None
         self._drain()
@@ -79,16 +81,43 @@ class ValveBoard:
             frame = self._command(p.HELLO, b"", expect=p.HELLO_REPLY,
                                   retries=max(self.retries, int(HANDSHAKE_S / self.timeout)))
             self.hello = p.unpack_hello(frame.payload)
+            self._limit = self.hello.limit
 
     @property
     def n_rejected(self) -> int:
         """Bad frames received from the board."""
         return self._reader.n_rejected
 
-    def send(self, setpoints) -> p.Status:
-        """Apply four chamber set-points in [0, 1]; the board's status after applying them."""
-        frame = self._command(p.SETPOINTS, p.pack_setpoints(setpoints), expect=p.STATUS_REPLY)
+    @property
+    def limit(self) -> float:
+        """The set-point limit in force, a fraction of full scale (the board's, from HELLO)."""
+        return self._limit / p.SETPOINT_FULL_SCALE
+
+    def set_limit(self, fraction: float) -> p.Status:
+        """Set the board's set-point limit to ``fraction`` of full scale (firmware 1.1); the board
+        refuses a value outside its range (``protocol``'s module docstring), and so does this,
+        with ``ValueError``; nothing changes then."""
+        payload = p.pack_limit(fraction)
+        requested = p.unpack_limit(payload)
+        if not p.limit_accepted(requested):
+            raise ValueError(f"set-point limit {fraction!r} is below the firmware's minimum "
+                             f"({p.LIMIT_MIN / p.SETPOINT_FULL_SCALE:.4f} of full scale)")
+        frame = self._command(p.SET_LIMIT, payload, expect=p.STATUS_REPLY)
         self.last_status = p.unpack_status(frame.payload)
+        if self.last_status.limit_refused:
+            raise ValueError(f"the valve board refused the set-point limit {fraction!r} "
+                             "(above the ceiling its firmware was built with)")
+        self._limit = requested
+        return self.last_status
+
+    def send(self, setpoints) -> p.Status:
+        """Apply four chamber set-points in [0, 1], each clamped to the limit here as on the
+        board (``n_clamped`` counts the commands either clamped); the board's status after
+        applying them."""
+        raw, clamped = p.clamp_setpoints(np.frombuffer(p.pack_setpoints(setpoints), dtype="<u2"), self._limit)
+        frame = self._command(p.SETPOINTS, raw.astype("<u2").tobytes(), expect=p.STATUS_REPLY)
+        self.last_status = p.unpack_status(frame.payload)
+        self.n_clamped += clamped or self.last_status.clamped
         return self.last_status
 
     def vent(self) -> p.Status:

@@ -20,7 +20,7 @@ from . import __version__
 from ._optional import MissingExtra
 from .dataset import BABBLE_KINDS, babble
 from .experiment import CONTROLLERS, PLANTS, TASKS, TUNED, make_controller, make_plant, make_task
-from .hil.rig import PACINGS, RigSafetyStop
+from .hil.rig import MAX_SPEED_MM_S, PACINGS, RigSafetyStop
 from .hil.valves import ValveBoardError
 from .solvers import UPDATE_RULES
 
@@ -348,8 +348,15 @@ def _cmd_sweep(args) -> int:
     cases = cases_from_config(config)
     print(f"{len(cases)} cases -> {args.out / 'cases'}"
           + (f" on {args.scheduler}" if args.scheduler else f" on {args.n_jobs} local worker(s)"), flush=True)
+    security = None
+    if args.tls_ca_file or args.tls_cert:
+        if not (args.tls_ca_file and args.tls_cert and args.scheduler):
+            raise ValueError("TLS needs --scheduler tls://..., --tls-ca-file and --tls-cert "
+                             "(and --tls-key unless the certificate file holds the key)")
+        from .sweep import tls_security
+        security = tls_security(args.tls_ca_file, args.tls_cert, args.tls_key)
     results = run_sweep(cases, args.out, n_jobs=args.n_jobs, scheduler=args.scheduler,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, security=security)
     rows = []
     for r in results:
         case = r["case"]
@@ -408,6 +415,9 @@ def _cmd_hil_emulate(args) -> int:
                            tracker_origin=_pair(args.tracker_origin, "--tracker-origin"),
                            drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
                            latency=args.latency_ms / 1e3, seed=args.seed,
+                           tracker_restart_at=args.tracker_restart_at,
+                           tracker_glitch=None if args.tracker_glitch is None
+                           else _pair(args.tracker_glitch, "--tracker-glitch"),
                            **({} if args.preset is None else {"preset": args.preset})).start()
     print(f"serial: {emulator.serial_address}", flush=True)
     print(f"tracker: streaming to {args.tracker}", flush=True)
@@ -430,7 +440,8 @@ def _cmd_hil_run(args) -> int:
                       progress=not args.no_progress, time_scale=args.time_scale,
                       slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime,
                       babble_kind=args.babble_kind, controller_file=args.controller_file,
-                      tuned_for=args.tuned_for)
+                      tuned_for=args.tuned_for, setpoint_limit=args.setpoint_limit,
+                      max_speed=None if args.max_speed == 0 else args.max_speed)
     summary, timing = outcome["result"].summary(), outcome["timing"]
     print(_table([{"controller": summary["controller"], "task": summary["task"],
                    "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -586,7 +597,9 @@ def _parser() -> argparse.ArgumentParser:
                     "it, and stream its end position over UDP. Prints the serial address to connect to.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     emulate.add_argument("--serial", default="pty", help="pty, or tcp://host:port")
-    emulate.add_argument("--tracker", default="udp://127.0.0.1:9000", help="where to send tracker frames")
+    emulate.add_argument("--tracker", default="udp://127.0.0.1:9000",
+                         help="where to send tracker frames; ?key_env=NAME signs them (format v2) "
+                              "with the key in the environment variable NAME")
     emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3))
     emulate.add_argument("--preset", default=None, choices=("rig", "smooth"),
                          help="the simulated manipulator's reading (default: rig)")
@@ -609,6 +622,10 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--realtime", action="store_true",
                          help="SCHED_FIFO and mlockall where permitted, so that the emulated rig "
                               "keeps its timing on a loaded machine (it stands for hardware)")
+    emulate.add_argument("--tracker-restart-at", type=float, default=None, metavar="S",
+                         help="the tracker streamer restarts at S s of plant time (frame numbers from 0)")
+    emulate.add_argument("--tracker-glitch", default=None, metavar="S,MM",
+                         help="the first frame at or after S s of plant time reports x off by MM mm")
     emulate.add_argument("--seed", type=int, default=0,
                          help="seeds the faults, the noise and the tracker's phase against the loop")
     emulate.set_defaults(handler=_cmd_hil_emulate)
@@ -621,7 +638,10 @@ def _parser() -> argparse.ArgumentParser:
                     "Every chamber is vented on any exit (end, error, Ctrl-C, SIGTERM).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     hil_run_parser.add_argument("--serial", required=True, help="the valve board's serial URL")
-    hil_run_parser.add_argument("--tracker", required=True, help="udp://host:port or vicon://host/subject")
+    hil_run_parser.add_argument("--tracker", required=True,
+                                help="udp://host:port[?from=ADDR[:PORT]&key_env=NAME&latency_ms=L] or "
+                                     "vicon://host/subject; listening beyond loopback needs from= "
+                                     "(see the README's Security section)")
     hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS))
     hil_run_parser.add_argument("--tuned-for", default=None, choices=sorted(TUNED),
                                 help="whose tuned options the controller takes (default: pneumatic, "
@@ -645,6 +665,12 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--realtime", action="store_true",
                                 help="SCHED_FIFO priority, mlockall and a pinned CPU where permitted "
                                      "(one line says what was refused; the run goes on)")
+    hil_run_parser.add_argument("--setpoint-limit", type=float, default=None, metavar="F",
+                                help="the valve board clamps every chamber set-point to F of full "
+                                     "scale (firmware 1.1; default: the board's own limit)")
+    hil_run_parser.add_argument("--max-speed", type=float, default=MAX_SPEED_MM_S, metavar="MM_S",
+                                help="a tracker position farther from the last one than this speed "
+                                     "allows is a dropout ('implausible'); 0 checks nothing")
     _add_init_options(hil_run_parser)
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
@@ -670,7 +696,11 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output folder")
     sweep.add_argument("--n-jobs", type=int, default=-1, help="local worker processes (-1: all cores)")
     sweep.add_argument("--scheduler", default=None,
-                       help="a Dask distributed scheduler address, tcp://host:port, instead of local workers")
+                       help="a Dask distributed scheduler address, tcp://host:port or tls://host:port, "
+                            "instead of local workers (needs softctl[dask])")
+    sweep.add_argument("--tls-ca-file", default=None, help="TLS: the CA certificate of the cluster (PEM)")
+    sweep.add_argument("--tls-cert", default=None, help="TLS: this client's certificate (PEM)")
+    sweep.add_argument("--tls-key", default=None, help="TLS: this client's private key (PEM)")
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
     sweep.set_defaults(handler=_cmd_sweep)
 

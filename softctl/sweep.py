@@ -40,7 +40,7 @@ from pathlib import Path
 from ._optional import require
 from .protocols import Inspectable
 
-__all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results"]
+__all__ = ["Case", "grid_cases", "cases_from_config", "run_case", "run_sweep", "load_results", "tls_security"]
 
 
 @dataclass(frozen=True)
@@ -229,11 +229,13 @@ def load_results(out_dir, problems: list | None = None) -> dict:
 
 
 def run_sweep(cases, out_dir, *, n_jobs: int = -1, scheduler: str | None = None,
-              progress: bool = True) -> list[dict]:
+              progress: bool = True, security=None) -> list[dict]:
     """Run every case not already finished in ``out_dir``; return all results in case order.
 
     ``n_jobs``: local worker processes (joblib; -1 = all cores). ``scheduler``:
-    a Dask distributed scheduler address (``tcp://host:port``) instead.
+    a Dask distributed scheduler address (``tcp://host:port``, ``tls://host:port``) instead;
+    ``security``: its ``distributed.security.Security`` (TLS certificates), or None for
+    Dask's configuration's (:func:`tls_security` builds one from files).
     """
     folder = Path(out_dir) / "cases"
     folder.mkdir(parents=True, exist_ok=True)
@@ -246,7 +248,7 @@ def run_sweep(cases, out_dir, *, n_jobs: int = -1, scheduler: str | None = None,
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(cases), initial=len(cases) - len(todo), desc="sweep", unit="case")
-    for result in (_dask(todo, scheduler) if scheduler else _joblib(todo, n_jobs)):
+    for result in (_dask(todo, scheduler, security) if scheduler else _joblib(todo, n_jobs)):
         _write(folder, result)
         if bar is not None:
             bar.update(1)
@@ -265,12 +267,24 @@ def _joblib(cases, n_jobs):
     yield from Parallel(n_jobs=n_jobs, return_as="generator_unordered")(delayed(_safe_run)(c) for c in cases)
 
 
-def _dask(cases, scheduler):
+def tls_security(ca_file: str, cert: str, key: str | None = None):
+    """A ``distributed.security.Security`` for a TLS cluster: the CA that signed the cluster's
+    certificates, this client's certificate and its key (PEM files; ``key`` None when the
+    certificate file holds it), encryption required."""
+    for name, path in (("CA", ca_file), ("certificate", cert), ("key", key)):
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"the TLS {name} file {path} does not exist")
+    security = require("distributed").security.Security
+    return security(tls_ca_file=str(ca_file), tls_client_cert=str(cert),
+                    tls_client_key=None if key is None else str(key), require_encryption=True)
+
+
+def _dask(cases, scheduler, security=None):
     if not cases:
         return
     distributed = require("distributed")
     Client, as_completed = distributed.Client, distributed.as_completed
-    with Client(scheduler) as client:
+    with (Client(scheduler) if security is None else Client(scheduler, security=security)) as client:
         futures = client.map(_safe_run, cases, pure=False)
         for future in as_completed(futures):
             yield future.result()

@@ -18,18 +18,29 @@ from softctl.hil import protocol as p
 FIRMWARE = Path(__file__).resolve().parents[1] / "hil" / "firmware"
 
 
-@pytest.fixture(scope="module")
-def c_protocol(tmp_path_factory):
+def _build(tmp_path_factory, *defines):
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler for the host")
     lib = tmp_path_factory.mktemp("fw") / "protocol.so"
-    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Werror", "-o", str(lib),
+    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Werror", *defines, "-o", str(lib),
                     str(FIRMWARE / "protocol.c")], check=True)
     lib = ctypes.CDLL(str(lib))
-    lib.crc16_ccitt.restype = ctypes.c_uint16
+    lib.crc16_ccitt.restype = lib.setpoint_limit_ceiling.restype = ctypes.c_uint16
     lib.encode_frame.restype = lib.decode_frame.restype = ctypes.c_uint8
+    lib.limit_accepted.restype = lib.clamp_setpoints.restype = ctypes.c_uint8
     return lib
+
+
+@pytest.fixture(scope="module")
+def c_protocol(tmp_path_factory):
+    return _build(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def c_protocol_low_ceiling(tmp_path_factory):
+    """protocol.c built as `make CEILING=40000` builds the firmware."""
+    return _build(tmp_path_factory, "-DSETPOINT_LIMIT_CEILING=40000u")
 
 
 class CFrame(ctypes.Structure):
@@ -86,3 +97,22 @@ def test_firmware_builds_for_the_atmega2560(tmp_path):
     assert done.returncode == 0, done.stderr
     hex_file = tmp_path / "firmware.hex"
     assert hex_file.exists() and hex_file.read_text().startswith(":")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.integers(0, 65535), min_size=4, max_size=4), st.integers(0, 65535))
+def test_c_and_python_clamp_setpoints_alike(c_protocol, raw, limit):
+    values = (ctypes.c_uint16 * 4)(*raw)
+    clamped = c_protocol.clamp_setpoints(values, 4, limit)
+    expected, any_clamped = p.clamp_setpoints(raw, limit)
+    assert list(values) == expected.tolist() and bool(clamped) == any_clamped
+    assert bool(clamped) == any(v > limit for v in raw)
+
+
+def test_the_limit_command_is_range_checked_in_c_and_python(c_protocol, c_protocol_low_ceiling):
+    assert c_protocol.setpoint_limit_ceiling() == p.LIMIT_CEILING
+    for requested in (0, 1, p.LIMIT_MIN - 1, p.LIMIT_MIN, 30000, 40000, 40001, 65535):
+        assert bool(c_protocol.limit_accepted(requested)) == p.limit_accepted(requested)
+        assert bool(c_protocol_low_ceiling.limit_accepted(requested)) == p.limit_accepted(requested, 40000)
+    assert not c_protocol_low_ceiling.limit_accepted(40001) and c_protocol_low_ceiling.limit_accepted(40000)
+    assert not c_protocol.limit_accepted(p.LIMIT_MIN - 1)

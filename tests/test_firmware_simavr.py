@@ -38,7 +38,8 @@ def board_path(tmp_path_factory):
 
 def test_the_firmware_handshakes_applies_and_echoes(board_path):
     board = ValveBoard(board_path, reset_wait=0.3, timeout=0.2)
-    assert board.hello.version == (1, 0, 0) and board.hello.watchdog_ms == 250
+    assert board.hello.version == (1, 1, 0) and board.hello.watchdog_ms == 250
+    assert board.hello.limit == p.LIMIT_CEILING
     status = board.send([0.5, 0.0, 0.25, 1.0])
     # the 10-bit PWM applies s >> 6; the status echoes the set-points received
     assert np.allclose(status.setpoints, [0.5, 0.0, 0.25, 1.0], atol=1e-4) and status.faults == 0
@@ -70,3 +71,20 @@ def test_the_firmware_watchdog_and_vent(board_path):
     status = board.vent()
     assert status.vented and np.all(status.setpoints == 0)
     board.close(vent=False)
+
+
+def test_the_firmware_clamps_an_over_limit_setpoint_and_flags_it(board_path):
+    board = ValveBoard(board_path, reset_wait=0.1, timeout=0.2)
+    status = board.set_limit(0.5)
+    assert not status.limit_refused and board.limit == pytest.approx(0.5, abs=1e-4)
+    board._limit = p.LIMIT_CEILING          # the driver's own clamp off: the board's is tested
+    status = board.send([0.9, 0.2, 0.0, 0.7])
+    assert status.clamped
+    assert np.allclose(status.setpoints, [0.5, 0.2, 0.0, 0.5], atol=1e-4)
+    assert not board.send([0.4, 0.0, 0.0, 0.0]).clamped
+    # a limit below one PWM step is refused by the board (the driver's check bypassed)
+    frame = board._command(p.SET_LIMIT, (10).to_bytes(2, "little"), expect=p.STATUS_REPLY)
+    assert p.unpack_status(frame.payload).limit_refused
+    assert ValveBoard(board_path, reset_wait=0.1, timeout=0.2).hello.limit == round(0.5 * 65535)
+    board.set_limit(1.0)
+    board.close(vent=True)

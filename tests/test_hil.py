@@ -186,6 +186,61 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         assert timing["pacing"] == ("tracker" if tracker % rate == 0 else "clock"), table
 
 
+def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_steer_the_run(tmp_path):
+    """Four live runs at once (10 Hz loop, 10 Hz tracker): clean; one datagram with frame 2^32 - 1
+    sent mid-run from a second socket; the streamer restarting its frame numbers mid-run; one
+    frame displaced by 200 mm mid-run (issue 15)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    mid = "50"          # plant s: inside the run (babbling ends near 20 s, the run near 80 s)
+    scenarios = {"clean": (), "forged": (), "restart": ("--tracker-restart-at", mid),
+                 "glitch": ("--tracker-glitch", f"{mid},200")}
+
+    def one(name):
+        out = tmp_path / name
+        emu = Emulator("--time-scale", TRACKING, "--tracker-rate", "10", "--seed", "1", "--realtime",
+                       *scenarios[name])
+        try:
+            proc = hil_run(emu, out, "--settle", SETTLE, time_scale=TRACKING, wait=False)
+            if name == "forged":
+                wait_for_samples(out / "log.jsonl", 100 + 300, proc, timeout=120)
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    from softctl.hil.tracker import pack_datagram
+                    s.sendto(pack_datagram(2**32 - 1, 0.0, 0.0, 0.0), ("127.0.0.1", emu.tracker_port))
+            _, err = proc.communicate(timeout=240)
+        finally:
+            emu.stop()
+        assert proc.returncode == 0, (name, err)
+        log = read_log(out / "log.jsonl")
+        return name, softctl.Result.load(out), json.loads((out / "timing.json").read_text()), log
+
+    with ThreadPoolExecutor(4) as pool:
+        runs = {name: (result, timing, log) for name, result, timing, log in pool.map(one, scenarios)}
+    clean = runs["clean"][0].mae
+    report = {k: (round(r.mae, 3), t["tracker_dropouts_by_reason"], t["tracker_rejected_datagrams"])
+              for k, (r, t, _) in runs.items()}
+    print(report)
+    # the forged frame number: refused and counted, the run unchanged
+    result, timing, _ = runs["forged"]
+    assert timing["tracker_rejected_datagrams"].get("out of order", 0) >= 1, report
+    assert result.mae <= 1.3 * clean, report
+    # the restart: a new stream, logged, at most 2 dropouts around it
+    result, timing, log = runs["restart"]
+    events = log["events"]
+    assert len(events) == 1 and "new stream" in events[0]["event"], report
+    assert timing["tracker_restarts"] == 1 and timing["tracker_dropouts"] <= 2, report
+    assert result.mae <= 1.3 * clean, report
+    # the 200 mm glitch: one implausible dropout, in the run, and no parameter moved by it
+    result, timing, log = runs["glitch"]
+    assert timing["tracker_dropouts_by_reason"].get("implausible") == 1, report
+    run_samples = log["samples"][len(log["samples"]) - result.a.shape[0]:]
+    k = [i for i, r in enumerate(run_samples) if r["reason"] == "implausible"]
+    assert len(k) == 1 and np.isnan(result.s[k[0] + 1]).all(), report
+    assert k[0] + 2 < len(result.parameters)
+    assert np.array_equal(result.parameters[k[0] + 2], result.parameters[k[0] + 1])
+    assert result.mae <= 1.3 * clean, report
+
+
 def test_corrupted_frames_are_rejected_counted_and_the_loop_goes_on(emulator):
     emu = emulator("--corrupt", "0.2")
     board = ValveBoard(emu.serial, timeout=0.05, retries=4)
@@ -332,7 +387,7 @@ def test_rig_slew_limit_bounds_and_babbling_records_applied_actions():
 def test_rig_stops_and_vents_on_leaving_the_workspace_or_losing_the_tracker():
     from softctl.hil.rig import RigPlant, RigSafetyStop
     valves = FakeValves()
-    rig = RigPlant(valves, FakeTracker([[0, 0], [10, 0], [80, 0]]), dt=0.005, settle=0.0)
+    rig = RigPlant(valves, FakeTracker([[0, 0], [10, 0], [80, 0]]), dt=0.005, settle=0.0, max_speed=None)
     rig.reset()
     assert rig.step([0.1, 0]).tolist() == [10, 0]
     with pytest.raises(RigSafetyStop, match="workspace"):

@@ -1,6 +1,7 @@
 """Sweeps: local workers and a Dask cluster agree; a killed sweep resumes; failures are recorded."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -97,3 +98,54 @@ def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path):
     for name, text in finished.items():   # nothing that had finished ran again
         assert (folder / name).read_text() == text
     assert not list(folder.glob("*.tmp*"))
+
+
+def _certificates(folder):
+    """A CA and one certificate it signed for 127.0.0.1 (openssl), as a lab cluster would have."""
+    run = lambda *cmd: subprocess.run(cmd, cwd=folder, check=True, capture_output=True)
+    run("openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem",
+        "-days", "1", "-subj", "/CN=softctl test CA")
+    run("openssl", "req", "-newkey", "rsa:2048", "-nodes", "-keyout", "node.key", "-out", "node.csr",
+        "-subj", "/CN=127.0.0.1")
+    (folder / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    run("openssl", "x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+        "-out", "node.pem", "-days", "1", "-extfile", "san.ext")
+    return folder / "ca.pem", folder / "node.pem", folder / "node.key"
+
+
+def test_a_sweep_on_a_tls_cluster_with_the_certificate_options(tmp_path):
+    """`dask scheduler` and a worker with TLS on loopback; `softctl sweep --scheduler tls://...` with
+    --tls-ca-file/--tls-cert/--tls-key runs the cases; a client without certificates is refused."""
+    pytest.importorskip("distributed")
+    if shutil.which("openssl") is None:
+        pytest.skip("needs openssl to make certificates")
+    ca, cert, key = _certificates(tmp_path)
+    tls = ["--tls-ca-file", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+    address = f"tls://127.0.0.1:{free_port()}"
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1],
+                               "--protocol", "tls", "--no-dashboard", *tls],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    config = tmp_path / "sweep.toml"
+    config.write_text('plant = "finger"\ntask = "tuning"\ncontrollers = ["adapj"]\nseeds = [0]\n'
+                      '[grid]\nbending_stiffness = [0.3, 0.5]\n')
+    try:
+        procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
+                                       "--host", "127.0.0.1", *tls],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        from softctl.sweep import tls_security
+        with Client(address, security=tls_security(ca, cert, key), timeout=60) as client:
+            client.wait_for_workers(1, timeout=60)
+        with pytest.raises((OSError, TimeoutError)):       # no certificate: no connection
+            Client(address.replace("tls://", "tcp://"), timeout=3)
+        done = subprocess.run([sys.executable, "-m", "softctl.cli", "sweep", str(config), "--out",
+                               str(tmp_path / "out"), "--scheduler", address, "--no-progress", *tls],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        for proc in procs[::-1]:
+            proc.terminate()
+            proc.wait(timeout=30)
+    assert done.returncode == 0, done.stderr
+    assert len(list((tmp_path / "out" / "cases").glob("*.json"))) == 2

@@ -8,7 +8,8 @@ F_CPU = 16000000UL
 CC = avr-gcc
 OBJCOPY = avr-objcopy
 SIZE = avr-size
-CFLAGS = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -std=c99 -Wall -Wextra -Werror
+CEILING ?= 65535u
+CFLAGS = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DSETPOINT_LIMIT_CEILING=$(CEILING) -Os -std=c99 -Wall -Wextra -Werror
 SOURCES = main.c protocol.c
 BUILD ?= build
 

@@ -18,6 +18,12 @@
  *
  * The AVR's own watchdog (wdt, 120 ms) resets the board if the main loop
  * ever stalls: a hung firmware vents too.
+ *
+ * Set-point limit: every SETPOINTS value is clamped to `limit` (protocol.h:
+ * it starts at the build's SETPOINT_LIMIT_CEILING; SET_LIMIT changes it within
+ * [SETPOINT_LIMIT_MIN, SETPOINT_LIMIT_CEILING], else it is refused and flagged
+ * LIMIT_REFUSED); a clamp is flagged CLAMPED in the status until a SETPOINTS
+ * within the limit. HELLO_REPLY reports the limit in force.
  */
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -27,7 +33,7 @@
 #include "protocol.h"
 
 #define FW_MAJOR 1
-#define FW_MINOR 0
+#define FW_MINOR 1
 #define FW_PATCH 0
 #define CHAMBERS 4
 #define WATCHDOG_MS 250
@@ -38,6 +44,7 @@ static volatile uint8_t rx_buf[RX_SIZE];
 static volatile uint8_t rx_head, rx_tail;
 static volatile uint16_t ms_since_command;
 static uint16_t setpoints[CHAMBERS];
+static uint16_t limit = SETPOINT_LIMIT_CEILING;
 static uint8_t faults;
 static uint16_t rejected;
 
@@ -110,24 +117,40 @@ static void reply_status(uint8_t seq) {
     payload[9] = (uint8_t)(rejected & 0xFF);
     payload[10] = (uint8_t)(rejected >> 8);
     uart_write(out, encode_frame(MSG_STATUS_REPLY, seq, payload, 11, out));
-    faults &= (uint8_t)~FAULT_BAD_FRAME;
+    faults &= (uint8_t)~(FAULT_BAD_FRAME | FAULT_LIMIT_REFUSED);
 }
 
 static void handle(const frame_t *f) {
     uint8_t out[MAX_ENCODED + 1];
     switch (f->type) {
     case MSG_HELLO: {
-        uint8_t payload[6] = {FW_MAJOR, FW_MINOR, FW_PATCH, CHAMBERS,
-                              (uint8_t)(WATCHDOG_MS & 0xFF), (uint8_t)(WATCHDOG_MS >> 8)};
-        uart_write(out, encode_frame(MSG_HELLO_REPLY, f->seq, payload, 6, out));
+        uint8_t payload[8] = {FW_MAJOR, FW_MINOR, FW_PATCH, CHAMBERS,
+                              (uint8_t)(WATCHDOG_MS & 0xFF), (uint8_t)(WATCHDOG_MS >> 8),
+                              (uint8_t)(limit & 0xFF), (uint8_t)(limit >> 8)};
+        uart_write(out, encode_frame(MSG_HELLO_REPLY, f->seq, payload, 8, out));
         return;
     }
     case MSG_SETPOINTS:
         for (uint8_t i = 0; i < CHAMBERS; i++)
             setpoints[i] = (uint16_t)f->payload[2 * i] | ((uint16_t)f->payload[2 * i + 1] << 8);
+        if (clamp_setpoints(setpoints, CHAMBERS, limit)) faults |= FAULT_CLAMPED;
+        else faults &= (uint8_t)~FAULT_CLAMPED;
         apply();
         faults &= (uint8_t)~(FAULT_WATCHDOG | FAULT_VENTED);
         break;
+    case MSG_SET_LIMIT: {
+        uint16_t requested = (uint16_t)f->payload[0] | ((uint16_t)f->payload[1] << 8);
+        if (limit_accepted(requested)) {
+            limit = requested;
+            if (clamp_setpoints(setpoints, CHAMBERS, limit)) {   /* a lower limit applies now */
+                faults |= FAULT_CLAMPED;
+                apply();
+            }
+        } else {
+            faults |= FAULT_LIMIT_REFUSED;
+        }
+        break;
+    }
     case MSG_VENT:
         vent(FAULT_VENTED);
         break;

@@ -15,11 +15,29 @@ uint8_t payload_length(uint8_t type) {
     switch (type) {
     case MSG_HELLO: case MSG_VENT: case MSG_STATUS: return 0;
     case MSG_SETPOINTS: return 8;
-    case MSG_HELLO_REPLY: return 6;
+    case MSG_SET_LIMIT: return 2;
+    case MSG_HELLO_REPLY: return 8;
     case MSG_STATUS_REPLY: return 11;
     default: return 0xFF;
     }
 }
+
+uint8_t limit_accepted(uint16_t requested) {
+    return requested >= SETPOINT_LIMIT_MIN && requested <= SETPOINT_LIMIT_CEILING;
+}
+
+uint8_t clamp_setpoints(uint16_t *setpoints, uint8_t n, uint16_t limit) {
+    uint8_t clamped = 0;
+    for (uint8_t i = 0; i < n; i++) {
+        if (setpoints[i] > limit) {
+            setpoints[i] = limit;
+            clamped = 1;
+        }
+    }
+    return clamped;
+}
+
+uint16_t setpoint_limit_ceiling(void) { return SETPOINT_LIMIT_CEILING; }
 
 uint8_t decode_frame(const uint8_t *encoded, uint8_t n, frame_t *out) {
     uint8_t packet[MAX_PACKET];
