@@ -1,31 +1,37 @@
-"""Core speed figures, printed side by side in one run.
+"""Core speed figures against issue 16's goals, printed side by side in one run.
 
-    python benchmarks/bench_core.py
+    python benchmarks/bench_core.py            # per-step rows, training, the finger simulation
+    python benchmarks/bench_core.py --long     # also `softctl reproduce all` and `softctl tune`
 
-- per-step ``act`` time in 1-D, with each controller's online update, on one
-  recorded (s, sd) sequence of the finger's sine-steps task: AdapJ per update
-  rule (goal <= 10 us median; the paper reports 0.04 ms on an i5-12500H),
-  Jacobian with its QP (goal <= 50 us) and in the inverse form, MPC (goal
-  <= 200 us; paper 1.89 ms), RNN and IFC (goal <= 100 us; paper 0.25 ms).
-  The networks are trained for a few epochs only: inference time does not
-  depend on how well they were trained;
-- per-step ``act`` time in 2-D on the pneumatic manipulator's spiral: AdapJ
-  (goal <= 10 us; paper 0.35 ms) and MPC (goal <= 300 us; paper 7.03 ms);
-- the finger's simulation time for 500 s at 10 Hz step by step (goal <= 0.5 s),
-  Radau (the default) against the CVODES reference.
+Per-step rows: the median wall time of ``act`` (with each controller's online
+update) over a recorded trajectory, each controller built the CLI's way
+(``softctl.experiment.make_controller``, the tuned options of the reading), 1-D
+on the finger's sine-steps task and 2-D on the pneumatic manipulator's spiral.
+
+**The Python floor**, measured in the same run by the same harness: one empty
+method call plus one small numpy mat-vec (a (2, 4) @ (4,) product). Every
+per-step figure is also given as a multiple of it and of AdapJ (lm, 1-D).
+
+Training rows: the RNN's full training on 5000 finger samples and RNN_100's
+on 100, as ``softctl run`` trains them (seeded; the tuned options).
 
 The machine is shared and noisy: read the figures against each other within
-the run (the ratio column), not against another day's.
+the run (the ratio columns), not against another day's.
 """
 
 from __future__ import annotations
 
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 
 import softctl
-from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
 from softctl.experiment import make_controller
 from softctl.models import PneumaticManipulator, PseudoRigidFinger
 from softctl.protocols import Previewing
@@ -39,8 +45,7 @@ def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.
     """
     controller.reset(s[0])
     if isinstance(controller, Previewing):
-        task = softctl.tasks.Task("replay", sd, 1.0)
-        controller.set_reference(task.targets)
+        controller.set_reference(softctl.tasks.Task("replay", sd, 1.0).targets)
     T = sd.shape[0] - 1
     times = np.empty(warm_up + steps)
     clock = time.perf_counter_ns
@@ -52,6 +57,28 @@ def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.
         controller.act(s[t], sd[t + 1])
         times[i] = clock() - start
     return times[warm_up:] * 1e-9
+
+
+class _Floor:
+    """An empty method call and one small numpy mat-vec: what no Python controller goes below."""
+
+    def __init__(self):
+        self.M = np.ones((2, 4))
+
+    def act(self, s, sd_next):
+        return self.M @ s
+
+
+def floor_time(steps: int = 10000) -> float:
+    floor = _Floor()
+    s, sd = np.ones((101, 4)), np.ones((101, 4))
+    clock = time.perf_counter_ns
+    times = np.empty(steps)
+    for i in range(steps):
+        start = clock()
+        floor.act(s[i % 100], sd[i % 100 + 1])
+        times[i] = clock() - start
+    return float(np.median(times)) * 1e-9
 
 
 def finger_seconds(method: str, repeats: int = 3) -> float:
@@ -68,46 +95,108 @@ def finger_seconds(method: str, repeats: int = 3) -> float:
     return best
 
 
-def main() -> None:
-    plant = PseudoRigidFinger()
-    data = softctl.babble(plant, 5000, seed=0)
+def _command_seconds(*argv: str) -> float:
+    """Wall time of a softctl command in a subprocess (its own output discarded)."""
+    exe = shutil.which("softctl") or os.path.join(os.path.dirname(sys.executable), "softctl")
+    start = time.perf_counter()
+    subprocess.run([exe, *argv], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def _solver_us(controller, run, steps: int = 2000) -> float:
+    """Median of the QP solver's own time per step (ParametricQP's ``solver_time``), us."""
+    controller.reset(run.s[0])
+    if isinstance(controller, Previewing):
+        controller.set_reference(softctl.tasks.Task("replay", run.sd, 1.0).targets)
+    times = []
+    for k in range(min(steps, run.sd.shape[0] - 1)):
+        controller.act(run.s[k], run.sd[k + 1])
+        if controller.last_solution is not None:
+            times.append(controller.last_solution.solver_time)
+    return float(np.median(times)) * 1e6
+
+
+# (row, goal in the row's unit)
+GOALS_US = {"adapj lm, 1-D": 5, "adapj nlms, 1-D": 5, "adapj rls, 1-D": 8, "adapj lm, 2-D": 5,
+            "adapj nlms, 2-D": 5, "jacobian qp, 1-D": 15, "mpc, 1-D": 40, "mpc, 2-D": 50,
+            "rnn, 1-D": 20, "ifc, 1-D": 20}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--long", action="store_true",
+                        help="also time `softctl reproduce all` and `softctl tune --plant pneumatic "
+                             "--controller all` (minutes)")
+    args = parser.parse_args(argv)
+
+    finger = PseudoRigidFinger()
+    data = softctl.babble(finger, 5000, seed=0)
     task = softctl.tasks.sine_steps()
-    recorded = softctl.run(plant, AdapJ.fit(data), task)   # a realistic (s, sd) sequence
-    rnn = RNN.fit(data, 5000, max_epochs=3)
-    controllers = {
-        "adapj (lm)": (AdapJ.fit(data, rule="lm"), 10),
-        "adapj (nlms)": (AdapJ.fit(data, rule="nlms"), 10),
-        "adapj (rls)": (AdapJ.fit(data, rule="rls"), 10),
-        "jacobian (qp)": (Jacobian.initialise(plant, form="qp"), 50),
-        "jacobian (inverse)": (Jacobian.initialise(plant, form="inverse"), None),
-        "mpc": (IterativeMPC.fit(data), 200),
-        "rnn": (rnn, 100),
-        "ifc": (IFC(rnn), 100),
+    recorded = softctl.run(finger, make_controller("adapj", finger, data=data), task)
+    rig = PneumaticManipulator()
+    rig_data = softctl.babble(rig, 5000, seed=0, kind="walk")
+    spiral = softctl.tasks.spiral()
+    rig_recorded = softctl.run(rig, make_controller("adapj", rig, data=rig_data), spiral)
+
+    start = time.perf_counter()
+    rnn = make_controller("rnn", finger, data=data)
+    rnn_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    make_controller("rnn_100", finger, data=data)
+    rnn_100_seconds = time.perf_counter() - start
+
+    rows = {
+        "adapj lm, 1-D": (make_controller("adapj", finger, data=data, rule="lm"), recorded),
+        "adapj nlms, 1-D": (make_controller("adapj", finger, data=data, rule="nlms"), recorded),
+        "adapj rls, 1-D": (make_controller("adapj", finger, data=data, rule="rls"), recorded),
+        "adapj lm, 2-D": (make_controller("adapj", rig, data=rig_data, rule="lm"), rig_recorded),
+        "adapj nlms, 2-D": (make_controller("adapj", rig, data=rig_data, rule="nlms"), rig_recorded),
+        "jacobian qp, 1-D": (make_controller("jacobian", finger, form="qp"), recorded),
+        "jacobian inverse, 1-D": (make_controller("jacobian", finger, form="inverse"), recorded),
+        "mpc, 1-D": (make_controller("mpc", finger, data=data), recorded),
+        "mpc, 2-D": (make_controller("mpc", rig, data=rig_data), rig_recorded),
+        "rnn, 1-D": (rnn, recorded),
+        "ifc, 1-D": (make_controller("ifc", finger, data=data), recorded),
     }
-    print("act + online update, 1-D, on the finger's sine-steps trajectory (us per step)")
-    print(f"{'controller':>20} {'median':>8} {'p99':>8} {'goal':>6} {'x adapj':>8}")
+    floor = floor_time() * 1e6
+    print(f"Per step: act + online update (us, median of 10 000); Python floor {floor:.2f} us "
+          "(an empty method call + a (2, 4) @ (4,) mat-vec, same harness)")
+    print(f"{'row':>22} {'median':>8} {'p99':>8} {'goal':>7} {'x floor':>8} {'x adapj':>8}  met")
     base = None
-    for name, (controller, goal) in controllers.items():
-        t = act_times(controller, recorded.s, recorded.sd) * 1e6
+    for name, (controller, run) in rows.items():
+        t = act_times(controller, run.s, run.sd) * 1e6
         median = float(np.median(t))
         base = base or median
-        print(f"{name:>20} {median:8.2f} {np.percentile(t, 99):8.2f} "
-              f"{(f'<={goal}' if goal else '-'):>6} {median / base:8.1f}")
+        goal = GOALS_US.get(name)
+        met = "-" if goal is None else ("yes" if median <= goal else "no")
+        print(f"{name:>22} {median:8.2f} {np.percentile(t, 99):8.2f} "
+              f"{(f'<={goal}' if goal else '-'):>7} {median / floor:8.1f} {median / base:8.1f}  {met}")
+        if getattr(controller, "qp", None) is not None:
+            print(f"{'':>22} of which the QP solver's own clock: {_solver_us(controller, run):.2f} us")
     print()
-    print("act + online update, 2-D, on the pneumatic manipulator's spiral (us per step)")
-    rig = PneumaticManipulator()
-    spiral = softctl.tasks.spiral()
-    recorded = softctl.run(rig, make_controller("adapj", rig), spiral)
-    print(f"{'controller':>20} {'median':>8} {'p99':>8} {'goal':>6}")
-    for name, goal in (("adapj", 10), ("mpc", 300)):
-        t = act_times(make_controller(name, rig), recorded.s, recorded.sd) * 1e6
-        print(f"{name:>20} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} {f'<={goal}':>6}")
+    print("Training (s, seeded, the tuned options, as `softctl run` trains)")
+    print(f"{'row':>22} {'seconds':>8} {'goal':>7}  met")
+    for name, seconds, goal in (("rnn, 5000 samples", rnn_seconds, 3.0),
+                                ("rnn_100, 100 samples", rnn_100_seconds, 0.3)):
+        print(f"{name:>22} {seconds:8.2f} {f'<={goal:g}':>7}  {'yes' if seconds <= goal else 'no'}")
+    report = getattr(rnn, "report", None)
+    if report is not None:
+        print(f"{'':>22} rnn: {report.epochs} epochs, best at {report.best_epoch}")
     print()
     print("Finger simulation, 500 s at 10 Hz step by step (s)")
     radau = finger_seconds("radau")
     cvodes = finger_seconds("cvodes", repeats=1)
     print(f"{'radau':>7} {radau:8.3f}   goal <= 0.5 s   ({5000 / radau:,.0f} steps/s)")
     print(f"{'cvodes':>7} {cvodes:8.3f}   reference      (radau is {cvodes / radau:.1f}x faster)")
+    if args.long:
+        print()
+        print("Whole commands (s, wall clock, in a subprocess)")
+        with tempfile.TemporaryDirectory() as out:
+            seconds = _command_seconds("reproduce", "all", "--out", os.path.join(out, "r"), "-q")
+            print(f"{'reproduce all':>22} {seconds:8.1f} {'<=90':>7}  {'yes' if seconds <= 90 else 'no'}")
+            seconds = _command_seconds("tune", "--plant", "pneumatic", "--controller", "all",
+                                       "--out", os.path.join(out, "t"))
+            print(f"{'tune pneumatic all':>22} {seconds:8.1f} {'<=300':>7}  {'yes' if seconds <= 300 else 'no'}")
 
 
 if __name__ == "__main__":

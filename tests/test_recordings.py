@@ -46,7 +46,8 @@ def test_a_dataset_written_through_the_rig_log_reads_back_exactly(tmp_path):
 
     data = simulated(60)
     rig = RigPlant(FakeValves(), FakeTracker([list(p) for p in data.s]), dt=0.005, settle=0.0,
-                   origin=(0.0, 0.0), log=tmp_path / "log.jsonl", max_dropouts=10)
+                   origin=(0.0, 0.0), log=tmp_path / "log.jsonl", max_dropouts=10,
+                   max_speed=None)   # a replay of recorded positions at 200 Hz: not a plausibility test
     rig.phase = "babble"
     assert np.array_equal(rig.reset(), data.s[0])
     for a in data.a:

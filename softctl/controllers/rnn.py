@@ -25,6 +25,7 @@ limited to the range the network was trained on (anti-windup).
 from __future__ import annotations
 
 import time
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -82,12 +83,34 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
 _FUNCTIONS: dict = {}
 
 
-def _lstm(input_size, output_size, hidden, layers) -> ca.Function:
-    """The forward pass for one architecture, built once per process."""
-    key = (input_size, output_size, hidden, layers)
+def _lstm(input_size, output_size, hidden, layers, compiled: bool = True) -> ca.Function:
+    """The forward pass for one architecture, built once per process: JIT-compiled to C
+    (CasADi's code generation through the system's C compiler, ``-O2``) unless ``compiled``
+    is False or no compiler works, then CasADi's virtual machine (with a warning). Both
+    compute the same function (``tests/test_baselines.py`` checks them to 1e-12)."""
+    key = (input_size, output_size, hidden, layers, compiled)
     if key not in _FUNCTIONS:
-        _FUNCTIONS[key] = _lstm_function(*key)
+        f = _lstm_function(input_size, output_size, hidden, layers)
+        if compiled:
+            f = _jit(f)
+        _FUNCTIONS[key] = f
     return _FUNCTIONS[key]
+
+
+def _jit(f: ca.Function) -> ca.Function:
+    """``f`` compiled to C, or ``f`` itself where that fails (a warning says why)."""
+    try:
+        args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        jitted = ca.Function(f.name() + "_c", args, f.call(args),
+                             {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                              "jit_options": {"flags": ["-O2"], "verbose": False}})
+        jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
+        return jitted
+    except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
+        warnings.warn(f"the RNN's forward pass runs in CasADi's virtual machine (slower): "
+                      f"compiling it failed ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})",
+                      RuntimeWarning, stacklevel=3)
+        return f
 
 
 class RNN:
