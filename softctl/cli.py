@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -502,6 +503,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="a JSON file of the plant's physical parameters ({\"params\": {...}})")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_output_options(run)
+    run.add_argument("--no-cache", action="store_true",
+                         help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     run.set_defaults(handler=_cmd_run)
 
     fit = sub.add_parser(
@@ -569,6 +572,8 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--preset", action="append", default=None,
                            help="a plant reading, for the reproductions on that plant; repeat for "
                                 "both (e.g. --preset paper --preset smooth). " + _PRESET_HELP)
+    reproduce.add_argument("--no-cache", action="store_true",
+                               help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     reproduce.set_defaults(handler=_cmd_reproduce)
 
     analyze = sub.add_parser(
@@ -674,6 +679,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_init_options(hil_run_parser)
     hil_run_parser.add_argument("--seed", type=int, default=0)
     hil_run_parser.add_argument("--no-progress", action="store_true")
+    hil_run_parser.add_argument("--no-cache", action="store_true",
+                                    help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)
 
     replay_parser = sub.add_parser(
@@ -702,6 +709,8 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--tls-cert", default=None, help="TLS: this client's certificate (PEM)")
     sweep.add_argument("--tls-key", default=None, help="TLS: this client's private key (PEM)")
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.add_argument("--no-cache", action="store_true",
+                           help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     sweep.set_defaults(handler=_cmd_sweep)
 
     from .tuning import SEARCH_SPACES
@@ -716,6 +725,8 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--plant", default="finger", choices=sorted(PLANTS))
     tune.add_argument("--preset", default=None, help=_PRESET_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
+    tune.add_argument("--no-cache", action="store_true",
+                          help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     tune.set_defaults(handler=_cmd_tune)
     return parser
 
@@ -750,6 +761,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if getattr(args, "no_cache", False):
+        os.environ["SOFTCTL_NO_CACHE"] = "1"      # read by softctl.cache, here and in workers
     try:
         _check_paths(args)
         return args.handler(args)

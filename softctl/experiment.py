@@ -88,7 +88,9 @@ def _mpc(plant, seed, n_samples, data, **options):
 
 # Trained networks' weights (RNN.export), by everything that determines them (training
 # is seeded and deterministic): IFC and RNN share one, and tuning IFC's gain trains once.
-# Each call builds a new controller from them: no two controllers share a history.
+# Each call builds a new controller from them: no two controllers share a history. Across
+# processes and runs, softctl.cache keeps them on disk (its key: the data's bytes, the
+# options, the seed, the versions); its fit_time_ms is the training's, when it trained.
 _TRAINED: dict = {}
 
 
@@ -102,7 +104,16 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
                   tuple(plant.params.items()) if hasattr(plant, "params") else None, plant.dt)
     key = (source, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
-        _TRAINED[key] = RNN.fit(data(), n_samples, seed=seed, **options).export()
+        from softctl import cache
+        dataset = data()
+        head = dataset.head(n_samples) if 0 < n_samples <= len(dataset) else None
+        disk = None if head is None else cache.network_key(head.s, head.a, n_samples, seed, options)
+        exported = None if disk is None else cache.load_network(disk)
+        if exported is None:
+            exported = RNN.fit(dataset, n_samples, seed=seed, **options).export()
+            if disk is not None:
+                cache.store_network(disk, exported)
+        _TRAINED[key] = exported
     controller = RNN.from_export(_TRAINED[key])
     controller.name = "rnn" if n_samples == 5000 else f"rnn_{n_samples}"
     return controller

@@ -1,7 +1,15 @@
 """Shared test helpers."""
 
+import os
+import tempfile
+
 import numpy as np
 import pytest
+
+# softctl's cache of trained networks (softctl.cache): one of the test session's own, never the
+# user's (subprocesses inherit it)
+os.environ["SOFTCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="softctl-test-cache-")
+os.environ.pop("SOFTCTL_NO_CACHE", None)
 
 
 class ArxPlant:

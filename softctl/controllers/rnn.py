@@ -103,7 +103,7 @@ def _jit(f: ca.Function) -> ca.Function:
         args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
         jitted = ca.Function(f.name() + "_c", args, f.call(args),
                              {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                              "jit_options": {"flags": ["-O2"], "verbose": False}})
+                              "jit_options": {"flags": ["-O3", "-march=native"], "verbose": False}})
         jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
         return jitted
     except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
@@ -218,7 +218,8 @@ class RNN:
         controller = cls(network, exported["s_low"], exported["s_high"],
                          action_bounds=exported["action_bounds"], max_jump=exported.get("max_jump"),
                          max_offset=exported.get("max_offset"))
-        controller.report = exported.get("report")
+        report = exported.get("report")       # a dict when read back from softctl.cache
+        controller.report = TrainingReport(**report) if isinstance(report, dict) else report
         controller.name = exported["name"]
         controller.fit_time_ms = exported["fit_time_ms"]
         controller.n_fit_samples = exported["n_fit_samples"]

@@ -1,0 +1,108 @@
+"""A cache of trained networks on disk, by everything that determines them.
+
+Training the RNN baseline is seeded and deterministic (the same data, options,
+seed and software give the same weights), and it is the slowest part of a
+reproduction or a tuning. softctl keeps each trained network's export
+(:meth:`softctl.controllers.RNN.export`) in a user cache folder and reads it
+back instead of training again.
+
+**The key** is the SHA-256 of: the training data's bytes (``s`` and ``a``, as
+float64, with their shapes), the number of samples, the seed, the training
+options (JSON, sorted), and the versions of softctl, PyTorch and NumPy. Any
+change of these trains anew.
+
+**The folder** is ``$SOFTCTL_CACHE_DIR``, else ``$XDG_CACHE_HOME/softctl``, else
+``~/.cache/softctl``; each entry is ``rnn-KEY.npz`` (the weights, arrays only)
+beside ``rnn-KEY.json`` (everything else): nothing is unpickled. An entry that
+cannot be read is ignored (and trained again). ``SOFTCTL_NO_CACHE=1`` (the CLI's
+``--no-cache``) trains every time and writes nothing.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, is_dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["cache_dir", "network_key", "load_network", "store_network"]
+
+
+def cache_dir() -> Path | None:
+    """The cache folder, or None when caching is off (``SOFTCTL_NO_CACHE``)."""
+    if os.environ.get("SOFTCTL_NO_CACHE", "") not in ("", "0"):
+        return None
+    root = os.environ.get("SOFTCTL_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "softctl")
+    return Path(root)
+
+
+def _version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "none"
+
+
+def network_key(s: np.ndarray, a: np.ndarray, n_samples: int, seed: int, options: dict) -> str:
+    """The module docstring's key, hex."""
+    h = hashlib.sha256()
+    for arr in (s, a):
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    h.update(json.dumps({"n_samples": int(n_samples), "seed": int(seed), "options": options,
+                         "softctl": _version("softctl"), "torch": _version("torch"),
+                         "numpy": np.__version__}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def load_network(key: str) -> dict | None:
+    """The export stored under ``key``, or None (not cached, caching off, or unreadable)."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    meta_path, weights_path = folder / f"rnn-{key}.json", folder / f"rnn-{key}.npz"
+    try:
+        meta = json.loads(meta_path.read_text())
+        with np.load(weights_path, allow_pickle=False) as f:
+            state = {name: f[name] for name in meta["state_names"]}
+    except (OSError, ValueError, KeyError):
+        return None
+    exported = dict(meta["export"])
+    exported["state"] = state
+    exported["s_low"], exported["s_high"] = np.array(exported["s_low"]), np.array(exported["s_high"])
+    exported["action_bounds"] = tuple(exported["action_bounds"])
+    return exported
+
+
+def store_network(key: str, exported: dict) -> None:
+    """Keep ``exported`` under ``key`` (atomically: a reader never sees half an entry)."""
+    folder = cache_dir()
+    if folder is None:
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    state = exported["state"]
+    rest = {k: v for k, v in exported.items() if k != "state"}
+    if is_dataclass(rest.get("report")):
+        rest["report"] = asdict(rest["report"])
+    meta = {"state_names": list(state), "export": json.loads(json.dumps(rest, default=_plain))}
+    tmp_weights = folder / f".rnn-{key}.{os.getpid()}.npz"
+    arrays: dict[str, Any] = {name: np.asarray(v) for name, v in state.items()}
+    np.savez(tmp_weights, **arrays)
+    os.replace(tmp_weights, folder / f"rnn-{key}.npz")
+    tmp_meta = folder / f".rnn-{key}.{os.getpid()}.json"
+    tmp_meta.write_text(json.dumps(meta))
+    os.replace(tmp_meta, folder / f"rnn-{key}.json")
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")

@@ -1,0 +1,69 @@
+"""softctl.cache: trained networks kept on disk by everything that determines them."""
+
+import json
+
+import numpy as np
+import pytest
+
+from softctl import cache, experiment
+from softctl.models import PseudoRigidFinger
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOFTCTL_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("SOFTCTL_NO_CACHE", raising=False)
+    monkeypatch.setattr(experiment, "_TRAINED", {})          # a new process, as far as the cache knows
+    return tmp_path
+
+
+def _weights(controller):
+    return np.concatenate([v.ravel() for v in controller.export()["state"].values()])
+
+
+def test_a_trained_network_is_read_back_exactly_instead_of_trained_again(folder, monkeypatch):
+    plant = PseudoRigidFinger()
+    first = experiment.make_controller("rnn_100", plant)
+    entries = sorted(p.name for p in folder.iterdir())
+    assert len(entries) == 2 and entries[0].endswith(".json") and entries[1].endswith(".npz")
+    monkeypatch.setattr(experiment, "_TRAINED", {})
+    from softctl.controllers import RNN
+    monkeypatch.setattr(RNN, "fit", classmethod(lambda *a, **k: pytest.fail("trained again")))
+    again = experiment.make_controller("rnn_100", plant)
+    assert np.array_equal(_weights(first), _weights(again))
+    assert again.fit_time_ms == first.fit_time_ms and again.report.epochs == first.report.epochs
+    s = np.zeros(1)
+    assert np.array_equal(first.act(s, np.ones(1)), again.act(s, np.ones(1)))
+
+
+def test_another_seed_or_option_is_another_key():
+    s, a = np.zeros((101, 1)), np.zeros((100, 1))
+    base = cache.network_key(s, a, 100, 0, {"learning_rate": 1e-3})
+    assert base != cache.network_key(s, a, 100, 1, {"learning_rate": 1e-3})
+    assert base != cache.network_key(s, a, 100, 0, {"learning_rate": 1e-2})
+    assert base != cache.network_key(s + 1e-12, a, 100, 0, {"learning_rate": 1e-3})
+    assert base == cache.network_key(s.copy(), a.copy(), 100, 0, {"learning_rate": 1e-3})
+
+
+def test_no_cache_trains_and_writes_nothing(folder, monkeypatch):
+    monkeypatch.setenv("SOFTCTL_NO_CACHE", "1")
+    experiment.make_controller("rnn_100", PseudoRigidFinger())
+    assert list(folder.iterdir()) == []
+
+
+def test_an_unreadable_entry_is_trained_again(folder, monkeypatch):
+    plant = PseudoRigidFinger()
+    first = experiment.make_controller("rnn_100", plant)
+    for meta in folder.glob("*.json"):
+        meta.write_text("{not json")
+    monkeypatch.setattr(experiment, "_TRAINED", {})
+    again = experiment.make_controller("rnn_100", plant)
+    assert np.array_equal(_weights(first), _weights(again))
+    assert all(json.loads(m.read_text()) for m in folder.glob("*.json"))     # rewritten whole
+
+
+def test_the_cli_flag_turns_the_cache_off(folder, tmp_path, monkeypatch):
+    from softctl.cli import main
+    monkeypatch.setenv("SOFTCTL_NO_CACHE", "0")      # so that the flag's setting is undone after
+    assert main(["run", "--controller", "rnn_100", "--out", str(tmp_path / "run"), "-q", "--no-cache"]) == 0
+    assert not list(folder.glob("rnn-*"))
