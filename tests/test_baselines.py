@@ -170,3 +170,15 @@ def test_ifc_accumulates_the_error_into_the_target(finger_data):
     assert ifc.compensation[0] == pytest.approx(3.0)
     ifc.act(np.array([8.0]), np.array([10.0]))     # + 0.5 * 2
     assert ifc.compensation[0] == pytest.approx(4.0)
+
+
+def test_the_compiled_lstm_forward_pass_is_the_virtual_machines_to_1e12():
+    from softctl.controllers.rnn import _lstm
+    rng = np.random.default_rng(3)
+    for ds, da in ((1, 1), (2, 2)):
+        pure, compiled = _lstm(ds + da, da, 32, 2, compiled=False), _lstm(ds + da, da, 32, 2)
+        assert compiled.name().endswith("_c"), "no C compiler here? the compiled path fell back"
+        n = pure.sparsity_in(1).numel()
+        for _ in range(20):
+            x, w = rng.uniform(-1, 1, 5 * (ds + da)), rng.normal(0, 0.3, n)
+            assert np.abs(np.asarray(pure(x, w)) - np.asarray(compiled(x, w))).max() <= 1e-12
