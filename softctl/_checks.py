@@ -11,6 +11,8 @@ def as_vector(value, dim: int, what: str) -> np.ndarray:
     Raises ``ValueError`` naming ``what`` and both shapes otherwise. Finiteness
     is not checked here: callers decide what a NaN means for them.
     """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,):
+        return value                   # the hot path of every control step: nothing to convert
     arr = np.asarray(value, dtype=float)
     if arr.shape == (dim,):
         return arr

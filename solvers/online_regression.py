@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 from scipy.linalg.blas import dger
+from scipy.linalg.lapack import dposv
 
 __all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
 
@@ -123,7 +124,7 @@ class OnlineLinearRegression:
 
     def predict(self, phi) -> np.ndarray:
         """``W^T phi``, shape (m,)."""
-        return np.asarray(phi, dtype=float) @ self._W
+        return (phi if type(phi) is np.ndarray else np.asarray(phi, dtype=float)) @ self._W
 
     def update(self, phi: np.ndarray, y: np.ndarray) -> float:
         """Learn from one sample; return the length of the step taken (0 if skipped).
@@ -193,9 +194,16 @@ class OnlineLinearRegression:
         if self.rule == "nlms":
             return self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
         H = Phi.T @ Phi
-        H[np.diag_indices_from(H)] += self.damping
+        H.flat[:: H.shape[0] + 1] += self.damping         # + lambda I
+        G = Phi.T @ R
+        # Cholesky through LAPACK's dposv (~2 us at these sizes, np.linalg.solve ~15 us); a
+        # matrix that is not positive definite (no damping, a rank-deficient window) goes to
+        # the general solver, which refuses a singular one
+        _, step, info = dposv(H, G, lower=0, overwrite_a=1, overwrite_b=0)
+        if info == 0:
+            return self.step_size * step
         try:
-            return self.step_size * np.linalg.solve(H, Phi.T @ R)
+            return self.step_size * np.linalg.solve(Phi.T @ Phi + self.damping * np.eye(H.shape[0]), G)
         except (np.linalg.LinAlgError, ValueError):
             return None
 

@@ -155,6 +155,7 @@ class ParametricQP:
         self.n_theta = int(theta.numel())
         self._solver = None
         self._cvxpy_problems: dict = {}      # cvxpy's DPP problems by bound pattern
+        self._infinite_bounds = True         # set by _refusal for each solve
         self._backend_solve = getattr(self, f"_solve_{backend}")
         self._last_Px = self._last_Ax = None
         self.n_solves = 0
@@ -229,12 +230,14 @@ class ParametricQP:
             x, ok, status, solver_time = None, False, self._refusal(d), 0.0
             if status is None:
                 x, ok, status, solver_time = self._backend_solve(d)
-                if ok and not np.isfinite(x).all():
-                    ok, status = False, f"{status} (non-finite x)"
-                elif ok:
-                    violation = self._violation(x, d)
-                    if violation > 0:
-                        ok, status = False, f"{status}, but a constraint is violated by {violation:.3g}"
+                if ok:
+                    x_max = float(np.abs(x).max(initial=0.0))
+                    if not x_max < np.inf:                       # NaN or inf
+                        ok, status = False, f"{status} (non-finite x)"
+                    else:
+                        violation = self._violation(x, x_max)
+                        if violation > 0:
+                            ok, status = False, f"{status}, but a constraint is violated by {violation:.3g}"
         except Exception as exc:  # a solver's own error must not end a control loop
             x, ok, status, solver_time = None, False, f"error: {exc}", 0.0
         if not ok:
@@ -244,9 +247,14 @@ class ParametricQP:
 
     def _refusal(self, d: dict) -> str | None:
         """Why the data at hand cannot be solved (non-finite, badly scaled, infeasible bounds),
-        or None; bounds beyond ``max_magnitude`` on their open side become infinite, in place.
-        The common case costs two max-reductions over the buffer."""
+        or None; bounds beyond ``max_magnitude`` on their open side become infinite, in place
+        (``self._infinite_bounds`` says whether any is). The common case (every number finite
+        and within the limit) costs one max-reduction over the buffer and one comparison."""
         v, fe, limit = self._values_out, self._finite_end, self.max_magnitude
+        if float(np.abs(v).max(initial=0.0)) <= limit:          # all of it finite and in range
+            self._infinite_bounds = False
+            return "infeasible (lower > upper)" if (d["l"] > d["u"]).any() else None
+        self._infinite_bounds = True
         data_max = float(np.abs(v[:fe]).max(initial=0.0))      # NaN or inf fails the test below
         if not data_max <= limit:
             return "non-finite data" if not np.isfinite(data_max) else \
@@ -264,21 +272,22 @@ class ParametricQP:
             return "infeasible (lower > upper)"
         return None
 
-    def _violation(self, x: np.ndarray, d: dict) -> float:
+    def _violation(self, x: np.ndarray, x_max: float) -> float:
         """How far ``x`` lies outside the constraints beyond the tolerance, 1e-6 (1 + |x|_inf)
-        (0 if inside)."""
+        (0 if inside); ``x_max`` is ``|x|_inf``."""
         if self.m == 0:
             return 0.0
         self._check_x[:] = x
         self._check_evaluate()
-        excess = -float(self._check_out.min()) - 1e-6 * (1.0 + float(np.abs(x).max()))
+        excess = -float(self._check_out.min()) - 1e-6 * (1.0 + x_max)
         return excess if excess > 0 else 0.0
 
     def _solve_osqp(self, d):
         import osqp
 
-        inf = float(osqp.constant("OSQP_INFTY"))       # OSQP's own infinity, 1e30
-        l, u = np.maximum(d["l"], -inf), np.minimum(d["u"], inf)
+        l, u = d["l"], d["u"]
+        if self._infinite_bounds:                      # to OSQP's own infinity, 1e30
+            l, u = np.maximum(l, -_OSQP_INF), np.minimum(u, _OSQP_INF)
         if self._solver is None:
             # No polishing: in OSQP 1.x it prints on every solve without an
             # active set whatever `verbose` says (osqp/osqp#785), and can accept
@@ -294,8 +303,8 @@ class ParametricQP:
         else:
             failed = self._solver.update_data_vec(q=d["q"], l=l, u=u)
             # matrices only when they changed: a new P or A costs a refactorisation
-            new_P = not np.array_equal(d["Px"], self._last_Px)
-            new_A = not np.array_equal(d["Ax"], self._last_Ax)
+            new_P = self._last_Px is None or not (d["Px"] == self._last_Px).all()
+            new_A = self._last_Ax is None or not (d["Ax"] == self._last_Ax).all()
             if not failed and (new_P or new_A):
                 failed = self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
                                                       A_x=d["Ax"] if new_A else None, A_i=None)
@@ -368,6 +377,7 @@ class ParametricQP:
 
 
 _OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.SolverStatus
+_OSQP_INF = 1e30                           # osqp.constant("OSQP_INFTY"), checked by _osqp_fast_solver
 
 
 def _osqp_fast_solver(wrapper):
@@ -375,9 +385,10 @@ def _osqp_fast_solver(wrapper):
     ``update_data_mat`` and ``solve`` cost ~2 us, the public wrapper's ~25 us (a namespace of
     every info field per solve, module look-ups per update). This is the one place that
     reaches past OSQP's public API; ``tests/test_qp.py`` fails if those internals change."""
-    global _OSQP_SOLVED, _OSQP_INFEASIBLE
+    global _OSQP_SOLVED, _OSQP_INFEASIBLE, _OSQP_INF
     import osqp
     if _OSQP_SOLVED is None:
+        _OSQP_INF = float(osqp.constant("OSQP_INFTY"))
         status = osqp.SolverStatus
         _OSQP_SOLVED = (int(status.OSQP_SOLVED), int(status.OSQP_SOLVED_INACCURATE))
         _OSQP_INFEASIBLE = tuple(int(getattr(status, name)) for name in (

@@ -218,7 +218,7 @@ class AdapJ:
             self._valid_states = 0
         phi[:ds] = sd_next
         if self._valid_states >= self.state_order and measured:
-            a = np.minimum(np.maximum(self._reg.predict(phi), self._low), self._high)  # eq. 2.9
+            a = self._reg.predict(phi).clip(self._low, self._high)                      # eq. 2.9
             self._pending = True
         else:
             a = self._a_prev.copy()          # hold: no valid regressor for this step

@@ -193,8 +193,10 @@ class IterativeMPC:
             self._s_prev, self._s = (self._s if self._pending or self._t == 0 else s), s
             theta = np.concatenate([self._model.weights.ravel(order="F"), s, self._s_prev,
                                     self._a_prev, self._references(sd_next).ravel(order="F")])
-            self.last_solution = self.qp.solve(theta, fallback=np.tile(self._a_prev, self.horizon))
-            a = np.clip(self.last_solution.x[: self.action_dim], *self.action_bounds)
+            self.last_solution = self.qp.solve(theta)
+            # a failed solve holds a_{t-1} (the documented safe action)
+            a = np.clip(self.last_solution.x[: self.action_dim], *self.action_bounds) \
+                if self.last_solution.ok else self._a_prev.copy()
             self._pending = True
         self._a_prev2, self._a_prev = self._a_prev, a
         self._t += 1
