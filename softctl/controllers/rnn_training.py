@@ -19,6 +19,9 @@ from .._optional import require
 __all__ = ["SEQUENCE_LENGTH", "TrainingReport", "make_network", "sequences", "train_network"]
 
 SEQUENCE_LENGTH = 5
+# Adam's fused kernel (one C++ loop over every parameter, PyTorch >= 2.4 on the CPU): the
+# default single-tensor implementation loops in Python and took 28 % of each step.
+ADAM_OPTIONS: dict = {"fused": True}
 
 
 def _torch():
@@ -82,7 +85,7 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     order = torch.randperm(len(Xs), generator=gen)
     n_val = max(1, int(round(validation_fraction * len(Xs))))
     val, train = order[:n_val], order[n_val:]
-    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **ADAM_OPTIONS)
     loss_fn = torch.nn.MSELoss()
     best, best_state, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
     train_loss = np.nan
