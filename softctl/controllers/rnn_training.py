@@ -19,9 +19,14 @@ from .._optional import require
 __all__ = ["SEQUENCE_LENGTH", "TrainingReport", "make_network", "sequences", "train_network"]
 
 SEQUENCE_LENGTH = 5
-# Adam's fused kernel (one C++ loop over every parameter, PyTorch >= 2.4 on the CPU): the
-# default single-tensor implementation loops in Python and took 28 % of each step.
-ADAM_OPTIONS: dict = {"fused": True}
+
+
+def _adam_options(torch) -> dict:
+    """Adam's fused kernel (one C++ loop over every parameter; on the CPU from PyTorch 2.4):
+    the default single-tensor implementation loops in Python and took 28 % of each step.
+    The same arithmetic: the same epochs and validation loss were measured with and without."""
+    major, minor = (int(v) for v in torch.__version__.split(".")[:2])
+    return {"fused": True} if (major, minor) >= (2, 4) else {}
 
 
 def _torch():
@@ -85,7 +90,7 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     order = torch.randperm(len(Xs), generator=gen)
     n_val = max(1, int(round(validation_fraction * len(Xs))))
     val, train = order[:n_val], order[n_val:]
-    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **ADAM_OPTIONS)
+    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **_adam_options(torch))
     loss_fn = torch.nn.MSELoss()
     best, best_state, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
     train_loss = np.nan
