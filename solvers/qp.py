@@ -148,6 +148,8 @@ class ParametricQP:
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))
+        # the views of each part into that buffer, made once (the buffer is never reallocated)
+        self._views = {k: self._values_out[sl] for k, sl in self._slices.items()}
         self._buffer, self._evaluate = self._data.buffer()
         self._buffer.set_arg(0, memoryview(self._theta))
         self._buffer.set_res(0, memoryview(self._values_out))
@@ -217,8 +219,7 @@ class ParametricQP:
             raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
         self._theta[:] = theta.ravel()
         self._evaluate()
-        v = self._values_out
-        return {k: v[sl] for k, sl in self._slices.items()}
+        return self._views
 
     # -- solving ---------------------------------------------------------------------------
     def solve(self, theta, fallback=None) -> QPSolution:

@@ -55,11 +55,7 @@ def read_inputs(s, sd_next, ds: int):
     sd_next = as_vector(sd_next, ds, "sd_next")
     if s is not None:
         s = as_vector(s, ds, "s")
-        # the common case, one product for both: a NaN or inf anywhere in either makes s . sd
-        # non-finite (inf * 0 is NaN); a rare false alarm (an overflow) takes the exact path below
-        if math.isfinite(s @ sd_next):
-            return s, sd_next
-        if math.isfinite(s @ s) and math.isfinite(sd_next @ sd_next):
+        if math.isfinite(s @ s + sd_next @ sd_next):    # the common case: one test for both
             return s, sd_next
     if not math.isfinite(sd_next @ sd_next):
         raise ValueError(f"sd_next must be finite, got {sd_next}")

@@ -195,7 +195,7 @@ class IterativeMPC:
                                     self._a_prev, self._references(sd_next).ravel(order="F")])
             self.last_solution = self.qp.solve(theta)
             # a failed solve holds a_{t-1} (the documented safe action)
-            a = np.clip(self.last_solution.x[: self.action_dim], *self.action_bounds) \
+            a = self.last_solution.x[: self.action_dim].clip(*self.action_bounds) \
                 if self.last_solution.ok else self._a_prev.copy()
             self._pending = True
         self._a_prev2, self._a_prev = self._a_prev, a

@@ -273,7 +273,7 @@ class RNN:
         states[-1] = target
         self._scale.into(self._x.reshape(L, ds + self.action_dim), states, self._actions)
         self._forward()
-        return np.clip(self._scale.unscale_action(self._y), *self.action_bounds)
+        return self._scale.unscale_action(self._y).clip(*self.action_bounds)
 
 
 class _Scaler:
@@ -355,6 +355,6 @@ class IFC:
             return self.rnn.act_on(None, sd_next)
         if self._sd is not None:
             limit = self.rnn.state_half_range
-            self._c = np.clip(self._c + self.gain * (self._sd - s), -limit, limit)
+            self._c = (self._c + self.gain * (self._sd - s)).clip(-limit, limit)
         self._sd = sd_next
         return self.rnn.act_on(s, sd_next + self._c)
