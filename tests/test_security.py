@@ -226,3 +226,18 @@ def test_nothing_softctl_reads_back_is_a_pickle():
     found = subprocess.run(["grep", "-rnE", r"pickle\.load|allow_pickle=True|joblib\.load|torch\.load",
                             "softctl", "models", "solvers", "hil"], cwd=root, capture_output=True, text=True)
     assert found.stdout == "", found.stdout
+
+
+def test_the_sender_example_signs_what_the_loop_accepts(monkeypatch):
+    import subprocess
+    import sys
+    monkeypatch.setenv("SOFTCTL_TEST_TRACKER_KEY", KEY)
+    tracker = open_tracker("udp://127.0.0.1:0?key_env=SOFTCTL_TEST_TRACKER_KEY")
+    example = os.path.join(os.path.dirname(__file__), "..", "examples", "tracker_sender.py")
+    lines = "".join(f"{k}.0,{-k}.0\n" for k in range(20)) + "nan,nan\n"
+    subprocess.run([sys.executable, example, "--to", f"127.0.0.1:{tracker.address[1]}",
+                    "--key-env", "SOFTCTL_TEST_TRACKER_KEY"], input=lines, text=True, check=True)
+    got = _drain(tracker, 0.2)
+    assert got and got[-1].frame == 21          # a read gives the newest frame since the last
+    assert tracker.n_frames == 21 and sum(tracker.rejected.values()) == 0
+    assert got[-1].reason == "occluded"
