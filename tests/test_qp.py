@@ -107,3 +107,34 @@ def test_non_quadratic_or_non_affine_problems_are_refused():
         ParametricQP(x, th, x**2, x**2, 0, 1)
     with pytest.raises(ValueError, match="backend"):
         ParametricQP(x, th, x**2, backend="gurobi")
+
+
+def test_the_osqp_fast_path_is_osqps_public_api_to_the_last_digit():
+    """The one place softctl reaches past OSQP's public API (solvers/qp.py's _osqp_fast_solver):
+    if OSQP's internals change, this fails; the fast path solves as the public API does."""
+    import osqp
+    import scipy.sparse as sparse
+
+    from softctl.solvers.qp import _osqp_fast_solver
+    rng = np.random.default_rng(4)
+    M = rng.normal(size=(4, 4))
+    P = sparse.csc_matrix(np.triu(M @ M.T + np.eye(4)))
+    A = sparse.csc_matrix(np.eye(4))
+    q, l, u = rng.normal(size=4), -np.ones(4), np.ones(4)
+    settings = {"verbose": False, "polishing": False, "eps_abs": 1e-9, "eps_rel": 1e-9}
+    public = osqp.OSQP()
+    public.setup(P, q, A, l, u, **settings)
+    reference = public.solve(raise_error=False)
+    inner = osqp.OSQP()
+    inner.setup(P, q, A, l, u, **settings)
+    fast = _osqp_fast_solver(inner)
+    for name in ("update_data_vec", "update_data_mat", "solve"):
+        assert callable(getattr(fast, name)), f"OSQP's solver object lost {name}"
+    fast.solve()
+    assert fast.info.status_val == int(osqp.SolverStatus.OSQP_SOLVED)
+    assert np.array_equal(np.array(fast.solution.x), reference.x)
+    q2 = rng.normal(size=4)
+    assert fast.update_data_vec(q=q2, l=l, u=u) == 0
+    public.update(q=q2)
+    fast.solve()
+    assert np.array_equal(np.array(fast.solution.x), public.solve(raise_error=False).x)
