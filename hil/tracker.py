@@ -248,8 +248,9 @@ class UdpTracker:
     latency : float
         The tracker's capture-to-delivery latency, s, subtracted from the receive time
         to give ``capture_time``.
-    senders : list of "ADDR[:PORT]", optional
-        Who may speak (the URL's ``from=``); the rest are refused.
+    senders : list of str, optional
+        Who may speak, each ``ADDR`` or ``ADDR:PORT`` (the URL's ``from=``); the rest are
+        refused.
     key : bytes, optional
         The v2 key (the URL's ``key_env=``): only v2 datagrams with a valid tag are read.
     order : FrameOrder, optional
