@@ -240,6 +240,9 @@ def _sender(text: str) -> tuple[str, int | None]:
 class UdpTracker:
     """Listens on ``udp://host:port`` for the datagrams of the module docstring.
 
+    Everything refused is counted in :attr:`rejected` by reason (the module
+    docstring lists them) and never reaches the loop.
+
     Parameters
     ----------
     host, port
@@ -255,9 +258,6 @@ class UdpTracker:
         The v2 key (the URL's ``key_env=``): only v2 datagrams with a valid tag are read.
     order : FrameOrder, optional
         The frame-number rule's limits.
-
-    Everything refused is counted in :attr:`rejected` by reason (the module
-    docstring lists them) and never reaches the loop.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *, latency: float = DEFAULT_LATENCY,
