@@ -37,15 +37,20 @@ from softctl.models import PneumaticManipulator, PseudoRigidFinger
 from softctl.protocols import Previewing
 
 
+def _start(controller, s, sd) -> None:
+    """Reset at ``s[0]`` and, for a controller that plans ahead, give it the replayed targets."""
+    controller.reset(s[0])
+    if isinstance(controller, Previewing):
+        controller.set_reference(softctl.tasks.Task("replay", sd, 1.0).targets)
+
+
 def act_times(controller, s, sd, steps: int = 10000, warm_up: int = 2000) -> np.ndarray:
     """Per-call wall time of ``controller.act`` (s) over a replayed trajectory, learning on.
 
     The first ``warm_up`` calls are not recorded (caches, branch predictors
     and the CPU's clock settle there).
     """
-    controller.reset(s[0])
-    if isinstance(controller, Previewing):
-        controller.set_reference(softctl.tasks.Task("replay", sd, 1.0).targets)
+    _start(controller, s, sd)
     T = sd.shape[0] - 1
     times = np.empty(warm_up + steps)
     clock = time.perf_counter_ns
@@ -105,9 +110,7 @@ def _command_seconds(*argv: str) -> float:
 
 def _solver_us(controller, run, steps: int = 2000) -> float:
     """Median of the QP solver's own time per step (ParametricQP's ``solver_time``), us."""
-    controller.reset(run.s[0])
-    if isinstance(controller, Previewing):
-        controller.set_reference(softctl.tasks.Task("replay", run.sd, 1.0).targets)
+    _start(controller, run.s, run.sd)
     times = []
     for k in range(min(steps, run.sd.shape[0] - 1)):
         controller.act(run.s[k], run.sd[k + 1])

@@ -71,7 +71,7 @@ import numpy as np
 __all__ = ["HELLO", "SETPOINTS", "VENT", "STATUS", "HELLO_REPLY", "STATUS_REPLY",
            "SET_LIMIT", "FAULT_WATCHDOG", "FAULT_VENTED", "FAULT_BAD_FRAME", "FAULT_CLAMPED",
            "FAULT_LIMIT_REFUSED", "PAYLOAD_LENGTHS", "LIMIT_MIN", "LIMIT_CEILING", "limit_accepted",
-           "clamp_setpoints", "pack_limit", "unpack_limit",
+           "clamp_setpoints", "pack_limit", "unpack_limit", "setpoint_counts",
            "Frame", "ProtocolError", "crc16", "cobs_encode", "cobs_decode", "encode_frame",
            "decode_packet", "FrameReader", "pack_setpoints", "unpack_setpoints", "Status",
            "unpack_status", "pack_status", "Hello", "unpack_hello", "pack_hello"]
@@ -221,12 +221,17 @@ class FrameReader:
         self.last_error = why
 
 
-def pack_setpoints(values) -> bytes:
-    """Four set-points in [0, 1] -> the SETPOINTS payload (rounded to 1/65535)."""
+def setpoint_counts(values) -> np.ndarray:
+    """Four set-points in [0, 1] -> their uint16 counts (rounded to 1/65535), as int64."""
     v = np.asarray(values, dtype=float)
     if v.shape != (4,) or not np.isfinite(v).all():
         raise ValueError(f"need four finite set-points, got {values!r}")
-    return struct.pack("<4H", *np.round(np.clip(v, 0.0, 1.0) * SETPOINT_FULL_SCALE).astype(int))
+    return np.round(np.clip(v, 0.0, 1.0) * SETPOINT_FULL_SCALE).astype(np.int64)
+
+
+def pack_setpoints(values) -> bytes:
+    """Four set-points in [0, 1] -> the SETPOINTS payload."""
+    return struct.pack("<4H", *setpoint_counts(values))
 
 
 def unpack_setpoints(payload: bytes) -> np.ndarray:

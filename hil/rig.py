@@ -262,7 +262,7 @@ class RigPlant:
         used = time.monotonic()
         self._overruns += overrun
         self._jitter.append(jitter)
-        sample = self._plausible(sample)
+        sample = self._plausible(sample, used)
         s = self._measure(sample)
         captured = self._capture(sample, used) if sample.is_frame else math.nan
         age: float | None = None
@@ -446,13 +446,14 @@ class RigPlant:
                              "t": self._t, "time_s": time.monotonic()})
         return sample
 
-    def _plausible(self, sample):
+    def _plausible(self, sample, now: float):
         """``sample``, or a dropout ``"implausible"`` in its place when its position is farther
-        from the last accepted one than ``max_speed`` allows since that one's capture."""
-        if not sample.valid:
+        from the last accepted one than ``max_speed`` allows since that one's capture (``now``:
+        when it was read, its capture time where the source gives none)."""
+        if not sample.valid or self.max_speed is None:
             return sample
-        captured = self._capture(sample, time.monotonic())
-        if self._accepted is not None and self.max_speed is not None:
+        captured = self._capture(sample, now)
+        if self._accepted is not None:
             last, when = self._accepted
             reach = self.max_speed * max(0.0, captured - when) * self.time_scale + self.position_tolerance
             if float(np.linalg.norm(sample.position - last)) > reach:

@@ -122,8 +122,8 @@ class TrackerSample:
 
 
 def _no_data(reason: str, frame: int = -1, timestamp: float = math.nan,
-             capture_time: float = math.nan) -> TrackerSample:
-    return TrackerSample(np.full(2, np.nan), timestamp, frame, False, reason, capture_time)
+             capture_time: float = math.nan, event: str = "") -> TrackerSample:
+    return TrackerSample(np.full(2, np.nan), timestamp, frame, False, reason, capture_time, event)
 
 
 # Linux's SO_TIMESTAMPNS / SCM_TIMESTAMPNS (asm-generic/socket.h: 35 on x86 and
@@ -204,8 +204,7 @@ class FrameOrder:
         new_stream = now - self.last_time >= self.restart_gap_s
         if not new_stream and self._candidate is not None:
             first, seen = self._candidate
-            new_stream = 0 < self._ahead(frame, first) <= self._limit(now - seen) and \
-                self._ahead(frame, first) < self.WRAP // 2
+            new_stream = 0 < self._ahead(frame, first) <= self._limit(now - seen)
         if new_stream:
             self.n_restarts += 1
             self._accept(frame, now, first=True)
@@ -362,7 +361,7 @@ class UdpTracker:
             return _no_data("no data")
         frame, stamp, x, y, flags, captured = newest
         if flags & OCCLUDED or not (math.isfinite(x) and math.isfinite(y)):
-            return TrackerSample(np.full(2, np.nan), stamp, frame, False, "occluded", captured, event)
+            return _no_data("occluded", frame, stamp, captured, event)
         return TrackerSample(np.array([x, y], dtype=float), stamp, frame, True, "", captured, event)
 
     def wait(self, timeout: float) -> None:

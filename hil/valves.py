@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import serial
 
 from . import protocol as p
@@ -114,8 +113,8 @@ class ValveBoard:
         """Apply four chamber set-points in [0, 1], each clamped to the limit here as on the
         board (``n_clamped`` counts the commands either clamped); the board's status after
         applying them."""
-        raw, clamped = p.clamp_setpoints(np.frombuffer(p.pack_setpoints(setpoints), dtype="<u2"), self._limit)
-        frame = self._command(p.SETPOINTS, raw.astype("<u2").tobytes(), expect=p.STATUS_REPLY)
+        counts, clamped = p.clamp_setpoints(p.setpoint_counts(setpoints), self._limit)
+        frame = self._command(p.SETPOINTS, counts.astype("<u2").tobytes(), expect=p.STATUS_REPLY)
         self.last_status = p.unpack_status(frame.payload)
         self.n_clamped += clamped or self.last_status.clamped
         return self.last_status
