@@ -9,9 +9,11 @@ watchdog that vents, ``VENT`` -- with the simulated
 advance with the wall clock times ``time_scale`` (1 = real time; 10 = ten
 simulated seconds per second, for fast tests), in steps of about
 ``physics_dt`` simulated seconds, each covering exactly the time since the
-last. A new set-point takes effect when the command arrives: the physics
-thread is woken, integrates up to that instant with the old set-points, then
-switches (a zero-order hold, as real valves see it).
+last. A new set-point takes effect at the instant its command is read from
+the serial line (as the firmware applies it): the serial thread records the
+instant and wakes the physics thread, which integrates the old set-points up
+to that instant and the new ones from it (a zero-order hold, as real valves
+see it), however late it wakes itself.
 
 The tracker captures the end position every ``1 / tracker_rate`` simulated
 seconds (100 Hz, Vicon's rate, by default), the first capture at a random,
@@ -94,6 +96,7 @@ class RigEmulator:
         self._rng = np.random.default_rng(seed)
         self.tracker_phase = float(self._rng.uniform(0.0, self._frame_interval))   # simulated s
         self._wake = threading.Event()                  # a command arrived: integrate up to now
+        self._changes: list[tuple[float, np.ndarray]] = []  # (arrival, set-points) since the last step
         self._outbox: collections.deque = collections.deque()              # (due, datagram): the tracker's latency
         self._outbox_ready = threading.Condition()
         self._lock = threading.Lock()
@@ -204,9 +207,8 @@ class RigEmulator:
                 # the firmware's clamp to its limit, then its 10-bit PWM: it applies s >> 6 << 6
                 raw, clamped = p.clamp_setpoints(np.frombuffer(frame.payload, dtype="<u2"), self.limit)
                 self.flags = self.flags | p.FAULT_CLAMPED if clamped else self.flags & ~p.FAULT_CLAMPED
-                self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
+                self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE)
                 self.flags &= ~(p.FAULT_WATCHDOG | p.FAULT_VENTED)
-                self._wake.set()
             elif frame.type == p.SET_LIMIT:
                 requested = p.unpack_limit(frame.payload)
                 if p.limit_accepted(requested, self.ceiling):
@@ -215,19 +217,23 @@ class RigEmulator:
                     raw, clamped = p.clamp_setpoints(applied, self.limit)
                     if clamped:                       # a lower limit applies now
                         self.flags |= p.FAULT_CLAMPED
-                        self.setpoints = ((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE
-                        self._wake.set()
+                        self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE)
                 else:
                     self.flags |= p.FAULT_LIMIT_REFUSED
             elif frame.type == p.VENT:
-                self.setpoints = np.zeros(4)
+                self._set(np.zeros(4))
                 self.flags |= p.FAULT_VENTED
                 self.n_vent_commands += 1
-                self._wake.set()
             reply = p.encode_frame(p.STATUS_REPLY, frame.seq,
                                    p.pack_status(self.setpoints, self.flags, self.reader.n_rejected))
             self.flags &= ~(p.FAULT_BAD_FRAME | p.FAULT_LIMIT_REFUSED)
             return reply
+
+    def _set(self, setpoints: np.ndarray) -> None:
+        """New set-points from now (the command's arrival, ``_last_command``); under the lock."""
+        self.setpoints = setpoints
+        self._changes.append((self._last_command, setpoints.copy()))
+        self._wake.set()
 
     # -- the manipulator and the tracker ---------------------------------------------------
     def tracker_clock(self, monotonic: float) -> float:
@@ -241,7 +247,8 @@ class RigEmulator:
     def _physics_loop(self) -> None:
         """Advance the model with the wall clock: each step covers the (scaled) time since the
         last, so a late wake-up of this thread is one longer step, not a distortion of time.
-        A step ends early at the next tracker capture, or when a command arrives."""
+        A step ends early at the next tracker capture, or when a command arrives; it holds
+        each set-point from its command's arrival."""
         nominal = self.plant.dt
         last = time.monotonic()
         sim_time, next_frame_at, frame = 0.0, self.tracker_phase, 0
@@ -251,17 +258,25 @@ class RigEmulator:
             self._wake.wait(max(0.0, last + until - time.monotonic()))
             self._wake.clear()
             now = time.monotonic()
+            with self._lock:
+                changes, self._changes = self._changes, []
+            for arrival, setpoints in changes:     # the old set-points up to each arrival
+                h = (min(max(arrival, last), now) - last) * self.time_scale
+                if h > 1e-6:
+                    self._advance(applied, h)
+                    sim_time += h
+                    last += h / self.time_scale
+                applied = setpoints
             h = min(max((now - last) * self.time_scale, 1e-6), 10 * nominal)
             last = now
-            self.plant.dt = h
-            s = self.plant.step(action_from_levels(applied))          # eq. 3.2's inverse
+            s = self._advance(applied, h)
             sim_time += h
             with self._lock:
                 if now - self._last_command > WATCHDOG_S and self.setpoints.any():
-                    self.setpoints = np.zeros(4)
+                    self.setpoints = np.zeros(4)       # vented from now: the next step's change
+                    self._changes.append((now, self.setpoints.copy()))
                     self.flags |= p.FAULT_WATCHDOG
                     self.n_watchdog_vents += 1
-                applied = self.setpoints.copy()      # from now on
             if sim_time + 1e-9 < next_frame_at:
                 continue
             while next_frame_at <= sim_time + 1e-9:
@@ -284,6 +299,11 @@ class RigEmulator:
             else:
                 self._udp.sendto(datagram, self._tracker_to)
             self.n_tracker_frames += 1
+
+    def _advance(self, levels: np.ndarray, h: float) -> np.ndarray:
+        """Hold the chamber set-points ``levels`` for ``h`` simulated s; the end position, mm."""
+        self.plant.dt = h
+        return self.plant.step(action_from_levels(levels))          # eq. 3.2's inverse
 
     def _tracker_sender(self) -> None:
         """Delivers each queued frame ``tracker_latency`` after its capture."""

@@ -22,33 +22,70 @@ Pacing: what sets the instant of ``s_{t+1}``.
 - ``"tracker"``: the loop is paced by the tracker's frames, every ``k``-th
   frame, ``k = tracker rate / control rate`` (a whole number, else a clear
   error). ``s_{t+1}`` is the first fresh frame captured at least
-  ``(k - 1/2)`` frame periods after ``s_t``'s, so the measurement instants
-  are one control period apart and the action goes out right after each.
+  ``(k - 1/2)`` frame periods after ``s_t``'s -- the first, not the newest,
+  so that a late loop still measures on the tracker's grid -- and the
+  measurement instants are one control period apart, the action going out
+  right after each.
   The usual way with motion capture; the only correct one when the tracker
   runs at (or at a small multiple of) the control rate, where the phase
   between two free-running clocks would otherwise decide whether a frame
   predates the action. Jitter is the pick-up's lateness after the frame's
   arrival; an overrun is a step entered after its frame had arrived.
 - ``"clock"``: fixed-rate ticks at ``t0 + k dt`` on the monotonic clock
-  (sleep, then spin the last ``spin`` s). ``s_{t+1}`` is the newest frame at
-  tick ``t + 1`` if it is fresh, else the first fresh one within
-  ``frame_wait`` (0.3 dt) after the tick. For a tracker much faster than the
-  loop that does not divide its rate (a 100 Hz Vicon and 8 or 15 Hz
-  control), where a frame's age at the tick is below one tracker period.
-  The ticks are phase-locked to the tracker at ``reset``: the first falls
-  just after a frame's arrival (``phase_margin``, 3 ms, or a quarter of a
-  tracker period if less: more than the arrival jitter), so each frame's age
-  at its tick is as small as the two rates allow and does not depend on the
-  phase the two clocks happened to start in.
+  (sleep, then spin the last ``spin`` s), for a tracker whose rate is not a
+  whole multiple of the control rate (a 100 Hz Vicon and 8 or 15 Hz
+  control). Which frame is ``s_{t+1}`` depends on how fast the tracker is:
+
+  * *fast* (a frame period at most ``frame_wait``, 0.3 dt: at least 3.3
+    frames a step): the first fresh frame *captured* at or after tick
+    ``t + 1``; the action goes out as soon as it has come. The time from a
+    measurement's capture to the next action is then the tracker's latency
+    and the controller's step, not a frame's age at the tick: at 8 Hz, AdapJ
+    on the manipulator loses a third of its accuracy between a 2 ms and a
+    5 ms lead (``tests/test_hil.py``). The ticks fall a quarter of a frame
+    period (at most ``phase_margin``, 3 ms) before a capture.
+  * *slow*: the newest fresh frame captured at or before tick ``t + 1``,
+    else the first fresh one captured after it, waited for up to
+    ``frame_wait``. The ticks fall just after a frame's arrival (the same
+    margin: more than the arrival jitter), so each frame's age at its tick
+    is as small as the two rates allow.
+
+  Either way the ticks are phase-locked to the tracker at ``reset`` (the
+  phase the two clocks happened to start in changes nothing), and a
+  wake-up late by ``J`` delays the next action by ``J`` but does not move
+  the measurement instant: frames captured between the tick and the late
+  wake-up are passed over (the loop keeps every frame it has read and not
+  used, see below). The measurement instants are the tracker's frames
+  nearest the ticks, so their intervals alternate by up to a frame period
+  (120 and 130 ms at 8 Hz with 100 Hz frames).
   Jitter is the wake-up's lateness after its tick. An overrun (``step``
   entered after its tick: the controller took longer than a period) sends
   at once, reads at once, and re-anchors the schedule one period later:
   missed ticks are skipped, never made up in a burst.
+
+Late actions. ``s_{t+1}`` answers ``a_t`` only if ``a_t`` went out soon after
+``s_t``: if the loop stalls between them (a late wake-up, an overrun, a
+machine busy elsewhere), ``a_{t-1}`` is held for part of the next interval
+and ``s_{t+1} - s_t`` is not the response to one period of ``a_t``. In every
+pacing, when ``a_t`` is sent more than ``max_lateness`` (a quarter of the
+period) after ``s_t`` was due (its tick, or its frame's arrival if later),
+``s_{t+1}`` is a dropout with reason ``"late"``: the controllers hold and
+learn nothing from it, and a fit on babbling leaves out the rows it is in. Measured here: one
+78 ms stall in 100 babbling steps (a 15 Hz loop on a loaded machine) moved
+AdapJ's fitted Jacobian by a factor of 3.5 and raised its spiral error by
+half when the step it spoiled was kept.
 - ``"auto"`` (the default): ``reset`` measures the tracker's rate from the
   capture times of the frames it sees while settling, and takes
   ``"tracker"`` when that rate is within 2 % of a whole multiple of the
   control rate, ``"clock"`` otherwise. A tracker slower than the loop is an
   error in every mode: no step could have a fresh measurement.
+
+Frames in order. The loop keeps the frames it has read but not yet used
+(with the tracker's ``read_all()``, every frame since the last read, oldest
+first; a source with only ``read()`` gives its newest), so each rule above
+picks by capture time among all of them, never just the newest at the
+instant the loop happened to look. A frame without a capture time is stamped
+when it is read.
 
 Safety. Actions outside [-1, 1] raise ``ValueError`` (as a simulated plant's
 do); each step moves every actuator by at most ``slew_limit``; chambers follow
@@ -66,6 +103,8 @@ exception (Ctrl-C included), and -- with :func:`vent_on_signals` -- SIGTERM.
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import gc
 import math
 import signal
@@ -149,6 +188,9 @@ class RigPlant:
         manipulator's own top speed.
     position_tolerance : float
         What a position may move beyond ``max_speed`` allows, mm (tracker noise).
+    max_lateness : float
+        The longest an action may follow its measurement's due time, as a fraction of
+        the period; a later one's measurement is a dropout ``"late"`` (module docstring).
     """
 
     name = "rig"
@@ -159,7 +201,8 @@ class RigPlant:
                  slew_limit: float = 2.0, workspace=(-50.0, 50.0), max_dropouts: int = 5,
                  settle: float = 1.0, log=None, log_header: dict | None = None,
                  spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003,
-                 origin=None, max_speed: float | None = MAX_SPEED_MM_S, position_tolerance: float = 2.0):
+                 origin=None, max_speed: float | None = MAX_SPEED_MM_S, position_tolerance: float = 2.0,
+                 max_lateness: float = 0.25):
         if not dt > 0 or not time_scale > 0:
             raise ValueError(f"dt and time_scale must be > 0, got {dt}, {time_scale}")
         if pacing not in PACINGS:
@@ -167,6 +210,9 @@ class RigPlant:
         if not ((max_speed is None or max_speed > 0) and position_tolerance >= 0):
             raise ValueError(f"max_speed must be > 0 mm/s (or None) and position_tolerance >= 0 mm, got "
                              f"{max_speed}, {position_tolerance}")
+        if not max_lateness > 0:
+            raise ValueError(f"max_lateness must be > 0 (a fraction of the period), got {max_lateness}")
+        self.max_lateness = float(max_lateness)
         self.max_speed = None if max_speed is None else float(max_speed)
         self.position_tolerance = float(position_tolerance)
         self._accepted: tuple[np.ndarray, float] | None = None   # the last plausible (s, capture time)
@@ -184,6 +230,7 @@ class RigPlant:
         self.frame_wait = 0.3 * self.period
         self.tracker_rate: float | None = None        # frames per wall-clock second, measured by reset
         self.frames_per_step: int | None = None     # k, with tracker pacing
+        self.fast_tracker = False                   # clock pacing: measure at the first frame after a tick
         self._log = SampleLog(log, {"dt_s": dt, "time_scale": time_scale, "slew_limit": slew_limit,
                                     "pacing": pacing, "workspace_mm": workspace,
                                     **(log_header or {})}) if log else None
@@ -191,15 +238,19 @@ class RigPlant:
         self._a = np.zeros(2)
         self.applied_action = np.zeros(2)
         self._next = math.nan               # clock: the next tick; tracker: the last capture (nan: no reset yet)
+        self._due = math.nan                # when the last measurement was due (its tick or arrival)
         self._t = 0
         self._jitter: list[float] = []
         self._exec: list[float] = []
+        self._lateness: list[float] = []
         self._age: list[float] = []
         self._delay: list[float] = []
         self._overruns = 0
         self.dropouts: dict[str, int] = {}              # reason -> count
         self.n_dropouts = self._consecutive = self.max_consecutive_dropouts = 0
         self._closed = False
+        # frames read from the tracker and not yet used, oldest first, each with a capture time
+        self._pending: collections.deque[TrackerSample] = collections.deque()
 
     # -- the Plant protocol -------------------------------------------------------------
     def reset(self, seed: int | None = None) -> np.ndarray:
@@ -217,6 +268,7 @@ class RigPlant:
         vented = time.monotonic()
         self._send(np.zeros(2))
         self._a = np.zeros(2)
+        self._pending.clear()
         captures, _ = self._watch(vented + self.settle)
         self._choose_pacing(captures)
         deadline = time.monotonic() + 1.0           # s_0: a frame that has just arrived
@@ -229,18 +281,23 @@ class RigPlant:
             self.origin = sample.position.copy()    # at rest, vented: s = 0 here
         self._resets += 1
         s0 = self._measure(sample)      # s_0 is the reference the next steps are judged against
-        self._accepted = (sample.position.copy(), self._capture(sample, time.monotonic()))
+        self._accepted = (sample.position.copy(), sample.capture_time)
         if self._log is not None:
             self._log.write({"kind": "reset", "reset": self._resets, "phase": self.phase,
                              "s0": s0, "origin": self.origin, "frame": sample.frame})
         now = time.monotonic()
-        if self.pacing == "clock":     # ticks just after a frame's arrival (s_0's: it has just come)
+        if self.pacing == "clock":     # phase-locked to s_0's frame (module docstring)
             margin = min(LOCK_FRACTION / self.tracker_rate, self.phase_margin) if self.tracker_rate else 0.0
-            self._next = now + margin + self.period
+            if self.fast_tracker:      # a quarter frame before a capture
+                self._next = sample.capture_time + self.period - margin
+            else:                      # just after a frame's arrival
+                arrival = min(now, sample.capture_time + getattr(self.tracker, "latency", 0.0))
+                self._next = arrival + margin + self.period
         else:
-            self._next = self._capture(sample, now)
+            self._next = sample.capture_time
         self._t = 0
         self._consecutive = 0
+        self._due = time.monotonic()
         return s0
 
     def step(self, a) -> np.ndarray:
@@ -253,6 +310,7 @@ class RigPlant:
         a = self._a + np.clip(np.clip(a, -1, 1) - self._a, -self.slew_limit, self.slew_limit)
         status = self._send(a)
         sent = time.monotonic()
+        lateness = sent - self._due
         self._a = a
         self.applied_action = a.copy()     # what babbling records (softctl.babble)
         if self.pacing == "clock":
@@ -262,9 +320,12 @@ class RigPlant:
         used = time.monotonic()
         self._overruns += overrun
         self._jitter.append(jitter)
-        sample = self._plausible(sample, used)
+        self._lateness.append(lateness)
+        if sample.valid and lateness > self.max_lateness * self.period:
+            sample = _invalid(sample, "late")
+        sample = self._plausible(sample)
         s = self._measure(sample)
-        captured = self._capture(sample, used) if sample.is_frame else math.nan
+        captured = sample.capture_time if sample.is_frame else math.nan
         age: float | None = None
         delay: float | None = None
         if sample.valid:
@@ -283,6 +344,7 @@ class RigPlant:
                              delay_ms=None if delay is None else delay * 1e3,
                              valid=sample.valid, reason=sample.reason or None,
                              jitter_us=jitter * 1e6, exec_us=self._exec[-1] * 1e6,
+                             lateness_ms=lateness * 1e3,
                              overrun=overrun, board_faults=status.faults if status else None,
                              params=annotation.get("params"))
         self._t += 1
@@ -298,25 +360,20 @@ class RigPlant:
 
     # -- pacing ---------------------------------------------------------------------------
     def _watch(self, until: float, need_frame: bool = False):
-        """Read every frame until ``until`` (or the first valid one, with ``need_frame``):
-        (their capture times, the newest valid sample, or a no-data one)."""
+        """Use up every frame until ``until`` (or until a valid one has come, with
+        ``need_frame``): (their capture times, the newest valid sample, or a no-data one)."""
         captures, newest = [], _NO_FRAME
         while time.monotonic() < until:
-            sample = self._read()
-            if sample.is_frame:
-                captures.append(self._capture(sample, time.monotonic()))
+            self._pull()
+            while self._pending:
+                sample = self._pending.popleft()
+                captures.append(sample.capture_time)
                 if sample.valid:
                     newest = sample
-                    if need_frame:
-                        break
-                continue
+            if need_frame and newest.valid:
+                break
             self._tracker_wait(min(until - time.monotonic(), 0.05))
         return captures, newest
-
-    @staticmethod
-    def _capture(sample, now: float) -> float:
-        """The sample's capture time; a source that gives none is stamped when read."""
-        return sample.capture_time if math.isfinite(sample.capture_time) else now
 
     def _tracker_wait(self, timeout: float) -> None:
         timeout = max(0.0, timeout)      # a deadline just passed: poll, never a negative wait
@@ -349,15 +406,18 @@ class RigPlant:
                        "tracker rate / k for a whole k, or pacing 'clock'")
         self.pacing = pacing
         self.frames_per_step = int(round(per_step)) if pacing == "tracker" and per_step is not None else None
+        self.fast_tracker = pacing == "clock" and self.tracker_rate is not None and \
+            1.0 / self.tracker_rate <= self.frame_wait
         if self._log is not None:
-            self._log.write({"kind": "pacing", "pacing": pacing,
+            self._log.write({"kind": "pacing", "pacing": pacing, "fast_tracker": self.fast_tracker,
                              "tracker_rate_hz": None if self.tracker_rate is None
                              else self.tracker_rate / self.time_scale,
                              "frames_per_step": self.frames_per_step})
 
     def _clock_sample(self, entered: float, sent: float):
-        """Fixed ticks: the newest frame at the tick if captured after ``sent``, else the first
-        such frame within ``frame_wait``."""
+        """Fixed ticks: with a fast tracker the first frame captured at or after the tick, else
+        the newest captured at or before it (and after ``sent``), else the first after it;
+        waiting up to ``frame_wait``."""
         overrun = entered > self._next
         if overrun:
             self._next = time.monotonic()
@@ -365,7 +425,10 @@ class RigPlant:
             self._wait(self._next)
         woke = time.monotonic()
         jitter = woke - self._next
-        sample = self._fresh(sent, sent, woke + self.frame_wait)
+        tick = max(self._next, sent)
+        sample = self._fresh(sent, tick if self.fast_tracker else sent, tick, woke + self.frame_wait)
+        self._due = max(tick, sample.capture_time + getattr(self.tracker, "latency", 0.0)) \
+            if sample.is_frame else time.monotonic()
         self._next += self.period
         return sample, overrun, jitter
 
@@ -378,27 +441,38 @@ class RigPlant:
         overrun = entered > due
         earliest = max(self._next + (k - 0.5) * frame_period, sent)
         deadline = max(due, sent + frame_period) + max(0.5 * frame_period, self.frame_wait)
-        sample = self._fresh(sent, earliest, deadline)
+        sample = self._fresh(sent, earliest, earliest, deadline)
         now = time.monotonic()
         if sample.valid or sample.is_frame:
-            self._next = self._capture(sample, now)
-            jitter = max(0.0, now - self._next - getattr(self.tracker, "latency", 0.0))
+            self._next = sample.capture_time
+            self._due = self._next + getattr(self.tracker, "latency", 0.0)
+            jitter = max(0.0, now - self._due)
         else:      # nothing usable: keep the grid, one control period on
-            self._next = due
+            self._next, self._due = due, now
             jitter = 0.0
         return sample, overrun, jitter
 
-    def _fresh(self, sent: float, earliest: float, deadline: float):
-        """The newest frame captured at or after ``earliest`` (itself >= ``sent``), waiting until
-        ``deadline`` for one; else a dropout, ``"stale"`` when a frame older than the action came."""
-        stale = False
+    def _fresh(self, sent: float, earliest: float, latest: float, deadline: float):
+        """Among the frames captured at or after ``earliest`` (itself >= ``sent``): the newest
+        captured at or before ``latest``, else the first captured after it, waiting until
+        ``deadline`` for one; else a dropout, ``"stale"`` when a frame older than the action
+        came. Frames captured after the one returned stay for the next step."""
+        stale, best = False, None
         while True:
-            sample = self._read()
-            if sample.is_frame:
-                captured = self._capture(sample, time.monotonic())
-                if captured >= earliest:
-                    return sample
-                stale |= captured < sent
+            self._pull()
+            while self._pending:
+                captured = self._pending[0].capture_time
+                if captured < earliest:
+                    stale |= captured < sent
+                    self._pending.popleft()
+                elif captured <= latest:
+                    best = self._pending.popleft()
+                else:
+                    break
+            if best is not None:
+                return best
+            if self._pending:
+                return self._pending.popleft()
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return _no_frame("stale" if stale else "no data")
@@ -437,28 +511,36 @@ class RigPlant:
             self._stop(f"the end left the workspace: {s.round(2)} mm from the origin {self.origin.round(2)}")
         return s
 
-    def _read(self):
-        """The tracker's next sample; an event it reports (a new stream) goes into the log as
-        its own record, whether or not the sample becomes a measurement."""
-        sample = self.tracker.read()
-        if getattr(sample, "event", "") and self._log is not None:
-            self._log.write({"kind": "tracker", "event": sample.event, "frame": sample.frame,
-                             "t": self._t, "time_s": time.monotonic()})
-        return sample
+    def _pull(self) -> None:
+        """Append the frames the tracker has received since the last read to the pending
+        ones (``read_all()`` where the source has it, else its ``read()``), each with a
+        capture time (the read's where the source gives none). An event a frame reports
+        (a new stream) goes into the log as its own record, whether or not the frame
+        becomes a measurement."""
+        read_all = getattr(self.tracker, "read_all", None)
+        samples = read_all() if read_all is not None else [self.tracker.read()]
+        now = time.monotonic()
+        for sample in samples:
+            if getattr(sample, "event", "") and self._log is not None:
+                self._log.write({"kind": "tracker", "event": sample.event, "frame": sample.frame,
+                                 "t": self._t, "time_s": now})
+            if not sample.is_frame:
+                continue
+            if not math.isfinite(sample.capture_time):
+                sample = dataclasses.replace(sample, capture_time=now)
+            self._pending.append(sample)
 
-    def _plausible(self, sample, now: float):
+    def _plausible(self, sample):
         """``sample``, or a dropout ``"implausible"`` in its place when its position is farther
-        from the last accepted one than ``max_speed`` allows since that one's capture (``now``:
-        when it was read, its capture time where the source gives none)."""
+        from the last accepted one than ``max_speed`` allows since that one's capture."""
         if not sample.valid or self.max_speed is None:
             return sample
-        captured = self._capture(sample, now)
+        captured = sample.capture_time
         if self._accepted is not None:
             last, when = self._accepted
             reach = self.max_speed * max(0.0, captured - when) * self.time_scale + self.position_tolerance
             if float(np.linalg.norm(sample.position - last)) > reach:
-                return TrackerSample(np.full(2, np.nan), sample.timestamp, sample.frame, False,
-                                     "implausible", sample.capture_time)
+                return _invalid(sample, "implausible")
         self._accepted = (sample.position.copy(), captured)
         return sample
 
@@ -475,6 +557,7 @@ class RigPlant:
         p99 = lambda x: np.percentile(x, 99)
         return {"steps": len(self._jitter), "dt_s": self.dt, "period_s": self.period,
                 "pacing": self.pacing, "frames_per_step": self.frames_per_step,
+                "fast_tracker": self.fast_tracker,
                 "tracker_rate_hz": None if self.tracker_rate is None
                 else self.tracker_rate / self.time_scale,
                 "overruns": self._overruns,
@@ -483,6 +566,7 @@ class RigPlant:
                 "jitter_us_max": stat(jitter, np.max),
                 "exec_us_median": stat(execution, np.median),
                 "exec_us_p99": stat(execution, p99),
+                "lateness_ms_p99": stat(np.array(self._lateness) * 1e3, p99),
                 "age_ms_median": stat(age, np.median), "age_ms_p99": stat(age, p99),
                 "delay_ms_min": stat(delay, np.min), "delay_ms_median": stat(delay, np.median),
                 "tracker_dropouts": self.n_dropouts,
@@ -513,6 +597,12 @@ class RigPlant:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _invalid(sample: TrackerSample, reason: str) -> TrackerSample:
+    """``sample``'s frame as a dropout for ``reason``: its position is not a measurement."""
+    return TrackerSample(np.full(2, np.nan), sample.timestamp, sample.frame, False, reason,
+                         sample.capture_time, sample.event)
 
 
 def _no_frame(reason: str) -> TrackerSample:

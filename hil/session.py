@@ -14,7 +14,7 @@ from softctl.experiment import CONTROLLERS, make_controller, make_task
 from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
 
-from .realtime import enable_realtime
+from .realtime import enable_realtime, normal_priority
 from .rig import MAX_SPEED_MM_S, RigPlant, vent_on_signals
 from .tracker import open_tracker
 from .valves import ValveBoard
@@ -45,10 +45,6 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
         loaded = load_controller(controller_file)
         controller = loaded.name
     n_samples = 0 if loaded is not None else (babble_samples or CONTROLLERS[controller][1])
-    if realtime:
-        refused = enable_realtime()
-        if refused:
-            print("realtime: not permitted here, running without: " + "; ".join(refused), flush=True)
     source = open_tracker(tracker)
     valves = ValveBoard(serial)
     if setpoint_limit is not None:
@@ -64,6 +60,10 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                    log_header={"controller": controller, "task": task, "serial": serial,
                                "tracker": tracker, "firmware": list(valves.hello.version) if valves.hello else None})
     vent_on_signals(rig)
+    if realtime:        # after the set-up; the fit below runs at normal priority (hil.realtime)
+        refused = enable_realtime()
+        if refused:
+            print("realtime: not permitted here, running without: " + "; ".join(refused), flush=True)
     try:
         with rig:
             babble_kind = babble_kind or default_babble_kind(rig)
@@ -77,9 +77,10 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                 print(f"pacing: {rig.pacing}" + (f", every {rig.frames_per_step} frame(s)"
                                                  if rig.frames_per_step else "")
                       + (f"; tracker measured at {rate_hz:.1f} Hz" if rate_hz else ""), flush=True)
-            ctrl = loaded if loaded is not None else \
-                make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data,
-                                tuned_for=tuned_for)
+            with normal_priority():
+                ctrl = loaded if loaded is not None else \
+                    make_controller(controller, rig, seed=seed, n_samples=n_samples, data=data,
+                                    tuned_for=tuned_for)
             rig.phase = "run"
             # the runner gives the rig's log each step's target and parameters (RigPlant.annotate)
             result = run(rig, ctrl, make_task(task, rig.dt), seed=seed, progress=progress)

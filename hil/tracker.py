@@ -4,6 +4,10 @@ Every source has ``read() -> TrackerSample``: the newest frame that arrived
 since the last ``read``, or a sample with ``valid=False`` when none did, or
 the newest was occluded; and ``wait(timeout)``, which blocks until a frame
 may be readable (or ``timeout`` s pass). A position is never handed out twice.
+A source that queues its frames (:class:`UdpTracker`) also has
+``read_all() -> list[TrackerSample]``: every frame since the last read, oldest
+first, so that the rig can pick a frame by its capture time rather than take
+whichever was newest when it looked (:mod:`softctl.hil.rig`).
 
 **Capture time.** Each sample carries ``capture_time``: when the frame was
 captured, in seconds of *this process's* monotonic clock
@@ -87,7 +91,7 @@ import socket
 import struct
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
@@ -335,12 +339,14 @@ class UdpTracker:
         self.rejected["malformed"] += 1
         return None
 
-    def read(self) -> TrackerSample:
-        newest, event = None, ""
+    def read_all(self) -> list[TrackerSample]:
+        """Every frame received since the last read, oldest first (occluded ones as invalid
+        samples); the refused ones counted in :attr:`rejected`. Empty when none came."""
+        frames = []
         while True:
             received = self._receive()
             if received is None:
-                break
+                return frames
             data, sender, received_at = received
             if not self._admitted(sender):
                 self.rejected["sender"] += 1
@@ -353,16 +359,23 @@ class UdpTracker:
             if not accepted:
                 self.rejected[reason] += 1
                 continue
-            if reason == "restart":
-                event = f"new stream at frame {frame} (restart {self.order.n_restarts})"
+            event = f"new stream at frame {frame} (restart {self.order.n_restarts})" if reason == "restart" else ""
             self.n_frames += 1
-            newest = (frame, stamp, x, y, flags, received_at - self.latency)
-        if newest is None:
+            captured = received_at - self.latency
+            if flags & OCCLUDED or not (math.isfinite(x) and math.isfinite(y)):
+                frames.append(_no_data("occluded", frame, stamp, captured, event))
+            else:
+                frames.append(TrackerSample(np.array([x, y], dtype=float), stamp, frame, True, "",
+                                            captured, event))
+
+    def read(self) -> TrackerSample:
+        """The newest frame since the last read (:meth:`read_all`'s last), or no data; a new
+        stream's event is carried by the sample returned."""
+        frames = self.read_all()
+        if not frames:
             return _no_data("no data")
-        frame, stamp, x, y, flags, captured = newest
-        if flags & OCCLUDED or not (math.isfinite(x) and math.isfinite(y)):
-            return _no_data("occluded", frame, stamp, captured, event)
-        return TrackerSample(np.array([x, y], dtype=float), stamp, frame, True, "", captured, event)
+        event = next((f.event for f in frames if f.event), "")
+        return replace(frames[-1], event=event) if event else frames[-1]
 
     def wait(self, timeout: float) -> None:
         """Block until a datagram is readable or ``timeout`` s have passed."""

@@ -403,12 +403,6 @@ def _cmd_hil_emulate(args) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
-    if args.realtime:
-        from .hil.realtime import enable_realtime
-        refused = enable_realtime(priority=60, pin=False)
-        if refused:
-            print("realtime: not permitted here, running without: " + "; ".join(refused),
-                  file=sys.stderr, flush=True)
     emulator = RigEmulator(args.serial, args.tracker, robot=args.robot, time_scale=args.time_scale,
                            tracker_rate=args.tracker_rate, tracker_latency=args.tracker_latency_ms / 1e3,
                            tracker_clock_offset=args.tracker_clock_offset,
@@ -419,7 +413,14 @@ def _cmd_hil_emulate(args) -> int:
                            tracker_restart_at=args.tracker_restart_at,
                            tracker_glitch=None if args.tracker_glitch is None
                            else _pair(args.tracker_glitch, "--tracker-glitch"),
-                           **({} if args.preset is None else {"preset": args.preset})).start()
+                           **({} if args.preset is None else {"preset": args.preset}))
+    if args.realtime:       # after building the model (imports, JIT): its threads inherit the policy
+        from .hil.realtime import enable_realtime
+        refused = enable_realtime(priority=60, pin=False)
+        if refused:
+            print("realtime: not permitted here, running without: " + "; ".join(refused),
+                  file=sys.stderr, flush=True)
+    emulator.start()
     print(f"serial: {emulator.serial_address}", flush=True)
     print(f"tracker: streaming to {args.tracker}", flush=True)
     try:

@@ -173,14 +173,6 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
     for (rate, tracker, _seed, faults), mae, sim, timing, steps in results:
         assert steps == 100 + round(60 * rate), table        # babbling, then the 60 s spiral
         limit = 1.5 if "--tracker-drop" in faults else 1.3
-        if rate != 10:
-            # NOT the issue's 1.3x (issue 10 stays open for it): over seven runs the 8 Hz loop
-            # gave 1.00-1.35x and the 15 Hz loop 0.96-1.72x, both clock-paced on a 100 Hz
-            # tracker. The cause is not found: in simulation neither a constant delay of 2-8 %
-            # of the period nor an alternating frame age raises AdapJ's error, while the
-            # reference itself moves by +-25 % with the model's integration step. Every run's
-            # measurements are still fresh (check_fresh above, strict).
-            limit = 2.0
         if "--tracker-latency-ms" not in faults:             # 30 ms late: reported, not bounded
             assert mae <= limit * sim, table
         assert timing["pacing"] == ("tracker" if tracker % rate == 0 else "clock"), table
@@ -450,6 +442,89 @@ def test_tracker_pacing_that_does_not_divide_and_a_slow_tracker_are_clear_errors
         RigPlant(FakeValves(), ClockedTracker(20), dt=1 / 50, settle=0.3).reset()
 
 
+class QueuedTracker(ClockedTracker):
+    """ClockedTracker with a queue, as UdpTracker has: ``read_all`` gives every frame since the
+    last read, oldest first. Each frame's position is its capture instant (ms since the
+    tracker started, twice), so a measurement says which frame it was."""
+
+    def read_all(self):
+        from softctl.hil.tracker import TrackerSample
+        n = int((time.monotonic() - self.start - self.age - self.phase) * self.rate)
+        frames = []
+        for i in range(self.last + 1, n + 1):
+            captured = self.start + self.phase + i / self.rate
+            t_ms = (captured - self.start) * 1e3
+            frames.append(TrackerSample(np.array([t_ms, t_ms]), captured, i, True, "", captured))
+        self.last = max(self.last, n)
+        return frames
+
+    def read(self):
+        frames = self.read_all()
+        from softctl.hil.tracker import _no_data
+        return frames[-1] if frames else _no_data("no data")
+
+
+def test_a_late_wake_up_does_not_move_the_measurement_instant():
+    """Clock pacing, a fast tracker (500 Hz, 20 Hz loop): every other tick the loop wakes 6 ms
+    late. Each measurement is still the first frame captured at or after its tick, so the
+    measurement instants stay a period apart (to the 2 ms frame grid) instead of following
+    the wake-ups (which would give intervals of 44 and 56 ms)."""
+    from softctl.hil.rig import RigPlant
+    rig = RigPlant(FakeValves(), QueuedTracker(500, phase=0.0013), dt=0.05, settle=0.2, pacing="clock",
+                   origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6))
+    rig.reset()
+    assert rig.fast_tracker
+    wait, late = rig._wait, iter([0.0, 0.006] * 20)
+    rig._wait = lambda until: wait(until + next(late))       # oversleeps by 0, 6, 0, 6, ... ms
+    captured = np.array([rig.step([0.0, 0.0])[0] for _ in range(16)])
+    timing = rig.timing()
+    rig.close()
+    assert timing["jitter_us_max"] > 5500, timing          # the wake-ups were late
+    intervals = np.diff(captured)
+    assert np.all(np.abs(intervals - 50.0) <= 2.0 + 0.5), intervals
+    assert timing["tracker_dropouts"] == 0, timing
+
+
+def test_an_action_sent_late_gives_a_late_dropout_and_the_loop_goes_on():
+    """An action that follows its measurement by more than max_lateness (a quarter period):
+    the measurement it gets is a dropout "late", never a response to it; the next is valid."""
+    from softctl.hil.rig import RigPlant
+    for pacing in ("clock", "tracker"):
+        rig = RigPlant(FakeValves(), QueuedTracker(100, phase=0.0021), dt=0.05, settle=0.2,
+                       pacing=pacing, origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6))
+        rig.reset()
+        assert np.isfinite(rig.step([0.0, 0.0])).all()
+        time.sleep(0.02)                            # the controller stalls for 0.4 of a period
+        assert np.isnan(rig.step([0.1, 0.0])).all(), pacing
+        assert np.isfinite(rig.step([0.1, 0.0])).all(), pacing
+        timing = rig.timing()
+        rig.close()
+        assert timing["tracker_dropouts_by_reason"] == {"late": 1}, (pacing, timing)
+        assert timing["lateness_ms_p99"] > 20.0, timing
+    with pytest.raises(ValueError, match="max_lateness"):
+        RigPlant(FakeValves(), QueuedTracker(100), dt=0.05, max_lateness=0.0)
+
+
+def test_the_udp_tracker_reads_every_frame_in_order_and_read_gives_the_newest():
+    from softctl.hil.tracker import UdpTracker, pack_datagram
+    tracker = UdpTracker("127.0.0.1", 0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for frame in (1, 2, 3):
+            s.sendto(pack_datagram(frame, 0.1 * frame, frame, -frame, occluded=frame == 2), tracker.address)
+        time.sleep(0.05)
+        frames = tracker.read_all()
+        assert [f.frame for f in frames] == [1, 2, 3]
+        assert [f.valid for f in frames] == [True, False, True] and frames[1].reason == "occluded"
+        assert np.array_equal(frames[2].position, [3.0, -3.0])
+        assert frames[0].capture_time < frames[2].capture_time <= time.monotonic()
+        assert tracker.read_all() == [] and not tracker.read().valid      # nothing is handed out twice
+        for frame in (4, 5):
+            s.sendto(pack_datagram(frame, 0.0, frame, 0.0), tracker.address)
+        time.sleep(0.05)
+        assert tracker.read().frame == 5
+    tracker.close()
+
+
 @pytest.mark.parametrize("pacing", ["clock", "tracker"])
 def test_a_frame_older_than_the_action_is_a_stale_dropout_never_a_measurement(pacing):
     from softctl.hil.rig import RigPlant
@@ -467,3 +542,27 @@ def test_a_frame_older_than_the_action_is_a_stale_dropout_never_a_measurement(pa
         assert np.isnan(rig.step([0.0, 0.0])).all()
     assert rig.timing()["tracker_dropouts_by_reason"] == {"stale": 5}
     rig.close()
+
+
+def test_heavy_work_inside_a_realtime_run_runs_at_normal_priority():
+    """hil.realtime.normal_priority: SCHED_OTHER inside the block (a thread started there
+    keeps it), the real-time policy back after it. In a subprocess, so that the test
+    process itself never becomes real-time; skipped where SCHED_FIFO is not permitted."""
+    code = """
+import os, threading
+from softctl.hil.realtime import enable_realtime, normal_priority
+refused = enable_realtime(priority=10, pin=False)
+if any("SCHED_FIFO" in r for r in refused):
+    print("refused"); raise SystemExit
+inside = []
+with normal_priority():
+    inside.append(os.sched_getscheduler(0))
+    t = threading.Thread(target=lambda: inside.append(os.sched_getscheduler(0)))
+    t.start(); t.join()
+print(inside == [os.SCHED_OTHER, os.SCHED_OTHER], os.sched_getscheduler(0) == os.SCHED_FIFO)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    if out.stdout.strip() == "refused":
+        pytest.skip("SCHED_FIFO is not permitted here")
+    assert out.stdout.split() == ["True", "True"], out.stdout
