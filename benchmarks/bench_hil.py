@@ -15,7 +15,8 @@ no I/O at all: the floor the scheduler sets for any loop.
 Goal on an idle machine: at 100 Hz, p99 jitter <= 1 ms, no overruns, no dropouts. Jitter is the
 wake-up's lateness after its tick (clock pacing) or after its frame's arrival (tracker pacing);
 an overrun is a step that began after its tick or frame; age is a measurement's time from
-capture to use.
+capture to use; "late" is each action's time after its measurement was due (beyond half a
+period, the next measurement is a dropout "late": softctl.hil.rig).
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def main() -> None:
     print(f"RigPlant against the emulator (100 Hz tracker), {seconds:g} s per row")
     print(f"{'rate':>7} {'steps':>6} {'jitter p50':>11} {'p99':>9} {'max':>9} {'overruns':>9} "
           f"{'exec p99':>9} {'retries':>8} {'dropouts':>9} {'age p50':>8} {'age p99':>8} "
-          f"{'pacing':>8}  condition")
+          f"{'late p99':>9} {'pacing':>8}  condition")
     bare = []
     for condition, load, realtime in (("idle", False, False), ("load", True, False),
                                       ("load + realtime", True, True)):
@@ -107,7 +108,10 @@ def main() -> None:
                       f"{t['jitter_us_max']:7.0f}us {t['overruns']:9d} {t['exec_us_p99']:7.0f}us "
                       f"{t['serial_retries']:8d} {t['tracker_dropouts']:9d} "
                       f"{_fmt(t['age_ms_median'], '6.2f')}ms {_fmt(t['age_ms_p99'], '6.2f')}ms "
-                      f"{t['pacing']:>8}  {condition}{note}", flush=True)
+                      f"{_fmt(t['lateness_ms_p99'], '7.2f')}ms {t['pacing']:>8}  {condition}{note}", flush=True)
+                reasons = t["tracker_dropouts_by_reason"]
+                if reasons:
+                    print(f"{'':7} dropouts by reason: {reasons}", flush=True)
             for rate in (10.0, 100.0):
                 bare.append((condition, rate, _row("bare", rate, seconds, realtime)))
         finally:

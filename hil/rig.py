@@ -67,13 +67,17 @@ Late actions. ``s_{t+1}`` answers ``a_t`` only if ``a_t`` went out soon after
 ``s_t``: if the loop stalls between them (a late wake-up, an overrun, a
 machine busy elsewhere), ``a_{t-1}`` is held for part of the next interval
 and ``s_{t+1} - s_t`` is not the response to one period of ``a_t``. In every
-pacing, when ``a_t`` is sent more than ``max_lateness`` (a quarter of the
-period) after ``s_t`` was due (its tick, or its frame's arrival if later),
+pacing, when ``a_t`` is sent more than ``max_lateness`` (half the period)
+after ``s_t`` was due (its tick, or its frame's arrival if later),
 ``s_{t+1}`` is a dropout with reason ``"late"``: the controllers hold and
-learn nothing from it, and a fit on babbling leaves out the rows it is in. Measured here: one
-78 ms stall in 100 babbling steps (a 15 Hz loop on a loaded machine) moved
-AdapJ's fitted Jacobian by a factor of 3.5 and raised its spiral error by
-half when the step it spoiled was kept.
+learn nothing from it, and a fit on babbling leaves out the rows it is in.
+Half: beyond it ``a_{t-1}``, not ``a_t``, drove most of the interval. (A
+quarter discarded 10 % of a 100 Hz loop's steps on this 2-core machine under
+two CPU-bound processes, where the loop's p99 lateness is 6 ms;
+``benchmarks/bench_hil.py`` prints it.) Measured here: one 78 ms stall in 100
+babbling steps (a 15 Hz loop at twice real time on a loaded machine: over two
+periods) moved AdapJ's fitted Jacobian by a factor of 3.5 and raised its
+spiral error by half when the step it spoiled was kept.
 - ``"auto"`` (the default): ``reset`` measures the tracker's rate from the
   capture times of the frames it sees while settling, and takes
   ``"tracker"`` when that rate is within 2 % of a whole multiple of the
@@ -202,7 +206,7 @@ class RigPlant:
                  settle: float = 1.0, log=None, log_header: dict | None = None,
                  spin: float = 0.0015, time_scale: float = 1.0, phase_margin: float = 0.003,
                  origin=None, max_speed: float | None = MAX_SPEED_MM_S, position_tolerance: float = 2.0,
-                 max_lateness: float = 0.25):
+                 max_lateness: float = 0.5):
         if not dt > 0 or not time_scale > 0:
             raise ValueError(f"dt and time_scale must be > 0, got {dt}, {time_scale}")
         if pacing not in PACINGS:

@@ -486,7 +486,7 @@ def test_a_late_wake_up_does_not_move_the_measurement_instant():
 
 
 def test_an_action_sent_late_gives_a_late_dropout_and_the_loop_goes_on():
-    """An action that follows its measurement by more than max_lateness (a quarter period):
+    """An action that follows its measurement by more than max_lateness (half a period):
     the measurement it gets is a dropout "late", never a response to it; the next is valid."""
     from softctl.hil.rig import RigPlant
     for pacing in ("clock", "tracker"):
@@ -494,13 +494,13 @@ def test_an_action_sent_late_gives_a_late_dropout_and_the_loop_goes_on():
                        pacing=pacing, origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6))
         rig.reset()
         assert np.isfinite(rig.step([0.0, 0.0])).all()
-        time.sleep(0.02)                            # the controller stalls for 0.4 of a period
+        time.sleep(0.035)                           # the controller stalls for 0.7 of a period
         assert np.isnan(rig.step([0.1, 0.0])).all(), pacing
         assert np.isfinite(rig.step([0.1, 0.0])).all(), pacing
         timing = rig.timing()
         rig.close()
         assert timing["tracker_dropouts_by_reason"] == {"late": 1}, (pacing, timing)
-        assert timing["lateness_ms_p99"] > 20.0, timing
+        assert timing["lateness_ms_p99"] > 35.0, timing
     with pytest.raises(ValueError, match="max_lateness"):
         RigPlant(FakeValves(), QueuedTracker(100), dt=0.05, max_lateness=0.0)
 
