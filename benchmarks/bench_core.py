@@ -141,6 +141,8 @@ def main(argv=None) -> None:
     spiral = softctl.tasks.spiral()
     rig_recorded = softctl.run(rig, make_controller("adapj", rig, data=rig_data), spiral)
 
+    # training, not softctl.cache's copy of an earlier training (which `softctl run` would load)
+    os.environ["SOFTCTL_NO_CACHE"] = "1"
     start = time.perf_counter()
     rnn = make_controller("rnn", finger, data=data)
     rnn_seconds = time.perf_counter() - start
@@ -177,7 +179,7 @@ def main(argv=None) -> None:
         if getattr(controller, "qp", None) is not None:
             print(f"{'':>22} of which the QP solver's own clock: {_solver_us(controller, run):.2f} us")
     print()
-    print("Training (s, seeded, the tuned options, as `softctl run` trains)")
+    print("Training (s, seeded, the tuned options, as `softctl run --no-cache` trains)")
     print(f"{'row':>22} {'seconds':>8} {'goal':>7}  met")
     for name, seconds, goal in (("rnn, 5000 samples", rnn_seconds, 3.0),
                                 ("rnn_100, 100 samples", rnn_100_seconds, 0.3)):
