@@ -500,7 +500,7 @@ def test_an_action_sent_late_gives_a_late_dropout_and_the_loop_goes_on():
         timing = rig.timing()
         rig.close()
         assert timing["tracker_dropouts_by_reason"] == {"late": 1}, (pacing, timing)
-        assert timing["lateness_ms_p99"] > 35.0, timing
+        assert timing["lateness_ms_p99"] > 0.5 * 50.0, timing     # beyond max_lateness
     with pytest.raises(ValueError, match="max_lateness"):
         RigPlant(FakeValves(), QueuedTracker(100), dt=0.05, max_lateness=0.0)
 

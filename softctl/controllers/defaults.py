@@ -80,7 +80,7 @@ class RNNDefaults:
     batch_size: int = _default(32, "softctl: a common mini-batch size")
     max_epochs: int = _default(300, "softctl: a bound that early stopping reaches first")
     patience: int = _default(30, "softctl: epochs without a better validation loss before stopping")
-    validation_fraction: float = _default(0.2, "softctl: the last 20 % of the babbling, for early stopping")
+    validation_fraction: float = _default(0.2, "softctl: a seeded random 20 % of the sequences, for early stopping")
     n_samples: int = _default(5000, "paper section 3.1: 5000 babbling samples (RNN_100, section 4.1: 100)")
 
 
