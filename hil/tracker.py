@@ -342,7 +342,7 @@ class UdpTracker:
     def read_all(self) -> list[TrackerSample]:
         """Every frame received since the last read, oldest first (occluded ones as invalid
         samples); the refused ones counted in :attr:`rejected`. Empty when none came."""
-        frames = []
+        frames: list[TrackerSample] = []
         while True:
             received = self._receive()
             if received is None:
