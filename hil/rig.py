@@ -40,10 +40,11 @@ Pacing: what sets the instant of ``s_{t+1}``.
     frames a step): the first fresh frame *captured* at or after tick
     ``t + 1``; the action goes out as soon as it has come. The time from a
     measurement's capture to the next action is then the tracker's latency
-    and the controller's step, not a frame's age at the tick: at 8 Hz, AdapJ
-    on the manipulator loses a third of its accuracy between a 2 ms and a
-    5 ms lead (``tests/test_hil.py``). The ticks fall a quarter of a frame
-    period (at most ``phase_margin``, 3 ms) before a capture.
+    and the controller's step, not a frame's age at the tick. It matters: at
+    8 Hz, AdapJ's spiral MAE on the manipulator rose from 0.44 mm with a 2 ms
+    lead to 0.71 mm with a 5 ms one (plant time; a rig run's logged intervals
+    replayed in simulation). The ticks fall a quarter of a frame period (at
+    most ``phase_margin``, 3 ms) before a capture.
   * *slow*: the newest fresh frame captured at or before tick ``t + 1``,
     else the first fresh one captured after it, waited for up to
     ``frame_wait``. The ticks fall just after a frame's arrival (the same
