@@ -64,6 +64,12 @@ Pacing: what sets the instant of ``s_{t+1}``.
   at once, reads at once, and re-anchors the schedule one period later:
   missed ticks are skipped, never made up in a burst.
 
+- ``"auto"`` (the default): ``reset`` measures the tracker's rate from the
+  capture times of the frames it sees while settling, and takes
+  ``"tracker"`` when that rate is within 2 % of a whole multiple of the
+  control rate, ``"clock"`` otherwise. A tracker slower than the loop is an
+  error in every mode: no step could have a fresh measurement.
+
 Late actions. ``s_{t+1}`` answers ``a_t`` only if ``a_t`` went out soon after
 ``s_t``: if the loop stalls between them (a late wake-up, an overrun, a
 machine busy elsewhere), ``a_{t-1}`` is held for part of the next interval
@@ -79,11 +85,6 @@ two CPU-bound processes, where the loop's p99 lateness is 6 ms;
 babbling steps (a 15 Hz loop at twice real time on a loaded machine: over two
 periods) moved AdapJ's fitted Jacobian by a factor of 3.5 and raised its
 spiral error by half when the step it spoiled was kept.
-- ``"auto"`` (the default): ``reset`` measures the tracker's rate from the
-  capture times of the frames it sees while settling, and takes
-  ``"tracker"`` when that rate is within 2 % of a whole multiple of the
-  control rate, ``"clock"`` otherwise. A tracker slower than the loop is an
-  error in every mode: no step could have a fresh measurement.
 
 Frames in order. The loop keeps the frames it has read but not yet used
 (with the tracker's ``read_all()``, every frame since the last read, oldest
