@@ -207,7 +207,7 @@ class RigEmulator:
                 # the firmware's clamp to its limit, then its 10-bit PWM: it applies s >> 6 << 6
                 raw, clamped = p.clamp_setpoints(np.frombuffer(frame.payload, dtype="<u2"), self.limit)
                 self.flags = self.flags | p.FAULT_CLAMPED if clamped else self.flags & ~p.FAULT_CLAMPED
-                self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE)
+                self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE, self._last_command)
                 self.flags &= ~(p.FAULT_WATCHDOG | p.FAULT_VENTED)
             elif frame.type == p.SET_LIMIT:
                 requested = p.unpack_limit(frame.payload)
@@ -217,11 +217,11 @@ class RigEmulator:
                     raw, clamped = p.clamp_setpoints(applied, self.limit)
                     if clamped:                       # a lower limit applies now
                         self.flags |= p.FAULT_CLAMPED
-                        self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE)
+                        self._set(((raw >> 6) << 6) / p.SETPOINT_FULL_SCALE, self._last_command)
                 else:
                     self.flags |= p.FAULT_LIMIT_REFUSED
             elif frame.type == p.VENT:
-                self._set(np.zeros(4))
+                self._set(np.zeros(4), self._last_command)
                 self.flags |= p.FAULT_VENTED
                 self.n_vent_commands += 1
             reply = p.encode_frame(p.STATUS_REPLY, frame.seq,
@@ -229,10 +229,10 @@ class RigEmulator:
             self.flags &= ~(p.FAULT_BAD_FRAME | p.FAULT_LIMIT_REFUSED)
             return reply
 
-    def _set(self, setpoints: np.ndarray) -> None:
-        """New set-points from now (the command's arrival, ``_last_command``); under the lock."""
+    def _set(self, setpoints: np.ndarray, at: float) -> None:
+        """New set-points from the monotonic instant ``at`` (a command's arrival); under the lock."""
         self.setpoints = setpoints
-        self._changes.append((self._last_command, setpoints.copy()))
+        self._changes.append((at, setpoints.copy()))
         self._wake.set()
 
     # -- the manipulator and the tracker ---------------------------------------------------
@@ -261,11 +261,12 @@ class RigEmulator:
             with self._lock:
                 changes, self._changes = self._changes, []
             for arrival, setpoints in changes:     # the old set-points up to each arrival
-                h = (min(max(arrival, last), now) - last) * self.time_scale
+                at = min(max(arrival, last), now)
+                h = (at - last) * self.time_scale
                 if h > 1e-6:
                     self._advance(applied, h)
                     sim_time += h
-                    last += h / self.time_scale
+                    last = at
                 applied = setpoints
             h = min(max((now - last) * self.time_scale, 1e-6), 10 * nominal)
             last = now
@@ -273,8 +274,7 @@ class RigEmulator:
             sim_time += h
             with self._lock:
                 if now - self._last_command > WATCHDOG_S and self.setpoints.any():
-                    self.setpoints = np.zeros(4)       # vented from now: the next step's change
-                    self._changes.append((now, self.setpoints.copy()))
+                    self._set(np.zeros(4), now)        # vented from now: the next step's change
                     self.flags |= p.FAULT_WATCHDOG
                     self.n_watchdog_vents += 1
             if sim_time + 1e-9 < next_frame_at:

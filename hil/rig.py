@@ -223,6 +223,8 @@ class RigPlant:
         self.position_tolerance = float(position_tolerance)
         self._accepted: tuple[np.ndarray, float] | None = None   # the last plausible (s, capture time)
         self.valves, self.tracker = valves, tracker
+        self._latency = float(getattr(tracker, "latency", 0.0))     # the source's capture-to-delivery, s
+        self._read_all = getattr(tracker, "read_all", None)          # a queueing source's every frame
         self.dt, self.slew_limit = float(dt), float(slew_limit)
         self.time_scale = float(time_scale)
         self.period = self.dt / self.time_scale      # wall-clock seconds per step
@@ -297,7 +299,7 @@ class RigPlant:
             if self.fast_tracker:      # a quarter frame before a capture
                 self._next = sample.capture_time + self.period - margin
             else:                      # just after a frame's arrival
-                arrival = min(now, sample.capture_time + getattr(self.tracker, "latency", 0.0))
+                arrival = min(now, sample.capture_time + self._latency)
                 self._next = arrival + margin + self.period
         else:
             self._next = sample.capture_time
@@ -433,7 +435,7 @@ class RigPlant:
         jitter = woke - self._next
         tick = max(self._next, sent)
         sample = self._fresh(sent, tick if self.fast_tracker else sent, tick, woke + self.frame_wait)
-        self._due = max(tick, sample.capture_time + getattr(self.tracker, "latency", 0.0)) \
+        self._due = max(tick, sample.capture_time + self._latency) \
             if sample.is_frame else time.monotonic()
         self._next += self.period
         return sample, overrun, jitter
@@ -451,7 +453,7 @@ class RigPlant:
         now = time.monotonic()
         if sample.valid or sample.is_frame:
             self._next = sample.capture_time
-            self._due = self._next + getattr(self.tracker, "latency", 0.0)
+            self._due = self._next + self._latency
             jitter = max(0.0, now - self._due)
         else:      # nothing usable: keep the grid, one control period on
             self._next, self._due = due, now
@@ -523,8 +525,7 @@ class RigPlant:
         capture time (the read's where the source gives none). An event a frame reports
         (a new stream) goes into the log as its own record, whether or not the frame
         becomes a measurement."""
-        read_all = getattr(self.tracker, "read_all", None)
-        samples = read_all() if read_all is not None else [self.tracker.read()]
+        samples = self._read_all() if self._read_all is not None else [self.tracker.read()]
         now = time.monotonic()
         for sample in samples:
             if getattr(sample, "event", "") and self._log is not None:
