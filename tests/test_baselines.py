@@ -182,3 +182,6 @@ def test_the_compiled_lstm_forward_pass_is_the_virtual_machines_to_1e12():
         for _ in range(20):
             x, w = rng.uniform(-1, 1, 5 * (ds + da)), rng.normal(0, 0.3, n)
             assert np.abs(np.asarray(pure(x, w)) - np.asarray(compiled(x, w))).max() <= 1e-12
+    # compiled with -ffast-math: the process must keep subnormal numbers (no flush-to-zero mode)
+    smallest_normal = np.array(np.finfo(float).tiny)
+    assert smallest_normal / 4.0 > 0.0

@@ -12,9 +12,10 @@ validation split, seeded and deterministic on the CPU
 
 Inference does not go through PyTorch's per-call overhead (~150 us for this
 tiny network): the trained forward pass is rebuilt as a CasADi function of
-(sequence, weights), built once per architecture and process, and evaluated
-through CasADi's buffer interface (~50 us). A test checks it against the
-PyTorch module.
+(sequence, weights), built once per architecture and process, compiled to C,
+and evaluated through CasADi's buffer interface (~17 us for the forward pass in
+1-D; :func:`_lstm_function` says how). A test checks it against the PyTorch
+module.
 
 IFC: the trained RNN with its target compensated online by the tracking error
 accumulated over the previous steps, ``sd'_{t+1} = sd_{t+1} + c_t``,
@@ -43,10 +44,21 @@ D = RNN_DEFAULTS
 
 
 def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
-    """CasADi forward pass ``(x (L * input,), w (n_params,)) -> y (output,)``, torch's LSTM equations."""
+    """CasADi forward pass ``(x (L * input,), w (n_params,)) -> y (output,)``, torch's LSTM equations.
+
+    Written for the compiled path. Each matrix-vector product is one ``dot`` per row: torch
+    stores a weight matrix row-major, so a row is a contiguous slice of ``w`` (a pointer
+    into it in the generated C, no copy), and the generated ``casadi_dot`` accumulates in a
+    local variable, which the compiler vectorizes. CasADi's own dense product accumulates
+    into memory that may alias its operands and runs at a third of that speed, after
+    transposing every matrix on every call. The sigmoid is written ``(1 + tanh(z / 2)) / 2``
+    (the same function) so that each gate costs one vectorized ``tanh``. Measured here
+    (2-core VM, 1-D finger network, median of 20 000 calls): 37 us with dense products and
+    ``1 / (1 + exp(-z))``, 29 us with the row dots, 16.5 us with them and ``-ffast-math``
+    (:func:`_jit`). The first step of each layer starts from ``h = c = 0``, so its
+    recurrent product is left out.
+    """
     L = SEQUENCE_LENGTH
-    # MX keeps the matrix products whole (300 instructions, ~50 us in CasADi's
-    # VM); SX would scalarise them into 125k.
     x = ca.MX.sym("x", L * input_size)
     shapes = []
     for layer in range(layers):
@@ -57,36 +69,38 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
     w = ca.MX.sym("w", n_params)
     mats, k = [], 0
     for sh in shapes:
-        size = int(np.prod(sh))
-        block = w[k: k + size]
-        # torch stores row-major; reshape column-major then transpose
-        mats.append(ca.reshape(block, sh[1], sh[0]).T if len(sh) == 2 else block)
-        k += size
+        if len(sh) == 2:        # a matrix, as its rows (row-major in torch: contiguous)
+            mats.append([w[k + r * sh[1]: k + (r + 1) * sh[1]] for r in range(sh[0])])
+        else:
+            mats.append(w[k: k + sh[0]])
+        k += int(np.prod(sh))
+    product = lambda rows, v: ca.vertcat(*[ca.dot(row, v) for row in rows])
+    sig = lambda z: 0.5 * ca.tanh(0.5 * z) + 0.5
     inputs = [x[i * input_size:(i + 1) * input_size] for i in range(L)]
-    sig = lambda z: 1 / (1 + ca.exp(-z))
     for layer in range(layers):
         W_ih, W_hh, b_ih, b_hh = mats[4 * layer: 4 * layer + 4]
-        h, c = ca.MX.zeros(hidden), ca.MX.zeros(hidden)
+        bias = b_ih + b_hh
+        h = c = None
         outputs = []
         for xt in inputs:
-            g = W_ih @ xt + W_hh @ h + b_ih + b_hh
+            g = product(W_ih, xt) + bias if h is None else product(W_ih, xt) + product(W_hh, h) + bias
             i, f = sig(g[:hidden]), sig(g[hidden: 2 * hidden])
             gg, o = ca.tanh(g[2 * hidden: 3 * hidden]), sig(g[3 * hidden:])
-            c = f * c + i * gg
+            c = i * gg if c is None else f * c + i * gg
             h = o * ca.tanh(c)
             outputs.append(h)
         inputs = outputs
     W_out, b_out = mats[-2:]
-    return ca.Function("lstm", [x, w], [W_out @ inputs[-1] + b_out])
+    return ca.Function("lstm", [x, w], [product(W_out, inputs[-1]) + b_out])
 
 
 _FUNCTIONS: dict = {}
 
 
 def _lstm(input_size, output_size, hidden, layers, compiled: bool = True) -> ca.Function:
-    """The forward pass for one architecture, built once per process: JIT-compiled to C
-    (CasADi's code generation through the system's C compiler, ``-O2``) unless ``compiled``
-    is False or no compiler works, then CasADi's virtual machine (with a warning). Both
+    """The forward pass for one architecture, built once per process (about 2 s of C
+    compilation): JIT-compiled to C (:func:`_jit`) unless ``compiled`` is False or no
+    compiler works, then CasADi's virtual machine (with a warning; ~90 us a call). Both
     compute the same function (``tests/test_baselines.py`` checks them to 1e-12)."""
     key = (input_size, output_size, hidden, layers, compiled)
     if key not in _FUNCTIONS:
@@ -97,20 +111,31 @@ def _lstm(input_size, output_size, hidden, layers, compiled: bool = True) -> ca.
     return _FUNCTIONS[key]
 
 
+# C compiler flags, tried in order. ``-ffast-math`` lets the compiler reorder the dot
+# products' sums and call glibc's vectorized tanh (libmvec, hence ``-lm``); it changes the
+# result by ~1e-16 here. It is only given to the compile step: linking a shared object with it
+# could set the flush-to-zero mode of the whole process (``tests/test_baselines.py`` checks that
+# subnormal numbers survive). The plain flags are for a compiler or C library that refuses these.
+_JIT_FLAGS = ({"compiler_flags": ["-O3", "-march=native", "-ffast-math"], "linker_flags": ["-lm"]},
+              {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]})
+
+
 def _jit(f: ca.Function) -> ca.Function:
     """``f`` compiled to C, or ``f`` itself where that fails (a warning says why)."""
-    try:
-        args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-        jitted = ca.Function(f.name() + "_c", args, f.call(args),
-                             {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                              "jit_options": {"flags": ["-O3", "-march=native"], "verbose": False}})
-        jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
-        return jitted
-    except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
-        warnings.warn(f"the RNN's forward pass runs in CasADi's virtual machine (slower): "
-                      f"compiling it failed ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})",
-                      RuntimeWarning, stacklevel=3)
-        return f
+    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    error = ""
+    for flags in _JIT_FLAGS:
+        try:
+            jitted = ca.Function(f.name() + "_c", args, f.call(args),
+                                 {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                                  "jit_options": {**flags, "verbose": False}})
+            jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
+            return jitted
+        except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
+            error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    warnings.warn(f"the RNN's forward pass runs in CasADi's virtual machine (slower): "
+                  f"compiling it failed ({error})", RuntimeWarning, stacklevel=3)
+    return f
 
 
 class RNN:
@@ -138,7 +163,11 @@ class RNN:
             weights = [p.detach().double().numpy().ravel() for p in network.parameters()]
         self._weights = np.concatenate(weights)
         f = _lstm(lstm.input_size, self.action_dim, self.hidden, self.layers)
+        self._function = f
+        # the network's input sequence, scaled, (L, ds + da) row by row: the controller's
+        # history itself (reset fills it, _infer and act_on shift it in place)
         self._x = np.zeros(SEQUENCE_LENGTH * lstm.input_size)
+        self._X = self._x.reshape(SEQUENCE_LENGTH, lstm.input_size)
         self._y = np.zeros(self.action_dim)
         self._buffer, self._forward = f.buffer()
         self._buffer.set_arg(0, memoryview(self._x))
@@ -235,21 +264,19 @@ class RNN:
         return scale.unscale_action(out)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """The controller's own (CasADi) forward pass for raw sequences X (N, 5, ds + da)."""
-        out = []
-        for seq in np.asarray(X, dtype=float):
-            self._x[:] = self._scale.sequence(seq).ravel()
-            self._forward()
-            out.append(self._scale.unscale_action(self._y))
-        return np.array(out)
+        """The controller's own (CasADi) forward pass for raw sequences X (N, 5, ds + da);
+        the controller's history is left as it was."""
+        out = [np.asarray(self._function(self._scale.sequence(seq).ravel(), self._weights)).ravel()
+               for seq in np.asarray(X, dtype=float)]
+        return self._scale.unscale_action(np.array(out))
 
     def reset(self, s0) -> None:
         """Start at rest at ``s0``: past states ``s0``, past actions 0."""
         s0 = read_start(s0, self.state_dim)
         L = SEQUENCE_LENGTH
-        self._states = np.tile(s0, (L, 1))                 # s_{t-3} .. s_t, then the target
-        self._actions = np.zeros((L, self.action_dim))    # a_{t-5} .. a_{t-1}
         self._a_prev = np.zeros(self.action_dim)
+        # states s_{t-3} .. s_t, then the target; actions a_{t-5} .. a_{t-1}; scaled
+        self._scale.into(self._X, np.tile(s0, (L, 1)), np.zeros((L, self.action_dim)))
         self.gate.reset(s0)
 
     def act(self, s, sd_next) -> np.ndarray:
@@ -259,21 +286,30 @@ class RNN:
 
     def act_on(self, s, target) -> np.ndarray:
         """One step on a measurement already read and passed by the gate (``None``: hold)."""
-        a = self._a_prev.copy() if s is None else self._infer(s, target)
-        self._actions[:-1] = self._actions[1:]
-        self._actions[-1] = a
+        X, ds = self._X, self.state_dim
+        if s is None:
+            held = X[-1, ds:].copy()             # a_{t-1}, scaled
+            X[:-1, ds:] = X[1:, ds:]             # the actions move up a step
+            X[-1, ds:] = held
+            a = self._a_prev.copy()
+        else:
+            self._infer(s, target)
+            X[:-1, ds:] = X[1:, ds:]
+            # clipped in the network's scale, where the bounds are -1 and 1 (eq. 2.5's a_t)
+            y = np.minimum(np.maximum(self._y, -1.0, out=X[-1, ds:]), 1.0, out=X[-1, ds:])
+            a = self._scale.unscale_action(y)
         self._a_prev = a
         return a.copy()
 
-    def _infer(self, s, target) -> np.ndarray:
-        ds, L = self.state_dim, SEQUENCE_LENGTH
-        states = self._states
-        states[:-2] = states[1:-1]
-        states[-2] = s
-        states[-1] = target
-        self._scale.into(self._x.reshape(L, ds + self.action_dim), states, self._actions)
+    def _infer(self, s, target) -> None:
+        """Move the states up a step, put in ``s_t`` and the target, scaled, and run the
+        network: its output (scaled) in ``self._y``."""
+        X, ds = self._X, self.state_dim
+        X[:-2, :ds] = X[1:-1, :ds]
+        X[-2, :ds] = s
+        X[-1, :ds] = target
+        self._scale.scale_states(X[-2:, :ds])
         self._forward()
-        return self._scale.unscale_action(self._y).clip(*self.action_bounds)
 
 
 class _Scaler:
@@ -291,8 +327,14 @@ class _Scaler:
     def into(self, out, states, actions) -> None:
         """Write the scaled ``[states, actions]`` (..., ds + da) into ``out``, in place."""
         ds = self.s_mid.size
-        out[..., :ds] = (states - self.s_mid) / self.s_half
+        out[..., :ds] = states
+        self.scale_states(out[..., :ds])
         out[..., ds:] = (actions - self.a_mid) / self.a_half
+
+    def scale_states(self, rows) -> None:
+        """Scale raw states (..., ds) in place."""
+        rows -= self.s_mid
+        rows /= self.s_half
 
     def sequence(self, X):
         ds = self.s_mid.size
