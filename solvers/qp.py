@@ -159,7 +159,7 @@ class ParametricQP:
         self._cvxpy_problems: dict = {}      # cvxpy's DPP problems by bound pattern
         self._infinite_bounds = True         # set by _refusal for each solve
         self._backend_solve = getattr(self, f"_solve_{backend}")
-        self._last_Px = self._last_Ax = None
+        self._last_Px = self._last_Ax = b""       # the bytes of the P, A values OSQP holds
         self.n_solves = 0
         self.n_failures = 0
         getattr(self, f"_check_settings_{backend}")()
@@ -200,7 +200,7 @@ class ParametricQP:
         """Forget the warm start (and any solver state): the next solve starts cold."""
         if self.backend == "osqp":
             self._solver = None
-        self._last_Px = self._last_Ax = None
+        self._last_Px = self._last_Ax = b""
 
     # -- data ------------------------------------------------------------------------------
     def data(self, theta) -> dict:
@@ -303,16 +303,18 @@ class ParametricQP:
             self._solver = _osqp_fast_solver(wrapper)
         else:
             failed = self._solver.update_data_vec(q=d["q"], l=l, u=u)
-            # matrices only when they changed: a new P or A costs a refactorisation
-            new_P = self._last_Px is None or not (d["Px"] == self._last_Px).all()
-            new_A = self._last_Ax is None or not (d["Ax"] == self._last_Ax).all()
+            # matrices only when they changed: a new P or A costs a refactorisation. Compared
+            # as bytes (0.2 us; == and all() take 1 us): stricter than ==, so a -0.0 for 0.0
+            # only costs an update
+            new_P = d["Px"].tobytes() != self._last_Px
+            new_A = d["Ax"].tobytes() != self._last_Ax
             if not failed and (new_P or new_A):
                 failed = self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
                                                       A_x=d["Ax"] if new_A else None, A_i=None)
             if failed:        # OSQP kept its old data: never solve that again as if it were new
                 self.reset()
                 return None, False, f"update refused by OSQP (error {failed})", 0.0
-        self._last_Px, self._last_Ax = d["Px"].copy(), d["Ax"].copy()
+        self._last_Px, self._last_Ax = d["Px"].tobytes(), d["Ax"].tobytes()
         self._solver.solve()
         info = self._solver.info
         ok = info.status_val in _OSQP_SOLVED
