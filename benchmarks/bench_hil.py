@@ -8,11 +8,14 @@ tracker, always with ``--realtime``: it stands for the rig's hardware, which the
 computer does not slow) over TCP and UDP on loopback, and the loop, RigPlant with the default
 ``pacing="auto"`` and a sine action, as in a run without a controller. "load" starts two
 CPU-bound processes (one per core of this machine) before the row and stops them after it;
-"realtime" calls :func:`softctl.hil.realtime.enable_realtime` in the loop's process first (what
+"realtime" (idle and under load) calls :func:`softctl.hil.realtime.enable_realtime` in the loop's process first (what
 ``softctl hil run --realtime`` does). Each condition also times the bare sleep-and-spin wait with
 no I/O at all: the floor the scheduler sets for any loop.
 
-Goal on an idle machine: at 100 Hz, p99 jitter <= 1 ms, no overruns, no dropouts. Jitter is the
+Goal on an idle machine: at 100 Hz, p99 jitter <= 1 ms, no overruns, no dropouts. On the
+2-core VM this was written on, the plain idle loop meets the p99 but loses 1 to 4 steps in
+6000 to stalls of 5-20 ms that the bare wait loop shows too; the "idle + realtime" row is
+the same loop with ``--realtime``. Jitter is the
 wake-up's lateness after its tick (clock pacing) or after its frame's arrival (tracker pacing);
 an overrun is a step that began after its tick or frame; age is a measurement's time from
 capture to use; "late" is each action's time after its measurement was due (beyond half a
@@ -97,8 +100,8 @@ def main() -> None:
           f"{'exec p99':>9} {'retries':>8} {'dropouts':>9} {'age p50':>8} {'age p99':>8} "
           f"{'late p99':>9} {'pacing':>8}  condition")
     bare = []
-    for condition, load, realtime in (("idle", False, False), ("load", True, False),
-                                      ("load + realtime", True, True)):
+    for condition, load, realtime in (("idle", False, False), ("idle + realtime", False, True),
+                                      ("load", True, False), ("load + realtime", True, True)):
         hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)] if load else []
         try:
             for rate in (10.0, 100.0):
