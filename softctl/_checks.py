@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+_FLOAT = np.dtype(np.float64)     # native float64: one descriptor, compared by identity
+
 
 def as_vector(value, dim: int, what: str) -> np.ndarray:
     """``value`` as a float vector of shape ``(dim,)``; a scalar is accepted when ``dim == 1``.
@@ -11,7 +13,7 @@ def as_vector(value, dim: int, what: str) -> np.ndarray:
     Raises ``ValueError`` naming ``what`` and both shapes otherwise. Finiteness
     is not checked here: callers decide what a NaN means for them.
     """
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,):
+    if type(value) is np.ndarray and value.dtype is _FLOAT and value.shape == (dim,):
         return value                   # the hot path of every control step: nothing to convert
     arr = np.asarray(value, dtype=float)
     if arr.shape == (dim,):

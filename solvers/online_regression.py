@@ -157,6 +157,24 @@ class OnlineLinearRegression:
         self.n_skipped += 1
         return 0.0
 
+    @property
+    def fusable(self) -> bool:
+        """Whether :meth:`update` is the closed-form rank-one step (``lm`` or ``nlms`` over one
+        sample), the step :class:`softctl.controllers.AdapJ`'s compiled path computes itself."""
+        return self.window == 1 and self.rule != "rls"
+
+    def _adopt(self, W: np.ndarray, length: float, clipped: bool) -> float:
+        """Take a step computed elsewhere by this rule (AdapJ's compiled path): ``W`` (p, m),
+        Fortran order, becomes the weights (the array itself, not a copy; the caller never
+        writes it again while it is); ``length`` is the step's, NaN for a skipped sample (then
+        ``W`` must hold the old weights). The counters move as :meth:`update`'s would."""
+        if not math.isfinite(length):
+            return self._skip()
+        self._W = W
+        self.n_clipped += bool(clipped)
+        self.n_updates += 1
+        return length
+
     def _window_step(self, phi, y) -> float:
         """The LM / NLMS step over the window with the new sample in it. The sample enters the
         window only if the step is finite: a huge (finite) sample that overflows the normal

@@ -156,3 +156,44 @@ def test_adapj_tracks_the_paper_task_on_the_finger():
     result = softctl.run(finger, controller, softctl.tasks.sine_steps())
     assert result.mae <= 1.0
     assert np.isfinite(result.parameters).all()
+
+
+@pytest.mark.parametrize("ds, da, orders", [(1, 1, (1, 1)), (2, 2, (1, 1)), (2, 3, (2, 3)), (3, 2, (3, 1))])
+def test_the_fused_step_gives_the_numpy_paths_numbers(ds, da, orders):
+    """The CasADi step (fused=True) against the numpy path, step by step to 1e-12, over random
+    measurements with missing, implausible and huge (overflowing) ones among them, the trust
+    region active on some steps and not on others, for each rank-one rule."""
+    rng = np.random.default_rng(ds * 10 + da)
+    ns, na = orders
+    A0, A1, B0 = rng.normal(0, 0.1, (da, ds)), rng.normal(0, 0.1, (da, ds * ns)), rng.normal(0, 0.3, (da, da * na))
+    for rule in ("lm", "nlms"):
+        options = dict(rule=rule, trust_radius=0.02, step_size=0.7, damping=0.5, action_bounds=(-0.8, 0.9))
+        fused, plain = AdapJ(A0, A1, B0, **options), AdapJ(A0, A1, B0, fused=False, **options)
+        assert fused._fused is not None and plain._fused is None
+        for run in range(2):
+            s0 = rng.normal(0, 1, ds)
+            fused.reset(s0)
+            plain.reset(s0)
+            for t in range(300):
+                s = rng.normal(0, 1 + 3 * (t % 7 == 0), ds)      # every seventh a large move
+                if t % 23 == 5:
+                    s = None                                       # a dropout
+                elif t % 41 == 7:
+                    s = np.full(ds, np.nan)
+                elif t % 97 == 50:
+                    s = np.full(ds, 1e150)                         # its step overflows: skipped
+                sd = rng.normal(0, 1, ds)
+                a, b = fused.act(s, sd), plain.act(s, sd)
+                assert np.abs(a - b).max() <= 1e-12, (rule, run, t)
+                assert np.abs(fused.parameters - plain.parameters).max() <= 1e-12, (rule, run, t)
+            for counter in ("n_updates", "n_clipped", "n_skipped"):
+                assert getattr(fused.regression, counter) == getattr(plain.regression, counter), counter
+        assert 0 < fused.regression.n_clipped < fused.regression.n_updates
+        assert fused.regression.n_skipped > 0
+
+
+def test_the_fused_step_is_not_used_for_rules_it_does_not_compute():
+    A = np.ones((1, 1))
+    assert AdapJ(A, A, A, rule="rls")._fused is None
+    assert AdapJ(A, A, A, rule="lm", window=5)._fused is None
+    assert AdapJ(A, A, A, rule="nlms")._fused is not None

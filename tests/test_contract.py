@@ -61,3 +61,22 @@ def test_controller_contract(name, finger_data, small_rnn):
     controller.reset(np.zeros(1))
     again = [controller.act(np.array([x]), np.array([20.0]))[0] for x in (0.0, 5.0, 9.0)]
     assert np.allclose(first, again, atol=1e-6)
+
+
+def test_a_measurement_is_missing_exactly_when_an_entry_is_not_finite():
+    """The shared input check, over random vectors with NaN, infinite and huge finite entries
+    (whose squares or sums overflow): ``s`` is missing iff one of its entries is not finite, and
+    a target with one raises."""
+    from softctl.controllers._common import read_inputs
+    rng = np.random.default_rng(4)
+    values = np.array([0.0, -2.5, 1e300, -1e300, 1.7e308, np.nan, np.inf, -np.inf])
+    for _ in range(2000):
+        ds = int(rng.integers(1, 4))
+        s, sd = rng.choice(values, ds), rng.choice(values, ds)
+        if not np.isfinite(sd).all():
+            with pytest.raises(ValueError, match="sd_next must be finite"):
+                read_inputs(s, sd, ds)
+            continue
+        got, target = read_inputs(s, sd, ds)
+        assert target is sd
+        assert (got is None) == (not np.isfinite(s).all())

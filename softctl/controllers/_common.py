@@ -55,11 +55,13 @@ def read_inputs(s, sd_next, ds: int):
     sd_next = as_vector(sd_next, ds, "sd_next")
     if s is not None:
         s = as_vector(s, ds, "s")
-        if math.isfinite(s @ s + sd_next @ sd_next):    # the common case: one test for both
+        # the common case, one test for both: a sum of Python floats (0.4 us; s @ s takes 0.6)
+        # is finite if every entry is, short of an overflow, which the test below sorts out
+        if math.isfinite(sum(s.tolist()) + sum(sd_next.tolist())):
             return s, sd_next
-    if not math.isfinite(sd_next @ sd_next):
+    if not np.isfinite(sd_next).all():
         raise ValueError(f"sd_next must be finite, got {sd_next}")
-    return None, sd_next
+    return (s if s is not None and np.isfinite(s).all() else None), sd_next
 
 
 def read_start(s0, ds: int) -> np.ndarray:

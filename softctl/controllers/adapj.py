@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 import warnings
 
+import casadi as ca
 import numpy as np
 
 from softctl.solvers import OnlineLinearRegression
@@ -44,6 +45,98 @@ def _split(W: np.ndarray, ds: int, state_order: int) -> tuple:
 # AdapJ's update defaults, with their sources: softctl.controllers.defaults.ADAPJ_DEFAULTS.
 DEFAULT_UPDATE = {k: v for k, (v, _) in sources(ADAPJ_DEFAULTS).items() if k != "n_samples"}
 
+_STEPS: dict = {}
+
+
+def _step_function(ds: int, da: int, state_order: int, action_order: int) -> ca.Function:
+    """One learning control step, the common one, as a CasADi function (built once per shape
+    and process, evaluated in CasADi's virtual machine through bound buffers)::
+
+        (phi, W, s, sd, a_prev, [rho, lambda, dw_max, low, high]) -> (W', phi', a, [length, clipped])
+
+    ``phi`` (p,) is the regressor of the last action (its first ``ds`` entries are replaced by
+    ``s``, the state that action reached); the rank-one step of eq. 2.12 on
+    ``(phi, a_prev)`` inside the trust region (eq. 2.11) gives ``W'`` (p, da); the histories
+    move up a step (``phi'``) and eq. 2.9 gives ``a``, clipped to the bounds. ``length`` is NaN
+    for a skipped (non-finite) step, and then ``W' = W``. The same arithmetic as
+    :meth:`softctl.solvers.OnlineLinearRegression.update` (``lm`` or ``nlms`` over one sample)
+    and :meth:`AdapJ.act`'s numpy path; ``tests/test_adapj.py`` checks the two to 1e-12.
+    """
+    key = (ds, da, state_order, action_order)
+    if key not in _STEPS:
+        k = ds * (1 + state_order)
+        p = k + da * action_order
+        phi, W = ca.SX.sym("phi", p), ca.SX.sym("W", p, da)
+        s, sd, a_prev = ca.SX.sym("s", ds), ca.SX.sym("sd", ds), ca.SX.sym("a_prev", da)
+        params = ca.SX.sym("params", 3 + 2 * da)
+        rho, damping, radius = params[0], params[1], params[2]
+        low, high = params[3: 3 + da], params[3 + da:]
+        x = ca.vertcat(s, phi[ds:])                      # the sample (phi, a_{t-1})
+        e = a_prev - W.T @ x                             # eq. 2.12's E
+        pp = ca.dot(x, x)
+        gain = rho / (damping + pp)
+        length = gain * ca.sqrt(pp * ca.dot(e, e))
+        finite = ca.logic_and(length == length, ca.fabs(length) < np.inf)
+        clipped = length > radius                                              # eq. 2.11
+        scale = ca.if_else(clipped, gain * (radius / length), gain)
+        W_new = ca.if_else(finite, W + (scale * x) @ e.T, W)
+        parts = [sd, s]                                  # the histories move up a step
+        if state_order > 1:
+            parts.append(x[ds: k - ds])
+        parts.append(a_prev)
+        if action_order > 1:
+            parts.append(x[k: p - da])
+        phi_next = ca.vertcat(*parts)
+        a = ca.fmin(ca.fmax(W_new.T @ phi_next, low), high)                   # eq. 2.9
+        info = ca.vertcat(ca.if_else(finite, length, np.nan), ca.logic_and(finite, clipped))
+        _STEPS[key] = ca.Function("adapj_step", [phi, W, s, sd, a_prev, params],
+                                  [W_new, phi_next, a, info])
+    return _STEPS[key]
+
+
+class _CompiledStep:
+    """:func:`_step_function` over two sets of state arrays (``phi``, ``W``, ``a``) used in
+    turn: each call reads one set and writes the other, so no state is copied on the way in
+    or out; ``s`` and ``sd`` are copied into bound inputs. A step taken by the numpy path in
+    between (a hold, a skipped update) leaves the state in other arrays: :meth:`__call__`
+    copies it in first."""
+
+    def __init__(self, ds, da, state_order, action_order, params):
+        f = _step_function(ds, da, state_order, action_order)
+        p = ds * (1 + state_order) + da * action_order
+        self.phi = [np.zeros(p), np.zeros(p)]
+        self.W = [np.zeros((p, da), order="F"), np.zeros((p, da), order="F")]
+        self.a = [np.zeros(da), np.zeros(da)]
+        self.s, self.sd = np.zeros(ds), np.zeros(ds)
+        self.params = np.asarray(params, dtype=float)
+        self.info = np.zeros(2)
+        self.calls = []
+        for k in (0, 1):
+            buffer, evaluate = f.buffer()
+            for i, arg in enumerate((self.phi[k], self.W[k], self.s, self.sd, self.a[k], self.params)):
+                buffer.set_arg(i, memoryview(arg.reshape(-1, order="F")))
+            for i, res in enumerate((self.W[1 - k], self.phi[1 - k], self.a[1 - k], self.info)):
+                buffer.set_res(i, memoryview(res.reshape(-1, order="F")))
+            self.calls.append((buffer, evaluate))
+        self.k = 0
+
+    def __call__(self, phi, W, a_prev, s, sd):
+        """``(phi', W', a, length, clipped)`` from the current state; the arrays returned
+        are this object's and hold until the call after next."""
+        k = self.k
+        if phi is not self.phi[k]:
+            self.phi[k][:] = phi
+        if W is not self.W[k]:
+            self.W[k][:] = W
+        if a_prev is not self.a[k]:
+            self.a[k][:] = a_prev
+        self.s[:] = s
+        self.sd[:] = sd
+        self.calls[k][1]()
+        self.k = k = 1 - k
+        info = self.info
+        return self.phi[k], self.W[k], self.a[k], float(info[0]), bool(info[1])
+
 
 class AdapJ:
     """Adaptive extended Jacobian controller, eq. 2.9.
@@ -60,6 +153,11 @@ class AdapJ:
         Update the matrices online (default True); False freezes them.
     action_bounds : (float, float)
         Actions are clipped to ``[low, high]`` (the plants' ``[-1, 1]``).
+    fused : bool
+        Take the common step (a measurement, an update, an action) as one CasADi function
+        (:func:`_step_function`; about half the time of the numpy path) when the rule is the
+        rank-one step (``lm`` or ``nlms`` over a window of one). False: the numpy path alone.
+        Both give the same numbers (to 1e-12).
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all
         (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the
@@ -85,7 +183,7 @@ class AdapJ:
     name = "adapj"
 
     def __init__(self, A0, A1, B0, *, learn: bool = True, action_bounds=(-1.0, 1.0),
-                 max_jump: float | None = None,
+                 fused: bool = True, max_jump: float | None = None,
                  max_offset: float | None = None, **update):
         A0, A1, B0 = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (A0, A1, B0))
         da, ds = A0.shape
@@ -105,9 +203,12 @@ class AdapJ:
         self.update_options = {**DEFAULT_UPDATE, **update}
         # W = [A0 A1 B0]^T, shape (p, da): the paper's omega (eq. 2.12).
         self._W0 = np.vstack([A0.T, A1.T, B0.T])
-        OnlineLinearRegression(self._W0, **self.update_options)  # validate the options now
+        reg = OnlineLinearRegression(self._W0, **self.update_options)  # validate the options now
         self._low = np.full(da, low)
         self._high = np.full(da, high)
+        self._fused = _CompiledStep(ds, da, self.state_order, self.action_order,
+                                    [reg.step_size, reg.damping, reg.trust_radius, *self._low, *self._high]) \
+            if fused and reg.fusable else None
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
         self.gate = JumpGate(max_jump, max_offset)
@@ -201,6 +302,13 @@ class AdapJ:
         s, sd_next = read_inputs(s, sd_next, ds)
         s = self.gate(s)
         measured = s is not None
+        if measured and self._pending and self.learn and self._fused is not None:
+            # the common step in one call (eq. 2.12, the shift, eq. 2.9); the regressors
+            # stay valid and the next step learns from this one
+            self._phi, W, a, length, clipped = self._fused(phi, self._reg._W, self._a_prev, s, sd_next)
+            self._reg._adopt(W, length, clipped)
+            self._a_prev = a
+            return a.copy()
         if measured and self._pending and self.learn:
             phi[:ds] = s                     # the state a_{t-1} actually reached
             self._reg.update(phi, self._a_prev)
