@@ -159,18 +159,22 @@ class OnlineLinearRegression:
 
     @property
     def fusable(self) -> bool:
-        """Whether :meth:`update` is the closed-form rank-one step (``lm`` or ``nlms`` over one
-        sample), the step :class:`softctl.controllers.AdapJ`'s compiled path computes itself."""
-        return self.window == 1 and self.rule != "rls"
+        """Whether :meth:`update` is a one-sample step (``rls``, or ``lm`` or ``nlms`` with
+        ``window=1``), the steps :class:`softctl.controllers.AdapJ`'s compiled path computes
+        itself."""
+        return self.window == 1 or self.rule == "rls"
 
-    def _adopt(self, W: np.ndarray, length: float, clipped: bool) -> float:
+    def _adopt(self, W: np.ndarray, length: float, clipped: bool, P: np.ndarray | None = None) -> float:
         """Take a step computed elsewhere by this rule (AdapJ's compiled path): ``W`` (p, m),
-        Fortran order, becomes the weights (the array itself, not a copy; the caller never
-        writes it again while it is); ``length`` is the step's, NaN for a skipped sample (then
-        ``W`` must hold the old weights). The counters move as :meth:`update`'s would."""
+        Fortran order, becomes the weights and, for RLS, ``P`` (p, p) the covariance (the arrays
+        themselves, not copies; the caller does not write them while they are); ``length`` is
+        the step's, NaN for a skipped sample (then nothing is taken). The counters move as
+        :meth:`update`'s would."""
         if not math.isfinite(length):
             return self._skip()
         self._W = W
+        if P is not None:
+            self._P = P
         self.n_clipped += bool(clipped)
         self.n_updates += 1
         return length

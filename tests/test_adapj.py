@@ -162,12 +162,13 @@ def test_adapj_tracks_the_paper_task_on_the_finger():
 def test_the_fused_step_gives_the_numpy_paths_numbers(ds, da, orders):
     """The CasADi step (fused=True) against the numpy path, step by step to 1e-12, over random
     measurements with missing, implausible and huge (overflowing) ones among them, the trust
-    region active on some steps and not on others, for each rank-one rule."""
+    region active on some steps and not on others, for each one-sample rule."""
     rng = np.random.default_rng(ds * 10 + da)
     ns, na = orders
     A0, A1, B0 = rng.normal(0, 0.1, (da, ds)), rng.normal(0, 0.1, (da, ds * ns)), rng.normal(0, 0.3, (da, da * na))
-    for rule in ("lm", "nlms"):
-        options = dict(rule=rule, trust_radius=0.02, step_size=0.7, damping=0.5, action_bounds=(-0.8, 0.9))
+    for rule in ("lm", "nlms", "rls"):
+        options = dict(rule=rule, trust_radius=0.02, step_size=0.7, damping=0.5, action_bounds=(-0.8, 0.9),
+                       forgetting=0.97, covariance=0.05, max_covariance_trace=0.5)
         fused, plain = AdapJ(A0, A1, B0, **options), AdapJ(A0, A1, B0, fused=False, **options)
         assert fused._fused is not None and plain._fused is None
         for run in range(2):
@@ -181,19 +182,22 @@ def test_the_fused_step_gives_the_numpy_paths_numbers(ds, da, orders):
                 elif t % 41 == 7:
                     s = np.full(ds, np.nan)
                 elif t % 97 == 50:
-                    s = np.full(ds, 1e150)                         # its step overflows: skipped
+                    s = np.full(ds, 1e200)                         # its step overflows: skipped
                 sd = rng.normal(0, 1, ds)
                 a, b = fused.act(s, sd), plain.act(s, sd)
                 assert np.abs(a - b).max() <= 1e-12, (rule, run, t)
                 assert np.abs(fused.parameters - plain.parameters).max() <= 1e-12, (rule, run, t)
             for counter in ("n_updates", "n_clipped", "n_skipped"):
                 assert getattr(fused.regression, counter) == getattr(plain.regression, counter), counter
+            P, Q = fused.regression.covariance_matrix, plain.regression.covariance_matrix
+            assert np.abs(P - Q).max() <= 1e-12 * max(1.0, np.abs(Q).max())
         assert 0 < fused.regression.n_clipped < fused.regression.n_updates
         assert fused.regression.n_skipped > 0
 
 
 def test_the_fused_step_is_not_used_for_rules_it_does_not_compute():
     A = np.ones((1, 1))
-    assert AdapJ(A, A, A, rule="rls")._fused is None
     assert AdapJ(A, A, A, rule="lm", window=5)._fused is None
+    assert AdapJ(A, A, A, rule="nlms", window=2)._fused is None
     assert AdapJ(A, A, A, rule="nlms")._fused is not None
+    assert AdapJ(A, A, A, rule="rls", window=5)._fused is not None      # RLS has no window

@@ -48,38 +48,52 @@ DEFAULT_UPDATE = {k: v for k, (v, _) in sources(ADAPJ_DEFAULTS).items() if k != 
 _STEPS: dict = {}
 
 
-def _step_function(ds: int, da: int, state_order: int, action_order: int) -> ca.Function:
+def _step_function(ds: int, da: int, state_order: int, action_order: int, rls: bool) -> ca.Function:
     """One learning control step, the common one, as a CasADi function (built once per shape
     and process, evaluated in CasADi's virtual machine through bound buffers)::
 
-        (phi, W, s, sd, a_prev, [rho, lambda, dw_max, low, high]) -> (W', phi', a, [length, clipped])
+        (phi, W, a_prev[, P], s, sd, params) -> (phi', W', a[, P'], [length, clipped])
 
     ``phi`` (p,) is the regressor of the last action (its first ``ds`` entries are replaced by
-    ``s``, the state that action reached); the rank-one step of eq. 2.12 on
-    ``(phi, a_prev)`` inside the trust region (eq. 2.11) gives ``W'`` (p, da); the histories
-    move up a step (``phi'``) and eq. 2.9 gives ``a``, clipped to the bounds. ``length`` is NaN
-    for a skipped (non-finite) step, and then ``W' = W``. The same arithmetic as
-    :meth:`softctl.solvers.OnlineLinearRegression.update` (``lm`` or ``nlms`` over one sample)
-    and :meth:`AdapJ.act`'s numpy path; ``tests/test_adapj.py`` checks the two to 1e-12.
+    ``s``, the state that action reached); one step of the rule on the sample ``(phi, a_prev)``
+    inside the trust region (eq. 2.11) gives ``W'`` (p, da): the rank-one step of eq. 2.12
+    (``lm`` or ``nlms`` over one sample; ``params = [rho, lambda, dw_max, low, high]``) or,
+    with ``rls``, recursive least squares with its covariance ``P`` (p, p; ``params =
+    [forgetting, max_trace, dw_max, low, high]``). The histories move up a step (``phi'``)
+    and eq. 2.9 gives ``a``, clipped to the bounds. ``length`` is NaN for a skipped
+    (non-finite) step, and then ``W' = W`` and ``P' = P``. The same arithmetic as
+    :meth:`softctl.solvers.OnlineLinearRegression.update` and :meth:`AdapJ.act`'s numpy path;
+    ``tests/test_adapj.py`` checks the two to 1e-12.
     """
-    key = (ds, da, state_order, action_order)
+    key = (ds, da, state_order, action_order, rls)
     if key not in _STEPS:
         k = ds * (1 + state_order)
         p = k + da * action_order
-        phi, W = ca.SX.sym("phi", p), ca.SX.sym("W", p, da)
-        s, sd, a_prev = ca.SX.sym("s", ds), ca.SX.sym("sd", ds), ca.SX.sym("a_prev", da)
+        phi, W, a_prev = ca.SX.sym("phi", p), ca.SX.sym("W", p, da), ca.SX.sym("a_prev", da)
+        s, sd = ca.SX.sym("s", ds), ca.SX.sym("sd", ds)
         params = ca.SX.sym("params", 3 + 2 * da)
-        rho, damping, radius = params[0], params[1], params[2]
-        low, high = params[3: 3 + da], params[3 + da:]
+        radius, low, high = params[2], params[3: 3 + da], params[3 + da:]
         x = ca.vertcat(s, phi[ds:])                      # the sample (phi, a_{t-1})
         e = a_prev - W.T @ x                             # eq. 2.12's E
-        pp = ca.dot(x, x)
-        gain = rho / (damping + pp)
-        length = gain * ca.sqrt(pp * ca.dot(e, e))
+        if rls:
+            # P arrives in numpy's row-major memory, which CasADi reads as its transpose
+            P_in = ca.SX.sym("P", p, p)
+            P = P_in.T
+            forgetting, max_trace = params[0], params[1]
+            Px = P @ x
+            gain = Px / (forgetting + ca.dot(x, Px))
+            length = ca.sqrt(ca.dot(gain, gain) * ca.dot(e, e))
+            step_dir, scale = gain, 1.0
+        else:
+            rho, damping = params[0], params[1]
+            pp = ca.dot(x, x)
+            scale = rho / (damping + pp)
+            length = scale * ca.sqrt(pp * ca.dot(e, e))
+            step_dir = x
         finite = ca.logic_and(length == length, ca.fabs(length) < np.inf)
         clipped = length > radius                                              # eq. 2.11
-        scale = ca.if_else(clipped, gain * (radius / length), gain)
-        W_new = ca.if_else(finite, W + (scale * x) @ e.T, W)
+        scale = ca.if_else(clipped, scale * (radius / length), scale)
+        W_new = ca.if_else(finite, W + (scale * step_dir) @ e.T, W)
         parts = [sd, s]                                  # the histories move up a step
         if state_order > 1:
             parts.append(x[ds: k - ds])
@@ -89,53 +103,69 @@ def _step_function(ds: int, da: int, state_order: int, action_order: int) -> ca.
         phi_next = ca.vertcat(*parts)
         a = ca.fmin(ca.fmax(W_new.T @ phi_next, low), high)                   # eq. 2.9
         info = ca.vertcat(ca.if_else(finite, length, np.nan), ca.logic_and(finite, clipped))
-        _STEPS[key] = ca.Function("adapj_step", [phi, W, s, sd, a_prev, params],
-                                  [W_new, phi_next, a, info])
+        inputs, outputs = [phi, W, a_prev], [phi_next, W_new, a]
+        if rls:
+            P1 = P - gain @ Px.T
+            P1 = ca.if_else(ca.trace(P1) < max_trace, P1 / forgetting, P1)
+            inputs.append(P_in)
+            outputs.append(ca.if_else(finite, P1, P).T)
+        _STEPS[key] = ca.Function("adapj_step", [*inputs, s, sd, params], [*outputs, info])
     return _STEPS[key]
 
 
 class _CompiledStep:
-    """:func:`_step_function` over two sets of state arrays (``phi``, ``W``, ``a``) used in
-    turn: each call reads one set and writes the other, so no state is copied on the way in
-    or out; ``s`` and ``sd`` are copied into bound inputs. A step taken by the numpy path in
-    between (a hold, a skipped update) leaves the state in other arrays: :meth:`__call__`
-    copies it in first."""
+    """:func:`_step_function` over two sets of state arrays (``phi``, ``W``, ``a``, and RLS's
+    ``P``) used in turn: each call reads one set and writes the other, so no state is copied
+    on the way in or out; ``s`` and ``sd`` are copied into bound inputs. A step taken by the
+    numpy path in between (a hold, a skipped update) leaves the state in other arrays:
+    :meth:`__call__` copies it in first."""
 
-    def __init__(self, ds, da, state_order, action_order, params):
-        f = _step_function(ds, da, state_order, action_order)
+    def __init__(self, ds, da, state_order, action_order, rls, params):
+        f = _step_function(ds, da, state_order, action_order, rls)
         p = ds * (1 + state_order) + da * action_order
-        self.phi = [np.zeros(p), np.zeros(p)]
-        self.W = [np.zeros((p, da), order="F"), np.zeros((p, da), order="F")]
-        self.a = [np.zeros(da), np.zeros(da)]
+        shapes = [((p,), "C"), ((p, da), "F"), ((da,), "C")] + ([((p, p), "C")] if rls else [])
+        self.state = [[np.zeros(shape, order=order) for shape, order in shapes] for _ in (0, 1)]
+        self.rls = rls
         self.s, self.sd = np.zeros(ds), np.zeros(ds)
         self.params = np.asarray(params, dtype=float)
         self.info = np.zeros(2)
-        self.calls = []
+        self._buffers, self._calls = [], []
+        flat = lambda x: memoryview(x.reshape(-1, order="A"))     # the array's own memory
         for k in (0, 1):
             buffer, evaluate = f.buffer()
-            for i, arg in enumerate((self.phi[k], self.W[k], self.s, self.sd, self.a[k], self.params)):
-                buffer.set_arg(i, memoryview(arg.reshape(-1, order="F")))
-            for i, res in enumerate((self.W[1 - k], self.phi[1 - k], self.a[1 - k], self.info)):
-                buffer.set_res(i, memoryview(res.reshape(-1, order="F")))
-            self.calls.append((buffer, evaluate))
+            for i, arg in enumerate([*self.state[k], self.s, self.sd, self.params]):
+                buffer.set_arg(i, flat(arg))
+            for i, res in enumerate([*self.state[1 - k], self.info]):
+                buffer.set_res(i, flat(res))
+            self._buffers.append(buffer)
+            self._calls.append(evaluate)
         self.k = 0
 
-    def __call__(self, phi, W, a_prev, s, sd):
-        """``(phi', W', a, length, clipped)`` from the current state; the arrays returned
-        are this object's and hold until the call after next."""
+    def __call__(self, phi, W, a_prev, P, s, sd) -> tuple[float, bool]:
+        """One step from the state given (``P`` None but for RLS): ``(length, clipped)``. The
+        new state is :attr:`current`: this object's arrays, which hold until the call after
+        next."""
         k = self.k
-        if phi is not self.phi[k]:
-            self.phi[k][:] = phi
-        if W is not self.W[k]:
-            self.W[k][:] = W
-        if a_prev is not self.a[k]:
-            self.a[k][:] = a_prev
+        mine = self.state[k]
+        if phi is not mine[0]:
+            mine[0][:] = phi
+        if W is not mine[1]:
+            mine[1][...] = W
+        if a_prev is not mine[2]:
+            mine[2][:] = a_prev
+        if P is not None and P is not mine[3]:
+            mine[3][...] = P
         self.s[:] = s
         self.sd[:] = sd
-        self.calls[k][1]()
-        self.k = k = 1 - k
-        info = self.info
-        return self.phi[k], self.W[k], self.a[k], float(info[0]), bool(info[1])
+        self._calls[k]()
+        self.k = 1 - k
+        length, clipped = self.info.tolist()
+        return length, clipped > 0
+
+    @property
+    def current(self) -> list:
+        """``[phi, W, a(, P)]`` after the last call."""
+        return self.state[self.k]
 
 
 class AdapJ:
@@ -155,8 +185,9 @@ class AdapJ:
         Actions are clipped to ``[low, high]`` (the plants' ``[-1, 1]``).
     fused : bool
         Take the common step (a measurement, an update, an action) as one CasADi function
-        (:func:`_step_function`; about half the time of the numpy path) when the rule is the
-        rank-one step (``lm`` or ``nlms`` over a window of one). False: the numpy path alone.
+        (:func:`_step_function`; a third to a half of the numpy path's time) when the rule
+        is ``rls`` or a one-sample ``lm`` or ``nlms`` (``window=1``). False: the numpy path
+        alone.
         Both give the same numbers (to 1e-12).
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all
@@ -206,8 +237,10 @@ class AdapJ:
         reg = OnlineLinearRegression(self._W0, **self.update_options)  # validate the options now
         self._low = np.full(da, low)
         self._high = np.full(da, high)
-        self._fused = _CompiledStep(ds, da, self.state_order, self.action_order,
-                                    [reg.step_size, reg.damping, reg.trust_radius, *self._low, *self._high]) \
+        rls = reg.rule == "rls"
+        params = [reg.forgetting, reg.max_covariance_trace] if rls else [reg.step_size, reg.damping]
+        self._fused = _CompiledStep(ds, da, self.state_order, self.action_order, rls,
+                                    [*params, reg.trust_radius, *self._low, *self._high]) \
             if fused and reg.fusable else None
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
@@ -305,8 +338,12 @@ class AdapJ:
         if measured and self._pending and self.learn and self._fused is not None:
             # the common step in one call (eq. 2.12, the shift, eq. 2.9); the regressors
             # stay valid and the next step learns from this one
-            self._phi, W, a, length, clipped = self._fused(phi, self._reg._W, self._a_prev, s, sd_next)
-            self._reg._adopt(W, length, clipped)
+            reg, fused = self._reg, self._fused
+            rls = fused.rls
+            length, clipped = fused(phi, reg._W, self._a_prev, reg._P if rls else None, s, sd_next)
+            new = fused.current
+            reg._adopt(new[1], length, clipped, new[3] if rls else None)
+            self._phi, a = new[0], new[2]
             self._a_prev = a
             return a.copy()
         if measured and self._pending and self.learn:
