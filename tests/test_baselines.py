@@ -161,6 +161,34 @@ def test_rnn_casadi_forward_equals_the_torch_module(finger_data):
     assert np.allclose(rnn.predict(X), rnn.predict_torch(X), atol=1e-9)
 
 
+def test_rnn_act_is_eq_2_5_on_its_history_with_holds(finger_data):
+    """act against a history kept here by hand (eq. 2.5's sequence: s_{t-3} .. s_t and the
+    target, a_{t-5} .. a_{t-1}) and the controller's own forward pass, clipped to the bounds;
+    a missing measurement holds the action, and the states stay as they were."""
+    rnn = RNN.fit(finger_data, 600, max_epochs=2, action_bounds=(-0.1, 0.2))
+    rnn._weights[-33:-1] *= 6.0     # the head's weights: the output crosses the upper bound at times
+    rng = np.random.default_rng(2)
+    s0 = finger_data.s[0]
+    rnn.reset(s0)
+    states, actions, a_prev = [s0] * 4, [np.zeros(1)] * 5, np.zeros(1)
+    clipped = 0
+    for t in range(120):
+        s = finger_data.s[t + 1] + rng.normal(0, 0.5, 1)
+        s = None if t % 9 == 4 else s
+        target = finger_data.s[t + 2] + rng.uniform(-30, 30, 1)
+        a = rnn.act(s, target)
+        if s is None:
+            expected = a_prev
+        else:
+            states = states[1:] + [s]
+            sequence = np.hstack([np.vstack(states + [target]), np.vstack(actions)])
+            expected = rnn.predict(sequence[None])[0].clip(-0.1, 0.2)
+            clipped += expected[0] in (-0.1, 0.2)
+        assert np.abs(a - expected).max() <= 1e-12, t
+        actions, a_prev = actions[1:] + [a], a
+    assert 10 < clipped < 90, clipped
+
+
 def test_ifc_accumulates_the_error_into_the_target(finger_data):
     rnn = RNN.fit(finger_data, 600, max_epochs=1)
     ifc = IFC(rnn, gain=0.5)
@@ -172,16 +200,19 @@ def test_ifc_accumulates_the_error_into_the_target(finger_data):
     assert ifc.compensation[0] == pytest.approx(4.0)
 
 
-def test_the_compiled_lstm_forward_pass_is_the_virtual_machines_to_1e12():
-    from softctl.controllers.rnn import _lstm
+def test_the_compiled_lstm_step_is_the_virtual_machines_to_1e12():
+    from softctl.controllers.rnn import SEQUENCE_LENGTH, _lstm_step
     rng = np.random.default_rng(3)
     for ds, da in ((1, 1), (2, 2)):
-        pure, compiled = _lstm(ds + da, da, 32, 2, compiled=False), _lstm(ds + da, da, 32, 2)
+        pure, compiled = _lstm_step(ds, da, 32, 2, compiled=False), _lstm_step(ds, da, 32, 2)
         assert compiled.name().endswith("_c"), "no C compiler here? the compiled path fell back"
-        n = pure.sparsity_in(1).numel()
+        n = pure.sparsity_in(3).numel()
         for _ in range(20):
-            x, w = rng.uniform(-1, 1, 5 * (ds + da)), rng.normal(0, 0.3, n)
-            assert np.abs(np.asarray(pure(x, w)) - np.asarray(compiled(x, w))).max() <= 1e-12
+            args = [rng.uniform(-1, 1, SEQUENCE_LENGTH * (ds + da)), rng.normal(0, 20, ds), rng.normal(0, 20, ds),
+                    rng.normal(0, 0.3, n), np.r_[rng.normal(0, 5, ds), rng.uniform(1, 30, ds), 0.1 * np.ones(da),
+                                                 0.8 * np.ones(da)]]
+            for a, b in zip(pure(*args), compiled(*args)):
+                assert np.abs(np.asarray(a) - np.asarray(b)).max() <= 1e-12
     # compiled with -ffast-math: the process must keep subnormal numbers (no flush-to-zero mode)
     smallest_normal = np.array(np.finfo(float).tiny)
     assert smallest_normal / 4.0 > 0.0

@@ -98,26 +98,29 @@ class JumpGate:
                 raise ValueError(f"{name} must be > 0 mm (or None), got {value}")
         self.max_jump, self.max_offset = max_jump, max_offset
         self.n_rejected = 0
-        self._last: np.ndarray | None = None
+        self._last: list[float] | None = None     # the last accepted measurement
         self._steps = 1
 
     def reset(self, s0: np.ndarray) -> None:
-        self._last, self._steps = s0.copy(), 1
+        self._last, self._steps = s0.tolist(), 1
 
     def __call__(self, s):
         if s is None:
             self._steps += 1
             return None
+        values = s.tolist()      # the distance in Python floats: 0.3 us, numpy's 0.7 at these sizes
         if self.max_jump is not None and self._last is not None:
-            d = s - self._last
+            squared = 0.0
+            for x, y in zip(values, self._last):
+                squared += (x - y) * (x - y)
             limit = self.max_jump * self._steps
             if self.max_offset is not None and limit > self.max_offset:
                 limit = self.max_offset
-            if not d @ d <= limit * limit:
+            if not squared <= limit * limit:
                 self.n_rejected += 1
                 self._steps += 1
                 return None
-        self._last, self._steps = s, 1
+        self._last, self._steps = values, 1
         return s
 
 

@@ -12,10 +12,12 @@ validation split, seeded and deterministic on the CPU
 
 Inference does not go through PyTorch's per-call overhead (~150 us for this
 tiny network): the trained forward pass is rebuilt as a CasADi function of
-(sequence, weights), built once per architecture and process, compiled to C,
-and evaluated through CasADi's buffer interface (~17 us for the forward pass in
-1-D; :func:`_lstm_function` says how). A test checks it against the PyTorch
-module.
+(sequence, weights) (:func:`_lstm_function` says how), and a control step
+around it (the history moved up, the inputs scaled, the output clipped:
+:func:`_lstm_step`) is built once per architecture and process, compiled to C,
+and evaluated through CasADi's buffer interface (15 us a step in 1-D). Tests
+check it against the PyTorch module and against eq. 2.5 on a history kept by
+hand.
 
 IFC: the trained RNN with its target compensated online by the tracking error
 accumulated over the previous steps, ``sd'_{t+1} = sd_{t+1} + c_t``,
@@ -97,17 +99,44 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
 _FUNCTIONS: dict = {}
 
 
-def _lstm(input_size, output_size, hidden, layers, compiled: bool = True) -> ca.Function:
-    """The forward pass for one architecture, built once per process (about 2 s of C
-    compilation): JIT-compiled to C (:func:`_jit`) unless ``compiled`` is False or no
-    compiler works, then CasADi's virtual machine (with a warning; ~90 us a call). Both
-    compute the same function (``tests/test_baselines.py`` checks them to 1e-12)."""
-    key = (input_size, output_size, hidden, layers, compiled)
+def _lstm(input_size, output_size, hidden, layers) -> ca.Function:
+    """The forward pass for one architecture (:func:`_lstm_function`), built once per process,
+    in CasADi's virtual machine (~90 us a call): :meth:`RNN.predict`'s. The control step
+    (:func:`_lstm_step`) is the compiled one."""
+    key = (input_size, output_size, hidden, layers)
     if key not in _FUNCTIONS:
-        f = _lstm_function(input_size, output_size, hidden, layers)
-        if compiled:
-            f = _jit(f)
-        _FUNCTIONS[key] = f
+        _FUNCTIONS[key] = _lstm_function(input_size, output_size, hidden, layers)
+    return _FUNCTIONS[key]
+
+
+def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
+    """One control step around the forward pass (:func:`_lstm_function`), in one call::
+
+        (X (L (ds + da),), s (ds,), target (ds,), w, scale (2 ds + 2 da,)) -> (X', a (da,))
+
+    ``X`` is the scaled history, step ``j`` (oldest first) at ``X[j (ds + da):]`` as
+    ``[s, a]``: the states move up a step and ``s_t`` and the target come in, scaled by
+    ``scale = [s_mid, s_half, a_mid, a_half]`` (:class:`_Scaler`'s); the network runs on
+    that sequence; its output, clipped to [-1, 1] (the bounds in its scale), becomes the
+    newest action of ``X'`` and, unscaled, ``a``. Built once per architecture and process
+    (about 2 s of C compilation): the forward pass inlined and the whole JIT-compiled to C
+    (:func:`_jit`; 15 us a call in 1-D here), unless ``compiled`` is False or no compiler
+    works, then CasADi's virtual machine (with a warning). Both compute the same function
+    (``tests/test_baselines.py`` checks them to 1e-12)."""
+    key = ("step", ds, da, hidden, layers, compiled)
+    if key not in _FUNCTIONS:
+        forward = _lstm(ds + da, da, hidden, layers)
+        L, n = SEQUENCE_LENGTH, ds + da
+        X, w = ca.MX.sym("X", L * n), ca.MX.sym("w", forward.sparsity_in(1))
+        s, target, scale = ca.MX.sym("s", ds), ca.MX.sym("target", ds), ca.MX.sym("scale", 2 * n)
+        s_mid, s_half, a_mid, a_half = scale[:ds], scale[ds: 2 * ds], scale[2 * ds: 2 * ds + da], scale[2 * ds + da:]
+        M = ca.reshape(X, n, L)                           # column j: step j
+        states = ca.horzcat(M[:ds, 1: L - 1], (s - s_mid) / s_half, (target - s_mid) / s_half)
+        y = forward.call([ca.vec(ca.vertcat(states, M[ds:, :])), w], True, False)[0]   # inlined
+        y = ca.fmin(ca.fmax(y, -1.0), 1.0)
+        new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
+        step = ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
+        _FUNCTIONS[key] = _jit(step) if compiled else step
     return _FUNCTIONS[key]
 
 
@@ -133,7 +162,7 @@ def _jit(f: ca.Function) -> ca.Function:
             return jitted
         except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
             error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    warnings.warn(f"the RNN's forward pass runs in CasADi's virtual machine (slower): "
+    warnings.warn(f"the RNN's control step runs in CasADi's virtual machine (slower): "
                   f"compiling it failed ({error})", RuntimeWarning, stacklevel=3)
     return f
 
@@ -162,17 +191,27 @@ class RNN:
         with torch.no_grad():
             weights = [p.detach().double().numpy().ravel() for p in network.parameters()]
         self._weights = np.concatenate(weights)
-        f = _lstm(lstm.input_size, self.action_dim, self.hidden, self.layers)
-        self._function = f
-        # the network's input sequence, scaled, (L, ds + da) row by row: the controller's
-        # history itself (reset fills it, _infer and act_on shift it in place)
-        self._x = np.zeros(SEQUENCE_LENGTH * lstm.input_size)
-        self._X = self._x.reshape(SEQUENCE_LENGTH, lstm.input_size)
-        self._y = np.zeros(self.action_dim)
-        self._buffer, self._forward = f.buffer()
-        self._buffer.set_arg(0, memoryview(self._x))
-        self._buffer.set_arg(1, memoryview(self._weights))
-        self._buffer.set_res(0, memoryview(self._y))
+        ds, da = self.state_dim, self.action_dim
+        self._function = _lstm(lstm.input_size, da, self.hidden, self.layers)
+        step = _lstm_step(ds, da, self.hidden, self.layers)
+        # The network's input sequence, scaled, (L, ds + da) row by row, is the controller's
+        # history; two of them, used in turn by the step (_lstm_step): each step reads one and
+        # writes the other, so nothing is copied but s_t and the target.
+        self._histories = [np.zeros((SEQUENCE_LENGTH, ds + da)) for _ in (0, 1)]
+        self._k = 0
+        self._s_in, self._target_in, self._a_out = np.zeros(ds), np.zeros(ds), np.zeros(da)
+        sc = self._scale
+        self._scale_vector = np.concatenate([sc.s_mid, sc.s_half, np.full(da, sc.a_mid), np.full(da, sc.a_half)])
+        self._steps, self._buffers = [], []
+        for k in (0, 1):
+            buffer, evaluate = step.buffer()
+            for i, arg in enumerate((self._histories[k], self._s_in, self._target_in, self._weights,
+                                     self._scale_vector)):
+                buffer.set_arg(i, memoryview(arg.reshape(-1)))
+            buffer.set_res(0, memoryview(self._histories[1 - k].reshape(-1)))
+            buffer.set_res(1, memoryview(self._a_out))
+            self._buffers.append(buffer)
+            self._steps.append(evaluate)
         self.fit_time_ms = 0.0
         self.n_fit_samples = 0
         self.report: TrainingReport | None = None
@@ -276,7 +315,7 @@ class RNN:
         L = SEQUENCE_LENGTH
         self._a_prev = np.zeros(self.action_dim)
         # states s_{t-3} .. s_t, then the target; actions a_{t-5} .. a_{t-1}; scaled
-        self._scale.into(self._X, np.tile(s0, (L, 1)), np.zeros((L, self.action_dim)))
+        self._scale.into(self._histories[self._k], np.tile(s0, (L, 1)), np.zeros((L, self.action_dim)))
         self.gate.reset(s0)
 
     def act(self, s, sd_next) -> np.ndarray:
@@ -286,30 +325,20 @@ class RNN:
 
     def act_on(self, s, target) -> np.ndarray:
         """One step on a measurement already read and passed by the gate (``None``: hold)."""
-        X, ds = self._X, self.state_dim
         if s is None:
+            X, ds = self._histories[self._k], self.state_dim
             held = X[-1, ds:].copy()             # a_{t-1}, scaled
-            X[:-1, ds:] = X[1:, ds:]             # the actions move up a step
+            X[:-1, ds:] = X[1:, ds:]             # the actions move up a step; the states stay
             X[-1, ds:] = held
             a = self._a_prev.copy()
         else:
-            self._infer(s, target)
-            X[:-1, ds:] = X[1:, ds:]
-            # clipped in the network's scale, where the bounds are -1 and 1 (eq. 2.5's a_t)
-            y = np.minimum(np.maximum(self._y, -1.0, out=X[-1, ds:]), 1.0, out=X[-1, ds:])
-            a = self._scale.unscale_action(y)
+            self._s_in[:] = s
+            self._target_in[:] = target
+            self._steps[self._k]()               # eq. 2.5, the histories moved (_lstm_step)
+            self._k = 1 - self._k
+            a = self._a_out.copy()
         self._a_prev = a
         return a.copy()
-
-    def _infer(self, s, target) -> None:
-        """Move the states up a step, put in ``s_t`` and the target, scaled, and run the
-        network: its output (scaled) in ``self._y``."""
-        X, ds = self._X, self.state_dim
-        X[:-2, :ds] = X[1:-1, :ds]
-        X[-2, :ds] = s
-        X[-1, :ds] = target
-        self._scale.scale_states(X[-2:, :ds])
-        self._forward()
 
 
 class _Scaler:
@@ -371,6 +400,8 @@ class IFC:
         self.action_bounds = rnn.action_bounds
         self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
         self.gate = rnn.gate        # one outlier policy: the network's, seen before the integral
+        self._high = rnn.state_half_range            # the integral's bounds (anti-windup)
+        self._low = -self._high
         self.reset(np.zeros(self.state_dim))
 
     @property
@@ -396,7 +427,7 @@ class IFC:
         if s is None:
             return self.rnn.act_on(None, sd_next)
         if self._sd is not None:
-            limit = self.rnn.state_half_range
-            self._c = (self._c + self.gain * (self._sd - s)).clip(-limit, limit)
+            c = self._c + self.gain * (self._sd - s)
+            self._c = np.minimum(np.maximum(c, self._low, out=c), self._high, out=c)    # clip's ufuncs
         self._sd = sd_next
         return self.rnn.act_on(s, sd_next + self._c)
