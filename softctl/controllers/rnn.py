@@ -400,8 +400,10 @@ class IFC:
         self.action_bounds = rnn.action_bounds
         self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
         self.gate = rnn.gate        # one outlier policy: the network's, seen before the integral
-        self._high = rnn.state_half_range            # the integral's bounds (anti-windup)
-        self._low = -self._high
+        # the integral's bounds (anti-windup); it is kept in Python floats (0.7 us a step
+        # against numpy's 1.6 at these sizes)
+        self._high = rnn.state_half_range.tolist()
+        self._low = [-v for v in self._high]
         self.reset(np.zeros(self.state_dim))
 
     @property
@@ -414,20 +416,22 @@ class IFC:
     @property
     def compensation(self) -> np.ndarray:
         """The current target offset ``c_t`` (ds,), mm."""
-        return self._c.copy()
+        return np.array(self._c)
 
     def reset(self, s0) -> None:
         self.rnn.reset(s0)
-        self._c = np.zeros(self.state_dim)
-        self._sd = None    # the target of the last step, sd_t
+        self._c = [0.0] * self.state_dim
+        self._sd: list[float] | None = None    # the target of the last step, sd_t
 
     def act(self, s, sd_next) -> np.ndarray:
         s, sd_next = read_inputs(s, sd_next, self.state_dim)
         s = self.gate(s)      # an implausible s must not reach the integral either
         if s is None:
             return self.rnn.act_on(None, sd_next)
+        target = sd_next.tolist()
         if self._sd is not None:
-            c = self._c + self.gain * (self._sd - s)
-            self._c = np.minimum(np.maximum(c, self._low, out=c), self._high, out=c)    # clip's ufuncs
-        self._sd = sd_next
-        return self.rnn.act_on(s, sd_next + self._c)
+            g = self.gain
+            self._c = [min(max(c + g * (p - q), low), high) for c, p, q, low, high
+                       in zip(self._c, self._sd, s.tolist(), self._low, self._high)]
+        self._sd = target
+        return self.rnn.act_on(s, [t + c for t, c in zip(target, self._c)])
