@@ -47,6 +47,7 @@ Every solution reports ``solver_time`` (the solver's own clock) and
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import time
@@ -129,8 +130,15 @@ class ParametricQP:
         self.n, self.m = x.numel(), m
         self.backend = backend
         self._P_sparsity, self._H_sparsity, self._A_sparsity = P.sparsity(), H.sparsity(), A.sparsity()
-        self._data = ca.Function("qp_data", [theta],
-                                 [ca.vertcat(P.nz[:], H.nz[:], q, A.nz[:], lower - offset, upper - offset)])
+        l, u = lower - offset, upper - offset
+        values = ca.vertcat(P.nz[:], H.nz[:], q, A.nz[:], l, u)
+        # what _refusal's common case needs, computed with the data: the largest |value|
+        # (fmax passes over a NaN), their sum (NaN or infinite if any value is not finite,
+        # and if a huge sum overflows: then the numpy checks decide) and max(l - u), > 0
+        # exactly when some l > u
+        gap = ca.mmax(l - u) if m else ca.SX(-1.0)
+        self._data = ca.Function("qp_data", [theta], [values, ca.vertcat(ca.mmax(ca.fabs(values)),
+                                                                         ca.sum1(values), gap)])
         ends = np.cumsum([P.nnz(), H.nnz(), self.n, A.nnz(), m, m])
         self._slices = dict(zip(("Px", "Hx", "q", "Ax", "l", "u"),
                                 (slice(a, b) for a, b in zip([0, *ends[:-1]], ends))))
@@ -139,20 +147,27 @@ class ParametricQP:
         # Every backend's answer is checked against the constraints before it is called
         # solved (Clarabel, through cvxpy, has answered "optimal" 1e31 outside a bound):
         # constraints - lower and upper - constraints at (x, theta), through one buffer.
-        self._check = ca.Function("qp_check", [x, theta], [ca.vertcat(constraints - lower, upper - constraints)])
-        self._check_x, self._check_out = np.zeros(self.n), np.zeros(2 * m)
+        # The smallest of them is all _violation reads (NaN where one is: numpy's min, not fmin).
+        margins = ca.vertcat(constraints - lower, upper - constraints)
+        smallest = ca.SX(0.0) if m == 0 else \
+            ca.if_else(ca.sum1(margins) == ca.sum1(margins), ca.mmin(margins), np.nan)
+        self._check = ca.Function("qp_check", [x, theta], [margins, smallest])
+        self._check_x, self._check_out, self._check_min = np.zeros(self.n), np.zeros(2 * m), np.zeros(1)
         self._check_buffer, self._check_evaluate = self._check.buffer()
         self._check_buffer.set_arg(0, memoryview(self._check_x))
         self._check_buffer.set_arg(1, memoryview(self._theta))
         self._check_buffer.set_res(0, memoryview(self._check_out))
+        self._check_buffer.set_res(1, memoryview(self._check_min))
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))
+        self._stats = np.zeros(3)
         # the views of each part into that buffer, made once (the buffer is never reallocated)
         self._views = {k: self._values_out[sl] for k, sl in self._slices.items()}
         self._buffer, self._evaluate = self._data.buffer()
         self._buffer.set_arg(0, memoryview(self._theta))
         self._buffer.set_res(0, memoryview(self._values_out))
+        self._buffer.set_res(1, memoryview(self._stats))
         self.settings = dict(settings or {})
         self.n_theta = int(theta.numel())
         self._solver = None
@@ -252,9 +267,10 @@ class ParametricQP:
         (``self._infinite_bounds`` says whether any is). The common case (every number finite
         and within the limit) costs one max-reduction over the buffer and one comparison."""
         v, fe, limit = self._values_out, self._finite_end, self.max_magnitude
-        if float(np.abs(v).max(initial=0.0)) <= limit:          # all of it finite and in range
+        largest, total, gap = self._stats.tolist()
+        if largest <= limit and math.isfinite(total):          # all of it finite and in range
             self._infinite_bounds = False
-            return "infeasible (lower > upper)" if (d["l"] > d["u"]).any() else None
+            return "infeasible (lower > upper)" if gap > 0 else None
         self._infinite_bounds = True
         data_max = float(np.abs(v[:fe]).max(initial=0.0))      # NaN or inf fails the test below
         if not data_max <= limit:
@@ -280,7 +296,7 @@ class ParametricQP:
             return 0.0
         self._check_x[:] = x
         self._check_evaluate()
-        excess = -float(self._check_out.min()) - 1e-6 * (1.0 + x_max)
+        excess = -self._check_min.item() - 1e-6 * (1.0 + x_max)
         return excess if excess > 0 else 0.0
 
     def _solve_osqp(self, d):

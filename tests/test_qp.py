@@ -84,11 +84,23 @@ def test_jacobian_qp_with_loose_bounds_is_eq_2_2():
 def test_infeasible_or_bad_data_falls_back_without_raising(backend):
     x, th = ca.SX.sym("x"), ca.SX.sym("th")
     qp = ParametricQP(x, th, (x - th) ** 2, ca.vertcat(x, x), [th, -1], [1, th - 5], backend=backend)
-    sol = qp.solve([0.0], fallback=[0.25])
-    assert not sol.ok and sol.x.tolist() == [0.25]
+    sol = qp.solve([0.0], fallback=[0.25])          # x <= -5 and x >= 0: its bounds cross
+    assert not sol.ok and sol.x.tolist() == [0.25] and sol.status == "infeasible (lower > upper)"
     sol = qp.solve([np.nan], fallback=[0.5])
     assert not sol.ok and sol.status == "non-finite data" and sol.x.tolist() == [0.5]
     assert qp.n_failures == 2
+
+
+def test_a_point_outside_the_constraints_is_measured_by_how_far():
+    """The check every backend's answer passes before it is called solved, on points inside
+    and outside: the largest violation beyond the tolerance 1e-6 (1 + |x|_inf)."""
+    x, th = ca.SX.sym("x", 2), ca.SX.sym("th")
+    qp = ParametricQP(x, th, ca.sumsqr(x - th), ca.vertcat(x[0] + x[1], x), [-1, -1, -1], [th, 1, 1])
+    qp._values([0.5])
+    assert qp._violation(np.array([0.2, 0.2]), 0.2) == 0.0
+    assert qp._violation(np.array([0.4, 0.4]), 0.4) == pytest.approx(0.3 - 1.4e-6, abs=1e-12)
+    assert qp._violation(np.array([1.5, -1.0]), 1.5) == pytest.approx(0.5 - 2.5e-6, abs=1e-12)
+    assert qp._violation(np.array([0.5 + 1e-7, 0.0]), 0.5) == 0.0          # within the tolerance
 
 
 def test_osqp_recovers_after_a_failure():
