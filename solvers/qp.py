@@ -146,18 +146,21 @@ class ParametricQP:
         self._theta = np.zeros(theta.numel())       # theta, bound to both buffers below
         # Every backend's answer is checked against the constraints before it is called
         # solved (Clarabel, through cvxpy, has answered "optimal" 1e31 outside a bound):
-        # constraints - lower and upper - constraints at (x, theta), through one buffer.
-        # The smallest of them is all _violation reads (NaN where one is: numpy's min, not fmin).
+        # constraints - lower and upper - constraints at (x, theta), through one buffer, with
+        # what _measure reads: |x|_inf (inf if an entry is not finite) and the smallest margin
+        # (NaN if one is). CasADi's fmax and fmin pass over a NaN, and it simplifies v == v
+        # away, so NaN is found by comparisons: NaN <= inf is false.
         margins = ca.vertcat(constraints - lower, upper - constraints)
+        x_max = ca.if_else(ca.sum1(ca.fabs(x) < np.inf) == self.n, ca.mmax(ca.fabs(x)), np.inf)
         smallest = ca.SX(0.0) if m == 0 else \
-            ca.if_else(ca.sum1(margins) == ca.sum1(margins), ca.mmin(margins), np.nan)
-        self._check = ca.Function("qp_check", [x, theta], [margins, smallest])
-        self._check_x, self._check_out, self._check_min = np.zeros(self.n), np.zeros(2 * m), np.zeros(1)
+            ca.if_else(ca.sum1(margins <= np.inf) == 2 * m, ca.mmin(margins), np.nan)
+        self._check = ca.Function("qp_check", [x, theta], [margins, ca.vertcat(x_max, smallest)])
+        self._check_x, self._check_out, self._check_stats = np.zeros(self.n), np.zeros(2 * m), np.zeros(2)
         self._check_buffer, self._check_evaluate = self._check.buffer()
         self._check_buffer.set_arg(0, memoryview(self._check_x))
         self._check_buffer.set_arg(1, memoryview(self._theta))
         self._check_buffer.set_res(0, memoryview(self._check_out))
-        self._check_buffer.set_res(1, memoryview(self._check_min))
+        self._check_buffer.set_res(1, memoryview(self._check_stats))
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))
@@ -247,13 +250,11 @@ class ParametricQP:
             if status is None:
                 x, ok, status, solver_time = self._backend_solve(d)
                 if ok:
-                    x_max = float(np.abs(x).max(initial=0.0))
+                    x_max, violation = self._measure(x)
                     if not x_max < np.inf:                       # NaN or inf
                         ok, status = False, f"{status} (non-finite x)"
-                    else:
-                        violation = self._violation(x, x_max)
-                        if violation > 0:
-                            ok, status = False, f"{status}, but a constraint is violated by {violation:.3g}"
+                    elif violation > 0:
+                        ok, status = False, f"{status}, but a constraint is violated by {violation:.3g}"
         except Exception as exc:  # a solver's own error must not end a control loop
             x, ok, status, solver_time = None, False, f"error: {exc}", 0.0
         if not ok:
@@ -289,15 +290,15 @@ class ParametricQP:
             return "infeasible (lower > upper)"
         return None
 
-    def _violation(self, x: np.ndarray, x_max: float) -> float:
-        """How far ``x`` lies outside the constraints beyond the tolerance, 1e-6 (1 + |x|_inf)
-        (0 if inside); ``x_max`` is ``|x|_inf``."""
-        if self.m == 0:
-            return 0.0
+    def _measure(self, x: np.ndarray) -> tuple[float, float]:
+        """``(|x|_inf, violation)``: how far ``x`` lies outside the constraints beyond the
+        tolerance, 1e-6 (1 + |x|_inf) (0 if inside); ``|x|_inf`` is inf if an entry is not
+        finite."""
         self._check_x[:] = x
         self._check_evaluate()
-        excess = -self._check_min.item() - 1e-6 * (1.0 + x_max)
-        return excess if excess > 0 else 0.0
+        x_max, smallest = self._check_stats.tolist()
+        excess = -smallest - 1e-6 * (1.0 + x_max)
+        return x_max, (excess if excess > 0 else 0.0)
 
     def _solve_osqp(self, d):
         import osqp

@@ -97,10 +97,14 @@ def test_a_point_outside_the_constraints_is_measured_by_how_far():
     x, th = ca.SX.sym("x", 2), ca.SX.sym("th")
     qp = ParametricQP(x, th, ca.sumsqr(x - th), ca.vertcat(x[0] + x[1], x), [-1, -1, -1], [th, 1, 1])
     qp._values([0.5])
-    assert qp._violation(np.array([0.2, 0.2]), 0.2) == 0.0
-    assert qp._violation(np.array([0.4, 0.4]), 0.4) == pytest.approx(0.3 - 1.4e-6, abs=1e-12)
-    assert qp._violation(np.array([1.5, -1.0]), 1.5) == pytest.approx(0.5 - 2.5e-6, abs=1e-12)
-    assert qp._violation(np.array([0.5 + 1e-7, 0.0]), 0.5) == 0.0          # within the tolerance
+    assert qp._measure(np.array([0.2, -0.3])) == (0.3, 0.0)
+    x_max, violation = qp._measure(np.array([0.4, 0.4]))
+    assert x_max == 0.4 and violation == pytest.approx(0.3 - 1.4e-6, abs=1e-12)
+    x_max, violation = qp._measure(np.array([1.5, -1.0]))
+    assert x_max == 1.5 and violation == pytest.approx(0.5 - 2.5e-6, abs=1e-12)
+    assert qp._measure(np.array([0.5 + 1e-7, 0.0]))[1] == 0.0          # within the tolerance
+    assert qp._measure(np.array([np.nan, 0.0]))[0] == np.inf
+    assert qp._measure(np.array([0.0, -np.inf]))[0] == np.inf
 
 
 def test_osqp_recovers_after_a_failure():

@@ -90,7 +90,7 @@ def _step_function(ds: int, da: int, state_order: int, action_order: int, rls: b
             scale = rho / (damping + pp)
             length = scale * ca.sqrt(pp * ca.dot(e, e))
             step_dir = x
-        finite = ca.logic_and(length == length, ca.fabs(length) < np.inf)
+        finite = ca.fabs(length) < np.inf                # false for NaN too
         clipped = length > radius                                              # eq. 2.11
         scale = ca.if_else(clipped, scale * (radius / length), scale)
         W_new = ca.if_else(finite, W + (scale * step_dir) @ e.T, W)
