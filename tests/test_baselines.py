@@ -119,6 +119,8 @@ def test_mpc_plans_on_the_reference_function_it_is_given():
     controller.set_reference(lambda t, n: np.full((n, 1), np.nan))
     with pytest.raises(ValueError, match="non-finite"):
         controller.act(s, task.sd[1])
+    controller.set_reference(lambda t, n: np.full((n, 1), 1e308))    # finite, though their sum is not
+    assert np.isfinite(controller.act(s, task.sd[1])).all()
 
 
 @pytest.fixture(scope="module")

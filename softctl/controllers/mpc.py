@@ -23,6 +23,7 @@ protocol); without one, ``sd_{t+1}`` is held over the horizon. A failed solve ho
 
 from __future__ import annotations
 
+import math
 import time
 
 import casadi as ca
@@ -173,7 +174,9 @@ class IterativeMPC:
         if self._reference is None:
             return np.repeat(sd_next[:, None], N, axis=1)
         rows = np.array(self._reference(self._t, N), dtype=float).reshape(N, self.state_dim)
-        if not np.isfinite(rows).all():
+        # a sum finite when every entry is (0.4 us; np.isfinite's all() 1 us), short of an
+        # overflow, which the exact test then sorts out
+        if not math.isfinite(rows.sum()) and not np.isfinite(rows).all():
             raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
         rows[0] = sd_next               # the target act was given is the one it is asked to reach
         return rows.T
