@@ -47,6 +47,7 @@ Every solution reports ``solver_time`` (the solver's own clock) and
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import math
 import os
 import sys
@@ -57,6 +58,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sparse
 
+from .._jit import jit
 from .._optional import require
 
 __all__ = ["ParametricQP", "QPSolution", "QP_BACKENDS"]
@@ -137,8 +139,9 @@ class ParametricQP:
         # and if a huge sum overflows: then the numpy checks decide) and max(l - u), > 0
         # exactly when some l > u
         gap = ca.mmax(l - u) if m else ca.SX(-1.0)
-        self._data = ca.Function("qp_data", [theta], [values, ca.vertcat(ca.mmax(ca.fabs(values)),
-                                                                         ca.sum1(values), gap)])
+        self._data_vm = ca.Function("qp_data", [theta], [values, ca.vertcat(ca.mmax(ca.fabs(values)),
+                                                                            ca.sum1(values), gap)])
+        self._data = _compiled(self._data_vm)
         ends = np.cumsum([P.nnz(), H.nnz(), self.n, A.nnz(), m, m])
         self._slices = dict(zip(("Px", "Hx", "q", "Ax", "l", "u"),
                                 (slice(a, b) for a, b in zip([0, *ends[:-1]], ends))))
@@ -394,6 +397,26 @@ class ParametricQP:
             self._solver = None
         return (out["x"].full().ravel(), ok, str(stats.get("return_status", "unknown")),
                 float(stats.get("t_wall_total", 0.0)))
+
+
+# A data function this long is compiled to C (plain -O2: IEEE arithmetic, which the refusal
+# test's NaN and infinity rely on), once per process for each problem (the key is the
+# function's serialisation): MPC's 2-D horizon-5 QP has 2200 instructions, 3.8 us in CasADi's
+# virtual machine and 1.1 us compiled (0.3 s to compile); below this length the virtual
+# machine costs under ~1.5 us and compiling is not worth its time.
+JIT_MIN_INSTRUCTIONS = 1000
+_COMPILED: dict[str, ca.Function] = {}
+
+
+def _compiled(f: ca.Function) -> ca.Function:
+    """``f`` JIT-compiled (:func:`softctl._jit.jit`) if it has ``JIT_MIN_INSTRUCTIONS`` or more,
+    else ``f``; compiled once per process per function."""
+    if f.n_instructions() < JIT_MIN_INSTRUCTIONS:
+        return f
+    key = hashlib.sha256(f.serialize().encode()).hexdigest()
+    if key not in _COMPILED:
+        _COMPILED[key] = jit(f, ({"compiler_flags": ["-O2"]},), "the QP's data function", stacklevel=5)
+    return _COMPILED[key]
 
 
 _OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.SolverStatus

@@ -28,11 +28,11 @@ limited to the range the network was trained on (anti-windup).
 from __future__ import annotations
 
 import time
-import warnings
 
 import casadi as ca
 import numpy as np
 
+from .._jit import jit
 from .._optional import require
 from ._common import JumpGate, check_bounds, plausible_moves, read_inputs, read_start
 from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
@@ -57,7 +57,7 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
     (the same function) so that each gate costs one vectorized ``tanh``. Measured here
     (2-core VM, 1-D finger network, median of 20 000 calls): 37 us with dense products and
     ``1 / (1 + exp(-z))``, 29 us with the row dots, 16.5 us with them and ``-ffast-math``
-    (:func:`_jit`). The first step of each layer starts from ``h = c = 0``, so its
+    (:data:`_JIT_FLAGS`). The first step of each layer starts from ``h = c = 0``, so its
     recurrent product is left out.
     """
     L = SEQUENCE_LENGTH
@@ -120,9 +120,10 @@ def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
     that sequence; its output, clipped to [-1, 1] (the bounds in its scale), becomes the
     newest action of ``X'`` and, unscaled, ``a``. Built once per architecture and process
     (about 2 s of C compilation): the forward pass inlined and the whole JIT-compiled to C
-    (:func:`_jit`; 15 us a call in 1-D here), unless ``compiled`` is False or no compiler
-    works, then CasADi's virtual machine (with a warning). Both compute the same function
-    (``tests/test_baselines.py`` checks them to 1e-12)."""
+    (:func:`softctl._jit.jit` with :data:`_JIT_FLAGS`; 15 us a call in 1-D here), unless
+    ``compiled`` is False or no compiler works, then CasADi's virtual machine (with a
+    warning). Both compute the same function (``tests/test_baselines.py`` checks them to
+    1e-12)."""
     key = ("step", ds, da, hidden, layers, compiled)
     if key not in _FUNCTIONS:
         forward = _lstm(ds + da, da, hidden, layers)
@@ -136,7 +137,7 @@ def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
         y = ca.fmin(ca.fmax(y, -1.0), 1.0)
         new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
         step = ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
-        _FUNCTIONS[key] = _jit(step) if compiled else step
+        _FUNCTIONS[key] = jit(step, _JIT_FLAGS, "the RNN's control step") if compiled else step
     return _FUNCTIONS[key]
 
 
@@ -147,24 +148,6 @@ def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
 # subnormal numbers survive). The plain flags are for a compiler or C library that refuses these.
 _JIT_FLAGS = ({"compiler_flags": ["-O3", "-march=native", "-ffast-math"], "linker_flags": ["-lm"]},
               {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]})
-
-
-def _jit(f: ca.Function) -> ca.Function:
-    """``f`` compiled to C, or ``f`` itself where that fails (a warning says why)."""
-    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-    error = ""
-    for flags in _JIT_FLAGS:
-        try:
-            jitted = ca.Function(f.name() + "_c", args, f.call(args),
-                                 {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                                  "jit_options": {**flags, "verbose": False}})
-            jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
-            return jitted
-        except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
-            error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    warnings.warn(f"the RNN's control step runs in CasADi's virtual machine (slower): "
-                  f"compiling it failed ({error})", RuntimeWarning, stacklevel=3)
-    return f
 
 
 class RNN:
