@@ -5,6 +5,8 @@ CasADi's virtual machine and a warning says so. Used by the RNN's control step
 
 from __future__ import annotations
 
+import os
+import tempfile
 import warnings
 from collections.abc import Sequence
 
@@ -18,7 +20,9 @@ def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int
     ``flag_sets`` that works (each a dict of the shell compiler's ``compiler_flags`` and
     ``linker_flags``), or ``f`` itself where none does, with a ``RuntimeWarning`` naming
     ``what`` and the error. The compiled function has ``f``'s inputs and outputs and a name
-    ending in ``_c``."""
+    ending in ``_c``. The generated C and the compiler's objects go to the temporary folder
+    (``tempfile.gettempdir()``), never the working one, and are removed once loaded."""
+    folder = tempfile.gettempdir() + os.sep
     symbol = ca.MX.sym if f.is_a("MXFunction") else ca.SX.sym
     args = [symbol(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     error = ""
@@ -26,7 +30,8 @@ def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int
         try:
             jitted = ca.Function(f.name() + "_c", args, f.call(args),
                                  {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                                  "jit_options": {**flags, "verbose": False}})
+                                  "jit_name": "softctl_jit", "jit_temp_suffix": True,
+                                  "jit_options": {**flags, "verbose": False, "directory": folder}})
             jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
             return jitted
         except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here

@@ -208,14 +208,21 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
 
     with ThreadPoolExecutor(4) as pool:
         runs = {name: (result, timing, log) for name, result, timing, log in pool.map(one, scenarios)}
-    clean = runs["clean"][0].mae
+    # Each run is held to 1.3x the same scenario in pure simulation (issue 10's bound), not to
+    # the clean run: two live runs of one scenario are two noise realizations (the emulator
+    # draws its noise in real time), and at 10 Hz AdapJ's MAE alone spreads 1.46x over eight
+    # of them; one clean run at 0.32 mm and a forged one at 0.44 were seen.
+    reference = simulated_mae(10, 1, float(SETTLE) * float(TRACKING))
     report = {k: (round(r.mae, 3), t["tracker_dropouts_by_reason"], t["tracker_rejected_datagrams"])
               for k, (r, t, _) in runs.items()}
+    report["simulation"] = round(reference, 3)
     print(report)
-    # the forged frame number: refused and counted, the run unchanged
-    result, timing, _ = runs["forged"]
+    assert runs["clean"][0].mae <= 1.3 * reference, report
+    # the forged frame number: refused and counted, never a measurement, the run unchanged
+    result, timing, log = runs["forged"]
     assert timing["tracker_rejected_datagrams"].get("out of order", 0) >= 1, report
-    assert result.mae <= 1.3 * clean, report
+    assert all(r["frame"] != 2**32 - 1 for r in log["samples"]), report
+    assert result.mae <= 1.3 * reference, report
     # the restart: a new stream, logged, at most 2 dropouts around it
     result, timing, log = runs["restart"]
     events = log["events"]
@@ -223,7 +230,7 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
     # (a "late" dropout is the loaded machine's stall, not the restart's: not counted here)
     lost = sum(n for reason, n in timing["tracker_dropouts_by_reason"].items() if reason != "late")
     assert timing["tracker_restarts"] == 1 and lost <= 2, report
-    assert result.mae <= 1.3 * clean, report
+    assert result.mae <= 1.3 * reference, report
     # the 200 mm glitch: one implausible dropout, in the run, and no parameter moved by it
     result, timing, log = runs["glitch"]
     assert timing["tracker_dropouts_by_reason"].get("implausible") == 1, report
@@ -232,7 +239,7 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
     assert len(k) == 1 and np.isnan(result.s[k[0] + 1]).all(), report
     assert k[0] + 2 < len(result.parameters)
     assert np.array_equal(result.parameters[k[0] + 2], result.parameters[k[0] + 1])
-    assert result.mae <= 1.3 * clean, report
+    assert result.mae <= 1.3 * reference, report
 
 
 def test_corrupted_frames_are_rejected_counted_and_the_loop_goes_on(emulator):
