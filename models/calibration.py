@@ -37,12 +37,12 @@ within 0.1 %.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 
 import casadi as ca
 import numpy as np
+
+from softctl._jit import options as jit_options
 
 __all__ = ["calibrate", "default_params"]
 
@@ -61,9 +61,7 @@ def _step(plant, compiled: bool = False) -> ca.Function:
     if key not in _INTERPRETED:
         step = _step_function(plant.model, "radau", False)
         if compiled:
-            jit = {"jit": True, "compiler": "shell",
-                   "jit_options": {"flags": [JIT_FLAGS], "verbose": False,
-                                   "directory": tempfile.gettempdir() + os.sep}}
+            jit = jit_options({"compiler_flags": [JIT_FLAGS]})     # into softctl._jit.folder()
             step = ca.Function("step", step.mx_in(), step.call(step.mx_in()), step.name_in(),
                                step.name_out(), {**jit, "der_options": jit})
         _INTERPRETED[key] = step

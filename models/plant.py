@@ -24,9 +24,7 @@ compare against.
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 
@@ -34,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from softctl._checks import as_vector
+from softctl._jit import options as jit_options
 
 __all__ = ["SymbolicModel", "SimulatedPlant"]
 
@@ -72,9 +71,7 @@ def _step_function(m: SymbolicModel, method: str, jit: bool) -> ca.Function:
     args = ("step", [x, a, p, h], [ca.vertcat(x_next, output(x_next, p))],
             ["x", "a", "p", "dt"], ["x_s_next"])
     if jit:
-        opts = {"jit": True, "compiler": "shell",
-                "jit_options": {"flags": ["-O2"], "verbose": False,
-                                "directory": tempfile.gettempdir() + os.sep}}
+        opts = jit_options({"compiler_flags": ["-O2"]})     # into softctl._jit.folder()
         try:
             return ca.Function(*args, opts)
         except RuntimeError as exc:  # a broken compiler: run interpreted instead

@@ -1,0 +1,57 @@
+"""softctl._jit: compiled CasADi functions, their fallback, and where their files go."""
+
+import os
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from softctl import _jit
+
+
+def _function():
+    x = ca.SX.sym("x", 3)
+    return ca.Function("f", [x], [ca.sin(x) * ca.sumsqr(x)])
+
+
+def test_a_compiled_function_gives_the_virtual_machines_numbers():
+    f = _function()
+    compiled = _jit.jit(f, ({"compiler_flags": ["-O2"]},), "a test function")
+    assert compiled.name() == "f_c"
+    x = np.random.default_rng(0).normal(size=3)
+    assert np.abs(np.asarray(compiled(x)) - np.asarray(f(x))).max() <= 1e-14
+
+
+def test_a_compiler_that_fails_leaves_the_function_interpreted_with_a_warning():
+    f = _function()
+    with pytest.warns(RuntimeWarning, match="a test function runs in CasADi's virtual machine"):
+        same = _jit.jit(f, ({"compiler_flags": ["--no-such-flag-for-any-compiler"]},), "a test function")
+    assert same is f
+
+
+def test_each_process_compiles_into_its_own_folder_and_removes_it_at_exit(tmp_path):
+    code = ("from softctl import _jit; import casadi as ca, os; x = ca.SX.sym('x');"
+            "_jit.jit(ca.Function('g', [x], [x * x]), ({'compiler_flags': ['-O1']},), 'g');"
+            "print(_jit.folder()); print(sorted(os.listdir(_jit.folder())))")
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    where, files = out.stdout.splitlines()
+    assert where.startswith(str(tmp_path)) and "tmp_casadi_compiler_shell" in files
+    assert not os.path.exists(where)                   # removed at exit
+    assert os.listdir(tmp_path) == []                  # and nothing else left behind
+    assert "WARNING" not in out.stderr
+
+
+def test_the_folders_of_ended_processes_are_removed_and_of_running_ones_kept(tmp_path):
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True).stdout.strip()
+    stale = tmp_path / f"softctl-jit-{ended}-abc"
+    alive = tmp_path / f"softctl-jit-{os.getppid()}-def"
+    other = tmp_path / "softctl-jit-notapid-ghi"
+    for path in (stale, alive, other):
+        path.mkdir()
+        (path / "x.so").write_bytes(b"")
+    _jit._remove_stale(str(tmp_path))
+    assert not stale.exists() and alive.exists() and other.exists()
