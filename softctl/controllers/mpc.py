@@ -194,7 +194,8 @@ class IterativeMPC:
                 self._model.update(phi, s)
             # after a missing measurement, s_{t-1} is unknown: take s_t for it
             self._s_prev, self._s = (self._s if self._pending or self._t == 0 else s), s
-            theta = np.concatenate([self._model.weights.ravel(order="F"), s, self._s_prev,
+            # the model's own weights (Fortran order: ravel is a view; .weights would copy twice)
+            theta = np.concatenate([self._model._W.ravel(order="F"), s, self._s_prev,
                                     self._a_prev, self._references(sd_next).ravel(order="F")])
             self.last_solution = self.qp.solve(theta)
             # a failed solve holds a_{t-1} (the documented safe action)
