@@ -325,8 +325,10 @@ class RNN:
 
 
 class _Scaler:
-    """Raw units <-> the network's [-1, 1]: the one place the RNN's inputs are scaled (training,
-    the CasADi forward pass, the PyTorch cross-check)."""
+    """Raw units <-> the network's [-1, 1]: the one place the RNN's scale is set (training,
+    ``predict``, the PyTorch cross-check). The compiled step (:func:`_lstm_step`) is given
+    these numbers (``RNN._scale_vector``) and applies the same ``(x - mid) / half`` to ``s_t``
+    and the target; ``tests/test_baselines.py`` checks its actions against ``predict``."""
 
     def __init__(self, s_low, s_high, action_bounds):
         self.s_low, self.s_high = np.asarray(s_low, float), np.asarray(s_high, float)
