@@ -212,7 +212,7 @@ class OnlineLinearRegression:
 
     def _window_proposal(self, filled: int):
         """The rule's step over the first ``filled`` window rows, or None if it cannot be solved."""
-        Phi, Y = self._Phi[:filled], self._Y[:filled]
+        Phi, Y = (self._Phi, self._Y) if filled == self.window else (self._Phi[:filled], self._Y[:filled])
         R = Y - Phi @ self._W
         if self.rule == "nlms":
             return self.step_size * (Phi.T @ R) / (self.damping + np.sum(Phi * Phi))
@@ -224,7 +224,7 @@ class OnlineLinearRegression:
         # the general solver, which refuses a singular one
         _, step, info = dposv(H, G, lower=0, overwrite_a=1, overwrite_b=0)
         if info == 0:
-            return self.step_size * step
+            return step if self.step_size == 1.0 else self.step_size * step     # x * 1.0 is x
         try:
             return self.step_size * np.linalg.solve(Phi.T @ Phi + self.damping * np.eye(H.shape[0]), G)
         except (np.linalg.LinAlgError, ValueError):
