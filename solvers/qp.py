@@ -148,22 +148,21 @@ class ParametricQP:
         self._finite_end = int(ends[3])   # P, H, q, A must be finite; l, u may be +-inf
         self._theta = np.zeros(theta.numel())       # theta, bound to both buffers below
         # Every backend's answer is checked against the constraints before it is called
-        # solved (Clarabel, through cvxpy, has answered "optimal" 1e31 outside a bound):
-        # constraints - lower and upper - constraints at (x, theta), through one buffer, with
-        # what _measure reads: |x|_inf (inf if an entry is not finite) and the smallest margin
-        # (NaN if one is). CasADi's fmax and fmin pass over a NaN, and it simplifies v == v
-        # away, so NaN is found by comparisons: NaN <= inf is false.
+        # solved (Clarabel, through cvxpy, has answered "optimal" 1e31 outside a bound): at
+        # (x, theta), through one buffer, |x|_inf (inf if an entry is not finite) and the
+        # smallest of constraints - lower and upper - constraints (NaN if one is). CasADi's fmax
+        # and fmin pass over a NaN, and it simplifies v == v away, so NaN is found by
+        # comparisons: NaN <= inf is false.
         margins = ca.vertcat(constraints - lower, upper - constraints)
         x_max = ca.if_else(ca.sum1(ca.fabs(x) < np.inf) == self.n, ca.mmax(ca.fabs(x)), np.inf)
         smallest = ca.SX(0.0) if m == 0 else \
             ca.if_else(ca.sum1(margins <= np.inf) == 2 * m, ca.mmin(margins), np.nan)
-        self._check = ca.Function("qp_check", [x, theta], [margins, ca.vertcat(x_max, smallest)])
-        self._check_x, self._check_out, self._check_stats = np.zeros(self.n), np.zeros(2 * m), np.zeros(2)
+        self._check = ca.Function("qp_check", [x, theta], [ca.vertcat(x_max, smallest)])
+        self._check_x, self._check_stats = np.zeros(self.n), np.zeros(2)
         self._check_buffer, self._check_evaluate = self._check.buffer()
         self._check_buffer.set_arg(0, memoryview(self._check_x))
         self._check_buffer.set_arg(1, memoryview(self._theta))
-        self._check_buffer.set_res(0, memoryview(self._check_out))
-        self._check_buffer.set_res(1, memoryview(self._check_stats))
+        self._check_buffer.set_res(0, memoryview(self._check_stats))
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))

@@ -335,18 +335,18 @@ class AdapJ:
         s, sd_next = read_inputs(s, sd_next, ds)
         s = self.gate(s)
         measured = s is not None
-        if measured and self._pending and self.learn and self._fused is not None:
-            # the common step in one call (eq. 2.12, the shift, eq. 2.9); the regressors
-            # stay valid and the next step learns from this one
-            reg, fused = self._reg, self._fused
-            rls = fused.rls
-            length, clipped = fused(phi, reg._W, self._a_prev, reg._P if rls else None, s, sd_next)
-            new = fused.current
-            reg._adopt(new[1], length, clipped, new[3] if rls else None)
-            self._phi, a = new[0], new[2]
-            self._a_prev = a
-            return a.copy()
         if measured and self._pending and self.learn:
+            fused = self._fused
+            if fused is not None:
+                # the common step in one call (eq. 2.12, the shift, eq. 2.9); the regressors
+                # stay valid and the next step learns from this one
+                reg, rls = self._reg, fused.rls
+                length, clipped = fused(phi, reg._W, self._a_prev, reg._P if rls else None, s, sd_next)
+                new = fused.current
+                reg._adopt(new[1], length, clipped, new[3] if rls else None)
+                self._phi, a = new[0], new[2]
+                self._a_prev = a
+                return a.copy()
             phi[:ds] = s                     # the state a_{t-1} actually reached
             self._reg.update(phi, self._a_prev)
         # shift the histories by one step: s_t and a_{t-1} enter

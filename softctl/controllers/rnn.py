@@ -341,14 +341,8 @@ class _Scaler:
     def into(self, out, states, actions) -> None:
         """Write the scaled ``[states, actions]`` (..., ds + da) into ``out``, in place."""
         ds = self.s_mid.size
-        out[..., :ds] = states
-        self.scale_states(out[..., :ds])
+        out[..., :ds] = (states - self.s_mid) / self.s_half
         out[..., ds:] = (actions - self.a_mid) / self.a_half
-
-    def scale_states(self, rows) -> None:
-        """Scale raw states (..., ds) in place."""
-        rows -= self.s_mid
-        rows /= self.s_half
 
     def sequence(self, X):
         ds = self.s_mid.size
