@@ -86,6 +86,15 @@ babbling steps (a 15 Hz loop at twice real time on a loaded machine: over two
 periods) moved AdapJ's fitted Jacobian by a factor of 3.5 and raised its
 spiral error by half when the step it spoiled was kept.
 
+Frames delivered late. A frame's capture time comes from its arrival, less
+the tracker's declared latency, less whatever delayed it beyond that, which
+the UDP source measures from the sender's stamps
+(:class:`~softctl.hil.tracker.CaptureClock`): a streamer that stalls holds
+frames back and then delivers them together, and timed by arrival alone the
+held frames would seem fresh (a CI run took one captured 2 ms before its
+action for the action's response). Timed by capture, a held frame is stale
+or, if it is ``s_t`` itself, makes ``a_t`` late (below): either way a dropout.
+
 Frames in order. The loop keeps the frames it has read but not yet used
 (with the tracker's ``read_all()``, every frame since the last read, oldest
 first; a source with only ``read()`` gives its newest), so each rule above
@@ -585,7 +594,8 @@ class RigPlant:
                 "serial_rejected_frames": getattr(self.valves, "n_rejected", None),
                 "serial_clamped_commands": getattr(self.valves, "n_clamped", None),
                 "tracker_rejected_datagrams": dict(getattr(self.tracker, "rejected", {})),
-                "tracker_restarts": getattr(self.tracker, "n_restarts", None)}
+                "tracker_restarts": getattr(self.tracker, "n_restarts", None),
+                **_clock_figures(getattr(self.tracker, "clock", None))}
 
     def close(self, summary: dict | None = None) -> None:
         """Vent every chamber (best effort), close the valves and the log. Idempotent."""
@@ -604,6 +614,17 @@ class RigPlant:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _clock_figures(clock) -> dict:
+    """What a source's :class:`~softctl.hil.tracker.CaptureClock` measured: whether its
+    stamps time the frames, how often they stopped keeping pace, and the frames it found
+    delivered late (beyond the declared latency)."""
+    if clock is None:
+        return {}
+    return {"tracker_stamps_trusted": clock.trusted, "tracker_clock_resets": clock.n_resets,
+            "tracker_delayed_frames": clock.n_delayed,
+            "tracker_delivery_delay_ms_max": clock.max_delay_seen * 1e3}
 
 
 def _invalid(sample: TrackerSample, reason: str) -> TrackerSample:

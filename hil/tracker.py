@@ -13,18 +13,22 @@ whichever was newest when it looked (:mod:`softctl.hil.rig`).
 captured, in seconds of *this process's* monotonic clock
 (``time.monotonic()``), so that :class:`~softctl.hil.rig.RigPlant` can tell
 a frame captured after an action was sent from one that predates it. The
-sender's own clock (``timestamp``) and frame number are kept alongside but
-never used for timing: the tracker's clock has its own offset and drift.
+sender's own clock (``timestamp``) has its own offset and drift; it is never
+read as this clock, only through :class:`CaptureClock`.
 
 - UDP: the kernel's receive timestamp (``SO_TIMESTAMPNS`` on Linux, mapped
-  from the real-time clock to the monotonic one), minus the tracker's
-  capture-to-delivery latency (``?latency_ms=`` in the URL). The default,
-  1 ms, bounds a datagram's way from the streamer's capture to this
-  socket on loopback or a quiet LAN (measured here: up to 0.55 ms on a
-  loaded 2-core machine), so that a frame captured just before an action
-  went out but delivered just after is not taken for its response; declare
-  your tracker's own latency (Vicon's is several ms) where it is larger.
-  Where the kernel gives no timestamp, the time the datagram is read.
+  from the real-time clock to the monotonic one; where the kernel gives
+  none, the time the datagram is read), minus the tracker's fixed
+  capture-to-delivery latency (``?latency_ms=`` in the URL), minus whatever
+  delayed this frame beyond it, which :class:`CaptureClock` measures from
+  the sender's stamps. The default latency, 1 ms, bounds a datagram's way
+  from the streamer's capture to this socket on loopback or a quiet LAN
+  (measured here: up to 0.55 ms on a loaded 2-core machine); declare your
+  tracker's own (Vicon's is several ms) where it is larger. Why the stamps
+  matter: a streamer (or a network) that stalls delivers a frame late, and a
+  frame timed by its arrival alone then seems captured later than it was:
+  in a CI run a 10 Hz tracker's frame, delivered some 40 ms late, was taken
+  for the response to an action sent 2 ms after its capture.
 - Vicon: the time the frame is read minus DataStream's own latency estimate
   (``GetLatencyTotal``) where the client exposes it.
 - Simulated: the monotonic clock when read (no latency).
@@ -98,7 +102,7 @@ import numpy as np
 
 from .._optional import require
 
-__all__ = ["TrackerSample", "UdpTracker", "ViconTracker", "SimulatedTracker", "open_tracker",
+__all__ = ["TrackerSample", "CaptureClock", "UdpTracker", "ViconTracker", "SimulatedTracker", "open_tracker",
            "pack_datagram", "DATAGRAM", "FrameOrder", "key_from_env"]
 
 DATAGRAM = struct.Struct("<4sIdfffB")
@@ -112,7 +116,7 @@ DEFAULT_LATENCY = 0.001     # s, capture to delivery (module docstring)
 @dataclass(frozen=True)
 class TrackerSample:
     position: np.ndarray       # (2,) mm; NaN when not valid
-    timestamp: float           # s, the tracker's own clock (kept, never used for timing)
+    timestamp: float           # s, the tracker's own clock (only read through CaptureClock)
     frame: int                 # -1 when no frame arrived
     valid: bool
     reason: str = ""           # why not valid: "no data", "occluded"
@@ -224,6 +228,115 @@ class FrameOrder:
         self.last, self.last_time, self._candidate = frame, now, None
 
 
+class CaptureClock:
+    """The capture instants of one sender's frames on this process's monotonic clock.
+
+    A frame that arrives at ``r`` (s, this clock, the declared fixed latency already
+    subtracted) was captured at ``r - j``, ``j >= 0`` being whatever delayed this frame
+    beyond that latency (the streamer's or the network's stall). Its stamp ``tau`` is the
+    capture on the sender's clock: an unknown offset, a rate off this clock's by a drift of
+    at most ``max_drift``. So ``e = r - tau`` is the offset plus ``j``, and its minimum
+    over the last ``window`` s is the offset plus the smallest delay in that window, near
+    zero: some frame in any second comes through unhindered. This is the minimum-delay
+    rule of network clock synchronisation (NTP's clock filter)::
+
+        capture = tau + min(e over the last window s)  =  r - (e - min e)
+
+    never later than ``r`` (the arrival-only estimate), earlier by the frame's measured
+    delay ``e - min e``.
+
+    The stamps are used only while they keep pace with this clock; otherwise a frame is
+    timed by its arrival, ``r``:
+
+    - *learning*: for ``window`` s after the first frame, and after every reset. At its
+      end the minima of ``e`` over its two halves must agree to within ``tolerance`` plus
+      the drift over the window (stamps that stand still, or count frames, do not);
+      else it begins again.
+    - *trusted*, until either (a) the window's minimum rises above the lowest it has been
+      by more than ``tolerance`` plus ``max_drift`` times the time since (stamps that
+      slow down or stop), or (b) every frame for ``max_delay`` s seems delayed by more
+      than ``tolerance`` (a clock stepped back: a stall delays the frames it holds up, not
+      the ones after it). Either resets the clock. So a sender's clock stepped back costs
+      at most ``max_delay`` s of frames timed too early (dropouts "stale", never a stale
+      frame taken for fresh); one stepped forward costs nothing; stamps that run fast
+      (milliseconds for seconds) make every frame the window's minimum: arrival timing.
+
+    ``reset()`` forgets the stamps; :class:`UdpTracker` calls it on a new stream.
+    """
+
+    def __init__(self, *, window: float = 1.0, tolerance: float = 0.005, max_drift: float = 1e-3,
+                 max_delay: float = 0.25):
+        if not (window > 0 and tolerance >= 0 and max_drift >= 0 and max_delay > 0):
+            raise ValueError("window and max_delay must be > 0 s, tolerance and max_drift >= 0")
+        self.window, self.tolerance, self.max_drift, self.max_delay = window, tolerance, max_drift, max_delay
+        self._minima: collections.deque = collections.deque()   # (r, e), e increasing: the minimum first
+        self.n_resets = 0           # resets after the first learning (learning that failed included)
+        self.n_delayed = 0          # frames timed earlier than their arrival by more than ``tolerance``
+        self.max_delay_seen = 0.0   # s, the largest delay measured
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stamps (a new stream, or stamps that stopped keeping pace)."""
+        self._minima.clear()
+        self._since = math.nan                  # r of the first frame of this learning
+        self._halves = [math.inf, math.inf]     # learning: the minima of e over its two halves
+        self._low = self._low_at = math.nan     # trusted: the lowest window minimum, and when
+        self._delayed_since = math.nan          # trusted: r of the first of the frames delayed in a row
+
+    @property
+    def trusted(self) -> bool:
+        """The stamps time the frames (learned and keeping pace)."""
+        return not math.isnan(self._low)
+
+    def capture(self, stamp: float, arrival: float) -> float:
+        """The capture instant (s, this clock) of a frame stamped ``stamp`` (the sender's
+        clock, s) that arrived at ``arrival`` (this clock, s, fixed latency subtracted)."""
+        if not math.isfinite(stamp):
+            return arrival
+        e = arrival - stamp
+        minima = self._minima
+        while minima and minima[-1][1] >= e:
+            minima.pop()
+        minima.append((arrival, e))
+        while minima[0][0] < arrival - self.window:
+            minima.popleft()
+        lowest = minima[0][1]
+        if not self.trusted:
+            if math.isnan(self._since):
+                self._since = arrival
+            elapsed = arrival - self._since
+            if elapsed < self.window:
+                half = int(elapsed >= self.window / 2)
+                self._halves[half] = min(self._halves[half], e)
+                return arrival
+            if abs(self._halves[1] - self._halves[0]) > self.tolerance + self.max_drift * self.window:
+                self._relearn(arrival, e)
+                return arrival
+            self._low, self._low_at = lowest, arrival
+        if lowest < self._low:
+            self._low, self._low_at = lowest, arrival
+        delay = e - lowest
+        if delay > self.tolerance:
+            if math.isnan(self._delayed_since):
+                self._delayed_since = arrival
+        else:
+            self._delayed_since = math.nan
+        if lowest - self._low > self.tolerance + self.max_drift * (arrival - self._low_at) or \
+                arrival - self._delayed_since > self.max_delay:
+            self._relearn(arrival, e)
+            return arrival
+        self.n_delayed += delay > self.tolerance
+        self.max_delay_seen = max(self.max_delay_seen, delay)
+        return arrival - delay
+
+    def _relearn(self, arrival: float, e: float) -> None:
+        """Reset, this frame the first of the new learning."""
+        self.n_resets += 1
+        self.reset()
+        self._minima.append((arrival, e))
+        self._since, self._halves[0] = arrival, e
+
+
 def _sender(text: str) -> tuple[str, int | None]:
     """``ADDR[:PORT]`` -> (IP address, port or None); a host name is resolved once."""
     host, _, port = text.rpartition(":") if text.count(":") == 1 else (text, "", "")
@@ -252,8 +365,8 @@ class UdpTracker:
         Where to listen. Loopback admits any local sender; any other address needs
         ``senders``.
     latency : float
-        The tracker's capture-to-delivery latency, s, subtracted from the receive time
-        to give ``capture_time``.
+        The tracker's fixed capture-to-delivery latency, s, subtracted from the receive
+        time; :attr:`clock` (a :class:`CaptureClock`) subtracts each frame's delay beyond it.
     senders : list of str, optional
         Who may speak, each ``ADDR`` or ``ADDR:PORT`` (the URL's ``from=``); the rest are
         refused.
@@ -276,6 +389,7 @@ class UdpTracker:
             raise ValueError(f"the tracker key must be at least {MIN_KEY_BYTES} bytes")
         self.key = key
         self.order = order or FrameOrder()
+        self.clock = CaptureClock()
         self.rejected: collections.Counter = collections.Counter()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
@@ -359,9 +473,12 @@ class UdpTracker:
             if not accepted:
                 self.rejected[reason] += 1
                 continue
-            event = f"new stream at frame {frame} (restart {self.order.n_restarts})" if reason == "restart" else ""
+            event = ""
+            if reason == "restart":
+                event = f"new stream at frame {frame} (restart {self.order.n_restarts})"
+                self.clock.reset()              # a restarted streamer may have restarted its clock
             self.n_frames += 1
-            captured = received_at - self.latency
+            captured = self.clock.capture(stamp, received_at - self.latency)
             if flags & OCCLUDED or not (math.isfinite(x) and math.isfinite(y)):
                 frames.append(_no_data("occluded", frame, stamp, captured, event))
             else:

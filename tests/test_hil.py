@@ -575,3 +575,125 @@ print(inside == [os.SCHED_OTHER, os.SCHED_OTHER], os.sched_getscheduler(0) == os
     if out.stdout.strip() == "refused":
         pytest.skip("SCHED_FIFO is not permitted here")
     assert out.stdout.split() == ["True", "True"], out.stdout
+
+
+def _stream_with_stalls(rng, rate, n, offset, drift, held):
+    """A sender's frames: capture instants (this clock), their stamps (the sender's clock:
+    ``offset``, ``drift``) and arrivals, each a little after its capture (the wire) except
+    the frames in ``held``, which a stall holds until its end ({first frame: end, s after
+    that frame's capture}; the frames between then come out together)."""
+    captures = 5.0 + np.arange(n) / rate
+    arrivals = captures + rng.exponential(0.0002, n)
+    for first, hold in held.items():
+        until = captures[first] + hold
+        stalled = (captures >= captures[first]) & (captures < until)
+        arrivals[stalled] = np.maximum(arrivals[stalled], until)
+    return captures, offset + (1 + drift) * captures, arrivals
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_capture_clock_times_held_back_frames_by_their_stamps(seed):
+    """Frames at 10-200 Hz, stamped on a clock 1000 s off this one and drifting by up to
+    +-500 ppm, a few in bursts held back 5-120 ms by stalls: once the stamps are learned
+    (1 s), every capture is found to within 0.6 ms, and never later than the arrival."""
+    from softctl.hil.tracker import CaptureClock
+    rng = np.random.default_rng(seed)
+    rate = float(rng.choice([10, 30, 100, 200]))
+    n = int(20 * rate)
+    held = {int(i): float(rng.uniform(0.005, 0.12)) for i in rng.choice(np.arange(int(rate) + 5, n), 8)}
+    drift = float(rng.uniform(-500e-6, 500e-6))
+    captures, stamps, arrivals = _stream_with_stalls(rng, rate, n, 1000.0 + rng.uniform(-1, 1), drift, held)
+    clock = CaptureClock()
+    found = np.array([clock.capture(tau, r) for tau, r in zip(stamps, arrivals)])
+    assert np.all(found <= arrivals)
+    learned = captures >= captures[0] + 1.0 + 1.0 / rate
+    error = found[learned] - captures[learned]
+    assert np.abs(error).max() <= 0.6e-3, (rate, drift, np.abs(error).max())
+    assert (arrivals - captures)[learned].max() > 5e-3           # the stalls were there to be found
+    assert clock.trusted and clock.n_resets == 0 and clock.n_delayed > 0
+
+
+@pytest.mark.parametrize("stamp", ["frozen", "frame numbers", "milliseconds", "nan"])
+def test_stamps_that_do_not_keep_pace_leave_each_frame_timed_by_its_arrival(stamp):
+    from softctl.hil.tracker import CaptureClock
+    rng = np.random.default_rng(1)
+    captures, _, arrivals = _stream_with_stalls(rng, 100, 1000, 0.0, 0.0, {300: 0.05, 600: 0.1})
+    stamps = {"frozen": np.full(1000, 7.0), "frame numbers": np.arange(1000.0),
+              "milliseconds": 1e3 * captures, "nan": np.full(1000, np.nan)}[stamp]
+    clock = CaptureClock()
+    found = np.array([clock.capture(tau, r) for tau, r in zip(stamps, arrivals)])
+    assert np.array_equal(found, arrivals)
+    assert not clock.trusted or stamp == "milliseconds"     # ms stamps: every frame is its own minimum
+
+
+def test_a_sender_clock_stepped_back_costs_at_most_a_quarter_second_of_early_frames():
+    """Stepped back 0.1 s: frames seem delayed by 0.1 s (timed early: stale, never a stale frame
+    taken for fresh) for at most max_delay, then the stamps are learned again; stepped forward
+    0.1 s: nothing is timed wrong."""
+    from softctl.hil.tracker import CaptureClock
+    rng = np.random.default_rng(2)
+    captures, stamps, arrivals = _stream_with_stalls(rng, 100, 2000, 1000.0, 0.0, {})
+    for step, early in ((-0.1, 26), (0.1, 0)):
+        shifted = stamps + step * (captures >= captures[900])
+        clock = CaptureClock()
+        found = np.array([clock.capture(tau, r) for tau, r in zip(shifted, arrivals)])
+        assert np.all(found <= arrivals)
+        assert np.sum(found - captures < -1e-3) <= early, step
+        assert np.abs(found - captures)[1300:].max() <= 0.6e-3 and clock.trusted, step
+
+
+def test_a_frame_a_stalled_rig_held_back_past_the_action_is_never_its_response(tmp_path):
+    """Live, over UDP loopback: a 20 Hz streamer stamping on its own clock, and a valve board,
+    stall together, as one emulator process starved of CPU does (the CI run of issue 10's
+    failure): frame H-1 comes out 20 ms after its capture, H 40 ms after its own, H+1 16 ms
+    after its own, and the board's reply to the action sent on H takes 15 ms. That action
+    goes out 55 ms after H's
+    capture, after H+1's; timed by arrival alone, H and H+1 would seem captured 39 and 15 ms
+    later than they were, the action not late, and H+1 its fresh response. Timed by their
+    stamps: H+1 is stale, and the next frame answers a late action (a dropout); by the
+    streamer's own record no measurement was captured before its action."""
+    import threading
+
+    from softctl.hil.rig import RigPlant
+    from softctl.hil.tracker import UdpTracker, pack_datagram
+
+    tracker = UdpTracker("127.0.0.1", 0)
+    t0, period, n, h = time.monotonic() + 0.05, 0.05, 80, 50
+    captures = t0 + period * np.arange(n)
+    sends = captures + 0.0002
+    sends[h - 1], sends[h], sends[h + 1] = captures[h - 1] + 0.020, captures[h] + 0.040, captures[h] + 0.066
+    stall = (captures[h] + 0.035, captures[h] + 0.048)      # when the board is slow to reply
+
+    def stream():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for i in range(n):
+                while time.monotonic() < sends[i]:
+                    time.sleep(max(0.0, min(sends[i] - time.monotonic() - 0.001, 0.01)))
+                s.sendto(pack_datagram(i + 1, 1000.0 + captures[i], 1.0, 2.0), tracker.address)
+
+    class SlowValves(FakeValves):
+        def send(self, setpoints):
+            if stall[0] < time.monotonic() < stall[1]:
+                time.sleep(0.015)
+            return super().send(setpoints)
+
+    thread = threading.Thread(target=stream, daemon=True)
+    thread.start()
+    rig = RigPlant(SlowValves(), tracker, dt=period, settle=0.4, pacing="tracker", max_dropouts=100,
+                   origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6), log=tmp_path / "log.jsonl")
+    rig.reset()
+    while time.monotonic() < captures[-1] - 2 * period:
+        rig.step([0.0, 0.0])
+    timing = rig.timing()
+    rig.close()
+    thread.join()
+    tracker.close()
+    samples = read_log(tmp_path / "log.jsonl")["samples"]
+    valid = [s for s in samples if s["valid"]]
+    early = [(s["frame"], s["sent_time"] - captures[s["frame"] - 1]) for s in valid
+             if captures[s["frame"] - 1] < s["sent_time"]]
+    assert not early, (early, timing)
+    assert [s["frame"] for s in samples if not s["valid"]] == [h + 3], timing   # H+2, answering late
+    assert timing["tracker_dropouts_by_reason"] == {"late": 1}, timing
+    assert timing["tracker_stamps_trusted"] and timing["tracker_delayed_frames"] >= 3, timing
+    assert 38 <= timing["tracker_delivery_delay_ms_max"] <= 42, timing
