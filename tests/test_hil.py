@@ -163,7 +163,10 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         sim = simulated_mae(rate, seed, float(SETTLE) * float(TRACKING), drop)
         return case, json.loads((out / "result.json").read_text())["mae_mm"], sim, timing, len(samples)
 
-    with ThreadPoolExecutor(4) as pool:
+    # 5 at once: 4 rounds of about 45 s. Each emulator and loop pair takes about a tenth of a
+    # core. (7 at once took 157 s against 218 s for 4, but its rig/simulation ratios spread to
+    # 0.77-1.23x against 0.80-1.15x: too near the 1.3x bound for a shared machine.)
+    with ThreadPoolExecutor(5) as pool:
         results = list(pool.map(one, scenarios))
     table = "\n".join(f"loop {c[0]:>2} Hz tracker {c[1]:>3} Hz seed {c[2]} {' '.join(c[3]):<24} "
                       f"rig {mae:.3f} sim {sim:.3f} ({mae / sim:.2f}x) pacing {t['pacing']} "
