@@ -16,7 +16,9 @@ Goal on an idle machine: at 100 Hz, p99 jitter <= 1 ms, no overruns, no dropouts
 2-core VM this was written on, the plain idle loop meets the p99 but loses 1 to 4 steps in
 6000 to stalls of 5-20 ms that the bare wait loop shows too; the "idle + realtime" row is
 the same loop with ``--realtime``. Jitter is the
-wake-up's lateness after its tick (clock pacing) or after its frame's arrival (tracker pacing);
+wake-up's lateness after its tick (clock pacing) or after its frame's due arrival (tracker
+pacing: capture plus the declared latency, so a frame the emulator's thread held back adds
+the hold);
 an overrun is a step that began after its tick or frame; age is a measurement's time from
 capture to use; "late" is each action's time after its measurement was due (beyond half a
 period, the next measurement is a dropout "late": softctl.hil.rig).

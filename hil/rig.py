@@ -30,7 +30,8 @@ Pacing: what sets the instant of ``s_{t+1}``.
   runs at (or at a small multiple of) the control rate, where the phase
   between two free-running clocks would otherwise decide whether a frame
   predates the action. Jitter is the pick-up's lateness after the frame's
-  arrival; an overrun is a step entered after its frame had arrived.
+  due arrival (its capture plus the declared latency: a frame held back
+  on its way adds the hold); an overrun is a step entered after then.
 - ``"clock"``: fixed-rate ticks at ``t0 + k dt`` on the monotonic clock
   (sleep, then spin the last ``spin`` s), for a tracker whose rate is not a
   whole multiple of the control rate (a 100 Hz Vicon and 8 or 15 Hz
@@ -75,7 +76,8 @@ Late actions. ``s_{t+1}`` answers ``a_t`` only if ``a_t`` went out soon after
 machine busy elsewhere), ``a_{t-1}`` is held for part of the next interval
 and ``s_{t+1} - s_t`` is not the response to one period of ``a_t``. In every
 pacing, when ``a_t`` is sent more than ``max_lateness`` (half the period)
-after ``s_t`` was due (its tick, or its frame's arrival if later),
+after ``s_t`` was due (its tick, or its frame's due arrival if later:
+its capture plus the declared latency),
 ``s_{t+1}`` is a dropout with reason ``"late"``: the controllers hold and
 learn nothing from it, and a fit on babbling leaves out the rows it is in.
 Half: beyond it ``a_{t-1}``, not ``a_t``, drove most of the interval. (A
