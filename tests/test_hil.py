@@ -90,10 +90,10 @@ class VentedManipulator:
     state_dim = action_dim = 2
     name, preset = "pneumatic", PRESET   # initialised as `hil run --tuned-for pneumatic:smooth` is
 
-    def __init__(self, dt, seed, settle, drop=0.0):
+    def __init__(self, dt, seed, settle, lost=()):
         self.plant = PneumaticManipulator(dt=dt, seed=seed, preset=PRESET)
         self.dt, self.settle, self.started = dt, settle, False
-        self.drop, self.rng = drop, np.random.default_rng(seed)
+        self.lost, self.steps = list(lost), 0
 
     def reset(self, seed=None):
         if not self.started:
@@ -105,14 +105,24 @@ class VentedManipulator:
 
     def step(self, a):
         s = self.plant.step(a)
-        return np.full(2, np.nan) if self.rng.random() < self.drop else s
+        lost = self.steps < len(self.lost) and self.lost[self.steps]
+        self.steps += 1
+        return np.full(2, np.nan) if lost else s
 
 
-def simulated_mae(rate, seed, settle, drop=0.0):
-    """The same scenario in pure simulation: babble, vent, run the spiral (losing a fraction
-    ``drop`` of the measurements, as the emulator's tracker does with ``--tracker-drop``)."""
-    plant = VentedManipulator(1 / rate, seed, settle, drop)
-    return softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral(dt=1 / rate), seed=seed).mae
+def simulated_mae(rate, seed, settle, samples=None):
+    """The same scenario in pure simulation: babble, vent, run the spiral; with a rig run's
+    log ``samples``, the same measurements lost at the same steps (babbling's, then the run's).
+
+    Paired so: which steps lose their measurement moves AdapJ's MAE by more than the loop's
+    timing does. With 5 % of frames dropped, a simulation drawing its own 5 % scored 0.849 mm
+    while the rig runs scored 1.03-1.36 mm, their own drops' luck (a CI run failed the 1.5x
+    bound so, with no other dropout in it)."""
+    lost = [not s["valid"] for s in samples] if samples is not None else []
+    plant = VentedManipulator(1 / rate, seed, settle, lost)
+    mae = softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral(dt=1 / rate), seed=seed).mae
+    assert samples is None or plant.steps == len(lost), (plant.steps, len(lost))   # step for step
+    return mae
 
 
 # The tracker's own clock, as the emulator stamps its datagrams: far off the loop's and drifting,
@@ -159,8 +169,7 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         assert done.returncode == 0, (case, done.stderr)
         samples = check_fresh(out)
         timing = json.loads((out / "timing.json").read_text())
-        drop = float(faults[1]) if "--tracker-drop" in faults else 0.0
-        sim = simulated_mae(rate, seed, float(SETTLE) * float(TRACKING), drop)
+        sim = simulated_mae(rate, seed, float(SETTLE) * float(TRACKING), samples)
         return case, json.loads((out / "result.json").read_text())["mae_mm"], sim, timing, len(samples)
 
     # 5 at once: 4 rounds of about 45 s. Each emulator and loop pair takes about a tenth of a
@@ -207,25 +216,27 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
             emu.stop()
         assert proc.returncode == 0, (name, err)
         log = read_log(out / "log.jsonl")
-        return name, softctl.Result.load(out), json.loads((out / "timing.json").read_text()), log
+        sim = simulated_mae(10, 1, float(SETTLE) * float(TRACKING), log["samples"])
+        return name, softctl.Result.load(out), json.loads((out / "timing.json").read_text()), log, sim
 
     with ThreadPoolExecutor(4) as pool:
-        runs = {name: (result, timing, log) for name, result, timing, log in pool.map(one, scenarios)}
-    # Each run is held to 1.3x the same scenario in pure simulation (issue 10's bound), not to
-    # the clean run: two live runs of one scenario are two noise realizations (the emulator
-    # draws its noise in real time), and at 10 Hz AdapJ's MAE alone spreads 1.46x over eight
-    # of them; one clean run at 0.32 mm and a forged one at 0.44 were seen.
-    reference = simulated_mae(10, 1, float(SETTLE) * float(TRACKING))
-    report = {k: (round(r.mae, 3), t["tracker_dropouts_by_reason"], t["tracker_rejected_datagrams"])
-              for k, (r, t, _) in runs.items()}
-    report["simulation"] = round(reference, 3)
+        done = list(pool.map(one, scenarios))
+    runs = {name: (result, timing, log) for name, result, timing, log, _ in done}
+    reference = {name: sim for name, *_, sim in done}
+    # Each run is held to 1.3x the same scenario in pure simulation (issue 10's bound), with
+    # the same measurements lost (simulated_mae), not to the clean run: two live runs of one
+    # scenario are two noise realizations (the emulator draws its noise in real time), and at
+    # 10 Hz AdapJ's MAE alone spreads 1.46x over eight of them; one clean run at 0.32 mm and
+    # a forged one at 0.44 were seen.
+    report = {k: (round(r.mae, 3), round(reference[k], 3), t["tracker_dropouts_by_reason"],
+                  t["tracker_rejected_datagrams"]) for k, (r, t, _) in runs.items()}
     print(report)
-    assert runs["clean"][0].mae <= 1.3 * reference, report
+    assert runs["clean"][0].mae <= 1.3 * reference["clean"], report
     # the forged frame number: refused and counted, never a measurement, the run unchanged
     result, timing, log = runs["forged"]
     assert timing["tracker_rejected_datagrams"].get("out of order", 0) >= 1, report
     assert all(r["frame"] != 2**32 - 1 for r in log["samples"]), report
-    assert result.mae <= 1.3 * reference, report
+    assert result.mae <= 1.3 * reference["forged"], report
     # the restart: a new stream, logged, at most 2 dropouts around it
     result, timing, log = runs["restart"]
     events = log["events"]
@@ -233,7 +244,7 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
     # (a "late" dropout is the loaded machine's stall, not the restart's: not counted here)
     lost = sum(n for reason, n in timing["tracker_dropouts_by_reason"].items() if reason != "late")
     assert timing["tracker_restarts"] == 1 and lost <= 2, report
-    assert result.mae <= 1.3 * reference, report
+    assert result.mae <= 1.3 * reference["restart"], report
     # the 200 mm glitch: one implausible dropout, in the run, and no parameter moved by it
     result, timing, log = runs["glitch"]
     assert timing["tracker_dropouts_by_reason"].get("implausible") == 1, report
@@ -242,7 +253,7 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
     assert len(k) == 1 and np.isnan(result.s[k[0] + 1]).all(), report
     assert k[0] + 2 < len(result.parameters)
     assert np.array_equal(result.parameters[k[0] + 2], result.parameters[k[0] + 1])
-    assert result.mae <= 1.3 * reference, report
+    assert result.mae <= 1.3 * reference["glitch"], report
 
 
 def test_corrupted_frames_are_rejected_counted_and_the_loop_goes_on(emulator):
