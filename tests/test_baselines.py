@@ -202,6 +202,43 @@ def test_ifc_accumulates_the_error_into_the_target(finger_data):
     assert ifc.compensation[0] == pytest.approx(4.0)
 
 
+@pytest.mark.parametrize("plant_fixture", ["arx_1d", "arx_2d"])
+def test_ifc_is_the_rnn_on_a_target_shifted_by_its_clipped_integral(plant_fixture, request):
+    """Against the definition, kept here by hand on a second RNN with the same weights: the
+    integral c_t = clip(c_{t-1} + gain (sd_t - s_t), -half range, +half range), the network
+    given sd_{t+1} + c_t; held (and the integral untouched) on a missing measurement."""
+    plant = request.getfixturevalue(plant_fixture)
+    ds = plant.state_dim
+    rng = np.random.default_rng(ds)
+    data = softctl.babble(plant, 300, seed=ds)
+    rnn = RNN.fit(data, 300, max_epochs=1)
+    ifc, twin = IFC(rnn, gain=0.7), RNN.fit(data, 300, max_epochs=1)
+    half = rnn.state_half_range
+    mid = (np.nanmax(data.s, axis=0) + np.nanmin(data.s, axis=0)) / 2
+    ifc.reset(mid)
+    twin.reset(mid)
+    c, previous, clipped, walk = np.zeros(ds), None, 0, mid.copy()
+    for t in range(60):
+        # s walks in small steps inside the trained range (the outlier gate passes it); the
+        # targets lie far off, so that the integral runs into its bound and back
+        walk = np.clip(walk + rng.normal(0, 0.02 * half), mid - 0.8 * half, mid + 0.8 * half)
+        s = walk.copy() if t % 13 != 5 else np.full(ds, np.nan)
+        sd = mid + half * (3.0 if (t // 20) % 2 == 0 else -3.0) * rng.uniform(0.5, 1.0, ds)
+        a = ifc.act(s, sd)
+        if np.isnan(s).any():
+            expected = twin.act(s, sd)
+        else:
+            if previous is not None:
+                raw = c + 0.7 * (previous - s)
+                c = np.clip(raw, -half, half)
+                clipped += int(np.any(raw != c))
+            previous = sd
+            expected = twin.act(s, sd + c)
+        assert np.array_equal(a, expected), t
+        assert np.array_equal(ifc.compensation, c), t
+    assert clipped > 5                       # the anti-windup bound was met, not only the interior
+
+
 def test_the_compiled_lstm_step_is_the_virtual_machines_to_1e12():
     from softctl.controllers.rnn import SEQUENCE_LENGTH, _lstm_step
     rng = np.random.default_rng(3)

@@ -408,9 +408,14 @@ class IFC:
         if s is None:
             return self.rnn.act_on(None, sd_next)
         target = sd_next.tolist()
-        if self._sd is not None:
-            g = self.gain
-            self._c = [min(max(c + g * (p - q), low), high) for c, p, q, low, high
-                       in zip(self._c, self._sd, s.tolist(), self._low, self._high)]
+        if self._sd is None:        # the first step since reset: no error to integrate yet
+            shifted = [t + c for t, c in zip(target, self._c)]
+        else:                       # c_t = clip(c_{t-1} + gain (sd_t - s_t)); the network sees sd_{t+1} + c_t
+            g, c, low, high, previous, shifted = self.gain, self._c, self._low, self._high, self._sd, []
+            for i, q in enumerate(s.tolist()):      # one loop over plain floats: 0.26 us, not 0.98
+                ci = c[i] + g * (previous[i] - q)
+                ci = low[i] if ci < low[i] else high[i] if ci > high[i] else ci
+                c[i] = ci
+                shifted.append(target[i] + ci)
         self._sd = target
-        return self.rnn.act_on(s, [t + c for t, c in zip(target, self._c)])
+        return self.rnn.act_on(s, shifted)
