@@ -310,31 +310,28 @@ class CaptureClock:
                 self._halves[half] = min(self._halves[half], e)
                 return arrival
             if abs(self._halves[1] - self._halves[0]) > self.tolerance + self.max_drift * self.window:
-                self._relearn(arrival, e)
-                return arrival
+                return self._relearn(stamp, arrival)
             self._low, self._low_at = lowest, arrival
         if lowest < self._low:
             self._low, self._low_at = lowest, arrival
         delay = e - lowest
-        if delay > self.tolerance:
-            if math.isnan(self._delayed_since):
-                self._delayed_since = arrival
-        else:
+        held = delay > self.tolerance
+        if not held:
             self._delayed_since = math.nan
+        elif math.isnan(self._delayed_since):
+            self._delayed_since = arrival
         if lowest - self._low > self.tolerance + self.max_drift * (arrival - self._low_at) or \
                 arrival - self._delayed_since > self.max_delay:
-            self._relearn(arrival, e)
-            return arrival
-        self.n_delayed += delay > self.tolerance
+            return self._relearn(stamp, arrival)
+        self.n_delayed += held
         self.max_delay_seen = max(self.max_delay_seen, delay)
         return arrival - delay
 
-    def _relearn(self, arrival: float, e: float) -> None:
-        """Reset, this frame the first of the new learning."""
+    def _relearn(self, stamp: float, arrival: float) -> float:
+        """Reset; this frame is the first of the new learning (timed by its arrival)."""
         self.n_resets += 1
         self.reset()
-        self._minima.append((arrival, e))
-        self._since, self._halves[0] = arrival, e
+        return self.capture(stamp, arrival)
 
 
 def _sender(text: str) -> tuple[str, int | None]:
