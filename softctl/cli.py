@@ -466,6 +466,18 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+
+class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default beside its help, unless the help already says it or there is none
+    to say (a default of None means "decided at run time", which the help explains)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default is None or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softctl",
@@ -481,7 +493,7 @@ def _parser() -> argparse.ArgumentParser:
                     "then its own fit), close the loop on a task, print MAE ± std (mm), "
                     "compute time per step, parameter count and fit time, and write "
                     "OUT/result.json, OUT/result.npz and OUT/tracking.png.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     run.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
     run.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS), help="controller")
     run.add_argument("--task", default=None, choices=sorted(TASKS),
@@ -514,7 +526,7 @@ def _parser() -> argparse.ArgumentParser:
                     "MPC: least squares on 5000) on a recording, write OUT/fit.json and, with "
                     "--save, a controller file that `softctl run` and `softctl hil run` take with "
                     "--controller-file.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     _add_data_options(fit)
     fit.add_argument("--controller", default="adapj", choices=("adapj", "mpc"))
     fit.add_argument("--samples", type=int, default=None,
@@ -532,7 +544,7 @@ def _parser() -> argparse.ArgumentParser:
                     "them on the held-out rest: free-run simulation fit (per output), one-step fit, "
                     "residual whiteness, AIC; choose an order and write OUT/identify.json, the "
                     "model (model.json: state space and transfer function) and plots.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     _add_data_options(ident)
     ident.add_argument("--orders", default="1:3", help="orders to try: 1:3 or 1,2,4")
     ident.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
@@ -546,7 +558,7 @@ def _parser() -> argparse.ArgumentParser:
                     "with the plant's own step function, solved by IPOPT. Write "
                     "OUT/calibration.json (params, standard errors, free-run fits of the model and "
                     "of the best ARX on the held-out part) and plots.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     _add_data_options(cal)
     cal.add_argument("--plant", required=True, choices=sorted(PLANTS), help="the model to calibrate")
     cal.add_argument("--preset", default=None, help=_PRESET_HELP)
@@ -565,7 +577,7 @@ def _parser() -> argparse.ArgumentParser:
         "reproduce", help="regenerate one of the paper's results in simulation",
         description="Regenerate a table or figure of the paper in simulation, print our numbers "
                     "beside the paper's, and write OUT/NAME.json, OUT/NAME.md and the figure.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"], help="what to reproduce")
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -584,7 +596,7 @@ def _parser() -> argparse.ArgumentParser:
                     "data), and for an AdapJ run analyse the controller, its implied model and the "
                     "closed loop; write OUT/analysis.json, OUT/analysis.md and plots. With --data "
                     "FILE instead of a run: the identification of that recording alone.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     analyze.add_argument("run_dir", type=Path, nargs="?", default=None,
                          help="a folder written by softctl run or softctl hil run")
     _add_data_options(analyze, required=False)
@@ -601,7 +613,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Speak the valve firmware's protocol on a pseudo-terminal (--serial pty) or a "
                     "TCP port (--serial tcp://127.0.0.1:PORT), with the simulated manipulator behind "
                     "it, and stream its end position over UDP. Prints the serial address to connect to.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     emulate.add_argument("--serial", default="pty", help="pty, or tcp://host:port")
     emulate.add_argument("--tracker", default="udp://127.0.0.1:9000",
                          help="where to send tracker frames; ?key_env=NAME signs them (format v2) "
@@ -642,7 +654,7 @@ def _parser() -> argparse.ArgumentParser:
                     "initialise the controller, run the task at --rate Hz, and write the result "
                     "files of `softctl run` plus timing.json and the sample log log.jsonl. "
                     "Every chamber is vented on any exit (end, error, Ctrl-C, SIGTERM).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     hil_run_parser.add_argument("--serial", required=True, help="the valve board's serial URL")
     hil_run_parser.add_argument("--tracker", required=True,
                                 help="udp://host:port[?from=ADDR[:PORT]&key_env=NAME&latency_ms=L] or "
@@ -688,7 +700,7 @@ def _parser() -> argparse.ArgumentParser:
         "replay", help="summarise and plot a rig run's sample log",
         description="Read a log.jsonl written by `softctl hil run` (complete or cut short by a "
                     "crash), print its summary and draw its plots.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     replay_parser.add_argument("log", type=Path)
     replay_parser.add_argument("--out", type=Path, default=None,
                                help="folder for the plot (default: next to the log)")
@@ -699,7 +711,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Run every case of a sweep configuration (see examples/sweep_finger.toml) "
                     "on local processes or a Dask cluster. Each finished case is written to "
                     "OUT/cases/ at once; running the same command again resumes.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     sweep.add_argument("config", type=Path, help="the sweep's TOML file")
     sweep.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output folder")
     sweep.add_argument("--n-jobs", type=int, default=-1, help="local worker processes (-1: all cores)")
@@ -720,7 +732,7 @@ def _parser() -> argparse.ArgumentParser:
         description="The tuning procedure of softctl.tuning: the same budget of closed-loop "
                     "runs for every controller, on softctl.tasks.tuning(), lowest MAE wins. "
                     "Writes OUT/tuning_NAME.json with every trial.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     tune.add_argument("--controller", default="all",
                       help=f"one of {sorted(SEARCH_SPACES)}, several joined by commas, or all")
     tune.add_argument("--plant", default="finger", choices=sorted(PLANTS))

@@ -90,15 +90,15 @@ class VentedManipulator:
     state_dim = action_dim = 2
     name, preset = "pneumatic", PRESET   # initialised as `hil run --tuned-for pneumatic:smooth` is
 
-    def __init__(self, dt, seed, settle, lost=()):
-        self.plant = PneumaticManipulator(dt=dt, seed=seed, preset=PRESET)
+    def __init__(self, dt, settle, lost=(), noise_seed=0):
+        self.plant = PneumaticManipulator(dt=dt, seed=noise_seed, preset=PRESET)
         self.dt, self.settle, self.started = dt, settle, False
         self.lost, self.steps = list(lost), 0
 
     def reset(self, seed=None):
-        if not self.started:
+        if not self.started:            # the tracker noise is the constructor's (noise_seed)
             self.started = True
-            return self.plant.reset(seed)
+            return self.plant.reset()
         for _ in range(max(1, round(self.settle / self.dt))):
             s = self.plant.step(np.zeros(2))
         return s
@@ -110,19 +110,34 @@ class VentedManipulator:
         return np.full(2, np.nan) if lost else s
 
 
-def simulated_mae(rate, seed, settle, samples=None):
-    """The same scenario in pure simulation: babble, vent, run the spiral; with a rig run's
-    log ``samples``, the same measurements lost at the same steps (babbling's, then the run's).
+# How many draws of the tracker noise the simulated reference averages over (below).
+REALIZATIONS = 32
 
-    Paired so: which steps lose their measurement moves AdapJ's MAE by more than the loop's
-    timing does. With 5 % of frames dropped, a simulation drawing its own 5 % scored 0.849 mm
-    while the rig runs scored 1.03-1.36 mm, their own drops' luck (a CI run failed the 1.5x
-    bound so, with no other dropout in it)."""
+
+def simulated_mae(rate, settle, samples=None, realizations=REALIZATIONS):
+    """The same scenario in pure simulation, its expected MAE: babble, vent, run the spiral,
+    averaged over ``realizations`` draws of the tracker noise; with a rig run's log ``samples``,
+    the same measurements lost at the same steps (babbling's, then the run's).
+
+    Averaged so: at 10 Hz AdapJ's MAE alone spreads widely over noise draws (300 of them:
+    mean 0.445 mm, sd 0.062, 0.298-0.577; 5 above 1.25x the mean, none above 1.3x). A live
+    run is one more draw, its noise drawn in real time; held to 1.3x one other draw, a faithful
+    run fails by the reference's luck (a CI run: 0.566 against one draw of 0.424, 1.33x). Held to
+    1.3x the mean, it fails only as rarely as the 300 draws never did, and a stale frame taken
+    for the response (1.37x at the mildest in issue 10's table) still fails.
+
+    Paired on the lost steps so: which steps lose their measurement moves AdapJ's MAE by more
+    than the loop's timing does. With 5 % of frames dropped, a simulation drawing its own 5 %
+    scored 0.849 mm while the rig runs scored 1.03-1.36 mm, their own drops' luck (a CI run
+    failed the 1.5x bound so, with no other dropout in it)."""
     lost = [not s["valid"] for s in samples] if samples is not None else []
-    plant = VentedManipulator(1 / rate, seed, settle, lost)
-    mae = softctl.run(plant, make_controller("adapj", plant), softctl.tasks.spiral(dt=1 / rate), seed=seed).mae
-    assert samples is None or plant.steps == len(lost), (plant.steps, len(lost))   # step for step
-    return mae
+    maes = []
+    for k in range(realizations):
+        plant = VentedManipulator(1 / rate, settle, lost, noise_seed=1000 + k)
+        task = softctl.tasks.spiral(dt=1 / rate)
+        maes.append(softctl.run(plant, make_controller("adapj", plant), task).mae)
+        assert samples is None or plant.steps == len(lost), (plant.steps, len(lost))   # step for step
+    return float(np.mean(maes))
 
 
 # The tracker's own clock, as the emulator stamps its datagrams: far off the loop's and drifting,
@@ -169,14 +184,18 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         assert done.returncode == 0, (case, done.stderr)
         samples = check_fresh(out)
         timing = json.loads((out / "timing.json").read_text())
-        sim = simulated_mae(rate, seed, float(SETTLE) * float(TRACKING), samples)
-        return case, json.loads((out / "result.json").read_text())["mae_mm"], sim, timing, len(samples)
+        return case, json.loads((out / "result.json").read_text())["mae_mm"], samples, timing
 
-    # 5 at once: 4 rounds of about 45 s. Each emulator and loop pair takes about a tenth of a
-    # core. (7 at once took 157 s against 218 s for 4, but its rig/simulation ratios spread to
-    # 0.77-1.23x against 0.80-1.15x: too near the 1.3x bound for a shared machine.)
-    with ThreadPoolExecutor(5) as pool:
-        results = list(pool.map(one, scenarios))
+    def reference(run):         # after the live runs: their loops do not share the CPU with it
+        case, mae, samples, timing = run
+        return case, mae, simulated_mae(case[0], float(SETTLE) * float(TRACKING), samples), timing, len(samples)
+
+    # 7 at once: 3 rounds of about 45 s, then the references (about 30 s). Each emulator and
+    # loop pair takes about a tenth of a core. (Against one noise draw each, 7 at once spread
+    # the rig/simulation ratios to 0.77-1.23x, 4 at once to 0.80-1.15x; against the mean of 32
+    # draws, 7 at once gave 0.87-1.17x.)
+    with ThreadPoolExecutor(7) as pool:
+        results = [reference(run) for run in list(pool.map(one, scenarios))]
     table = "\n".join(f"loop {c[0]:>2} Hz tracker {c[1]:>3} Hz seed {c[2]} {' '.join(c[3]):<24} "
                       f"rig {mae:.3f} sim {sim:.3f} ({mae / sim:.2f}x) pacing {t['pacing']} "
                       f"dropouts {t['tracker_dropouts_by_reason']} age p99 {t['age_ms_p99']:.2f} ms"
@@ -215,19 +234,17 @@ def test_a_forged_frame_number_a_streamer_restart_and_a_glitch_neither_stop_nor_
         finally:
             emu.stop()
         assert proc.returncode == 0, (name, err)
-        log = read_log(out / "log.jsonl")
-        sim = simulated_mae(10, 1, float(SETTLE) * float(TRACKING), log["samples"])
-        return name, softctl.Result.load(out), json.loads((out / "timing.json").read_text()), log, sim
+        return name, softctl.Result.load(out), json.loads((out / "timing.json").read_text()), read_log(out / "log.jsonl")
 
     with ThreadPoolExecutor(4) as pool:
         done = list(pool.map(one, scenarios))
-    runs = {name: (result, timing, log) for name, result, timing, log, _ in done}
-    reference = {name: sim for name, *_, sim in done}
+    runs = {name: (result, timing, log) for name, result, timing, log in done}
     # Each run is held to 1.3x the same scenario in pure simulation (issue 10's bound), with
-    # the same measurements lost (simulated_mae), not to the clean run: two live runs of one
-    # scenario are two noise realizations (the emulator draws its noise in real time), and at
-    # 10 Hz AdapJ's MAE alone spreads 1.46x over eight of them; one clean run at 0.32 mm and
-    # a forged one at 0.44 were seen.
+    # the same measurements lost, its mean over noise draws (simulated_mae), not to the clean
+    # run: two live runs of one scenario are two noise draws (the emulator draws its noise in
+    # real time); one clean run at 0.32 mm and a forged one at 0.44 were seen.
+    settle = float(SETTLE) * float(TRACKING)
+    reference = {name: simulated_mae(10, settle, log["samples"]) for name, (_, _, log) in runs.items()}
     report = {k: (round(r.mae, 3), round(reference[k], 3), t["tracker_dropouts_by_reason"],
                   t["tracker_rejected_datagrams"]) for k, (r, t, _) in runs.items()}
     print(report)
