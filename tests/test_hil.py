@@ -1,6 +1,7 @@
 """The HIL path end to end: the rig emulator (a subprocess, over TCP and UDP on loopback), the
 serial driver, the tracker, RigPlant, the log, and `softctl hil run` / `softctl replay`."""
 
+import functools
 import json
 import os
 import signal
@@ -123,20 +124,27 @@ def simulated_mae(rate, settle, samples=None, realizations=REALIZATIONS):
     mean 0.445 mm, sd 0.062, 0.298-0.577; 5 above 1.25x the mean, none above 1.3x). A live
     run is one more draw, its noise drawn in real time; held to 1.3x one other draw, a faithful
     run fails by the reference's luck (a CI run: 0.566 against one draw of 0.424, 1.33x). Held to
-    1.3x the mean, it fails only as rarely as the 300 draws never did, and a stale frame taken
-    for the response (1.37x at the mildest in issue 10's table) still fails.
+    1.3x the mean, none of the 300 draws would fail, and a stale frame taken for the response
+    (1.37x at the mildest in issue 10's table) still does.
 
     Paired on the lost steps so: which steps lose their measurement moves AdapJ's MAE by more
     than the loop's timing does. With 5 % of frames dropped, a simulation drawing its own 5 %
     scored 0.849 mm while the rig runs scored 1.03-1.36 mm, their own drops' luck (a CI run
     failed the 1.5x bound so, with no other dropout in it)."""
-    lost = [not s["valid"] for s in samples] if samples is not None else []
+    lost = tuple(not s["valid"] for s in samples) if samples is not None else None
+    return _mean_simulated_mae(rate, settle, lost, realizations)
+
+
+@functools.lru_cache(maxsize=None)
+def _mean_simulated_mae(rate, settle, lost, realizations):
+    """simulated_mae's (about 1.3 s for 32 draws at 10 Hz), once per pattern of lost steps:
+    half of the rate test's runs lose none."""
     maes = []
     for k in range(realizations):
-        plant = VentedManipulator(1 / rate, settle, lost, noise_seed=1000 + k)
+        plant = VentedManipulator(1 / rate, settle, lost or (), noise_seed=1000 + k)
         task = softctl.tasks.spiral(dt=1 / rate)
         maes.append(softctl.run(plant, make_controller("adapj", plant), task).mae)
-        assert samples is None or plant.steps == len(lost), (plant.steps, len(lost))   # step for step
+        assert lost is None or plant.steps == len(lost), (plant.steps, len(lost))   # step for step
     return float(np.mean(maes))
 
 
