@@ -77,12 +77,13 @@ def options(flags: dict) -> dict:
             "jit_options": {**flags, "verbose": False, "directory": where, "cleanup": False}}
 
 
-def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int = 3) -> ca.Function:
+def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int = 3,
+        instead: str = "runs in CasADi's virtual machine (slower)") -> ca.Function:
     """``f`` compiled to C (compiled now, not on its first call) with the first of
     ``flag_sets`` that works (each a dict of the shell compiler's ``compiler_flags`` and
     ``linker_flags``), or ``f`` itself where none does, with a ``RuntimeWarning`` naming
-    ``what`` and the error. The compiled function has ``f``'s inputs and outputs and a name
-    ending in ``_c``."""
+    ``what``, what happens ``instead`` and the error. The compiled function has ``f``'s inputs
+    and outputs and a name ending in ``_c``."""
     symbol = ca.MX.sym if f.is_a("MXFunction") else ca.SX.sym
     args = [symbol(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     error = ""
@@ -93,6 +94,6 @@ def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int
             return jitted
         except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
             error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    warnings.warn(f"{what} runs in CasADi's virtual machine (slower): compiling it failed ({error})",
+    warnings.warn(f"{what} {instead}: compiling it failed ({error})",
                   RuntimeWarning, stacklevel=stacklevel)
     return f

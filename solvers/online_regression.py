@@ -30,15 +30,24 @@ Rules (``rule=``):
 A sample with a non-finite ``phi`` or ``y``, or one whose step is not finite
 (a finite but huge sample that overflows), is skipped: ``update`` returns 0
 and ``W`` (and ``P``, and the window) are left exactly as they were.
+
+The LM step over a full window is one compiled CasADi function (``compiled=True``, the
+default; :func:`softctl._jit.jit`, with its fallback): the residuals, the normal equations
+and their Cholesky solve in one call, where numpy takes one call for each. A window whose
+normal equations it cannot solve (not positive definite, or not finite), or a sample that
+may overflow them, goes to the numpy path, which decides as it always has.
 """
 
 from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 from scipy.linalg.blas import dger
 from scipy.linalg.lapack import dposv
+
+from .._jit import jit
 
 __all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
 
@@ -69,12 +78,15 @@ class OnlineLinearRegression:
         RLS initial covariance ``P = covariance * I``, in units of ``1/|phi|^2``.
     max_covariance_trace : float
         RLS anti-windup bound on ``trace(P)``.
+    compiled : bool
+        LM over a full window (``window > 1``) by the compiled step (see the module
+        docstring); False keeps every step in numpy.
     """
 
     def __init__(self, weights, *, rule: str = "lm", trust_radius: float = 0.05,
                  step_size: float = 1.0, damping: float = 1.0, window: int = 1,
                  forgetting: float = 0.99, covariance: float = 1e-3,
-                 max_covariance_trace: float = 1.0):
+                 max_covariance_trace: float = 1.0, compiled: bool = True):
         W = np.array(weights, dtype=float)
         if W.ndim != 2 or not np.isfinite(W).all():
             raise ValueError(f"weights must be a finite (p, m) array, got shape {W.shape}")
@@ -109,6 +121,7 @@ class OnlineLinearRegression:
         self._damping_eye = self.damping * np.eye(p)
         self._Y = np.zeros((self.window, m))     # and of targets
         self._filled = 0
+        self._lm_step = _LMWindowStep.make(self) if compiled and rule == "lm" and self.window > 1 else None
         self.n_updates = 0
         self.n_clipped = 0
         self.n_skipped = 0
@@ -193,8 +206,8 @@ class OnlineLinearRegression:
         self._Y[i] = y
         filled = min(self._filled + 1, self.window)
         if energy < 1e100:
-            step = self._window_proposal(filled)
-        else:                      # a sample that may overflow the normal equations
+            step = self._window_proposal(filled, self._lm_step)
+        else:                      # a sample that may overflow the normal equations: numpy's
             with np.errstate(over="ignore", invalid="ignore"):
                 step = self._window_proposal(filled)
         length = math.nan if step is None else math.sqrt(np.vdot(step, step))   # |step|_F; 0.8 us
@@ -210,8 +223,13 @@ class OnlineLinearRegression:
         self.n_updates += 1
         return length
 
-    def _window_proposal(self, filled: int):
-        """The rule's step over the first ``filled`` window rows, or None if it cannot be solved."""
+    def _window_proposal(self, filled: int, compiled: _LMWindowStep | None = None):
+        """The rule's step over the first ``filled`` window rows, or None if it cannot be solved;
+        by ``compiled`` (LM's) where it can take it: a full window it solves to a finite step."""
+        if compiled is not None and filled == self.window:
+            step = compiled()
+            if step is not None:
+                return step
         Phi, Y = (self._Phi, self._Y) if filled == self.window else (self._Phi[:filled], self._Y[:filled])
         R = Y - Phi @ self._W
         if self.rule == "nlms":
@@ -239,3 +257,83 @@ class OnlineLinearRegression:
         self._W = dger(scale, u, v, a=self._W, overwrite_a=True)
         self.n_updates += 1
         return length
+
+
+def _cholesky_solve(H, G):
+    """``H^-1 G`` for a symmetric positive definite ``H`` (p, p) by its Cholesky factor, as
+    CasADi expressions; NaN where ``H`` is not positive definite (the square root of a
+    pivot <= 0, or a division by a zero one)."""
+    p = H.shape[0]
+    L = [[ca.SX(0)] * p for _ in range(p)]
+    for j in range(p):
+        L[j][j] = ca.sqrt(H[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0)))
+        for i in range(j + 1, p):
+            L[i][j] = (H[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    columns = []
+    for c in range(G.shape[1]):
+        z = [ca.SX(0)] * p
+        for i in range(p):                                   # L z = g
+            z[i] = (G[i, c] - sum((L[i][k] * z[k] for k in range(i)), ca.SX(0))) / L[i][i]
+        x = [ca.SX(0)] * p
+        for i in reversed(range(p)):                         # L^T x = z
+            x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, p)), ca.SX(0))) / L[i][i]
+        columns.append(ca.vertcat(*x))
+    return ca.horzcat(*columns)
+
+
+_LM_FUNCTIONS: dict[tuple[int, int, int], ca.Function | None] = {}
+
+
+def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
+    """LM's step over a full window of ``w`` samples, ``rho (Phi^T Phi + lambda I)^-1 Phi^T
+    (Y - Phi W)``, compiled once per process per shape. Inputs: ``Phi^T`` (p, w) and ``Y^T``
+    (m, w) (the ring buffers' C-order memory as CasADi reads it), ``W`` (p, m), and
+    ``[lambda, rho]``; output the step (p, m). At MPC's 2-D size (w 50, p 8, m 2) numpy took
+    about 7 us over its five calls. None where it cannot be compiled: CasADi's virtual machine
+    would be slower than numpy (10.7 us at that size)."""
+    key = (w, p, m)
+    if key not in _LM_FUNCTIONS:
+        PhiT, YT = ca.SX.sym("PhiT", p, w), ca.SX.sym("YT", m, w)
+        W, par = ca.SX.sym("W", p, m), ca.SX.sym("par", 2)
+        R = YT.T - PhiT.T @ W
+        H = PhiT @ PhiT.T + par[0] * ca.SX.eye(p)
+        step = par[1] * _cholesky_solve(H, PhiT @ R)
+        f = ca.Function("lm_window", [PhiT, YT, W, par], [step])
+        # plain -O2: IEEE arithmetic, so that a failed factorisation shows as NaN
+        compiled = jit(f, ({"compiler_flags": ["-O2"]},), "the LM window step", stacklevel=6,
+                       instead="stays in numpy (slower)")
+        _LM_FUNCTIONS[key] = compiled if compiled is not f else None
+    return _LM_FUNCTIONS[key]
+
+
+class _LMWindowStep:
+    """:func:`_lm_window_function` bound to one regression's ring buffers (their own memory)
+    and to buffers of its own for ``W`` (copied in: the regression may replace its array) and
+    the step."""
+
+    @classmethod
+    def make(cls, reg: OnlineLinearRegression) -> _LMWindowStep | None:
+        """The step for ``reg``, or None where it could not be compiled."""
+        w, p = reg._Phi.shape
+        f = _lm_window_function(w, p, reg._Y.shape[1])
+        return None if f is None else cls(reg, f)
+
+    def __init__(self, reg: OnlineLinearRegression, f: ca.Function):
+        w, p = reg._Phi.shape
+        m = reg._Y.shape[1]
+        self.reg = reg
+        self.W = np.zeros((p, m), order="F")
+        self.step = np.zeros((p, m), order="F")
+        self.par = np.array([reg.damping, reg.step_size])
+        self._buffer, self._evaluate = f.buffer()
+        for i, arg in enumerate([reg._Phi, reg._Y, self.W, self.par]):
+            self._buffer.set_arg(i, memoryview(arg.reshape(-1, order="A")))
+        self._buffer.set_res(0, memoryview(self.step.reshape(-1, order="F")))
+
+    def __call__(self) -> np.ndarray | None:
+        """The step from the regression's window and weights now (this object's array, until
+        the next call), or None where it is not finite."""
+        self.W[...] = self.reg._W
+        self._evaluate()
+        step = self.step
+        return step if math.isfinite(sum(step.ravel(order="F").tolist())) else None

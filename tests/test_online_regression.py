@@ -102,3 +102,73 @@ def test_non_finite_sample_is_skipped_and_changes_nothing(rule, bad):
 def test_bad_options_are_refused(kwargs):
     with pytest.raises(ValueError):
         OnlineLinearRegression(np.zeros((3, 1)), **kwargs)
+
+
+@pytest.mark.parametrize("window, p, m, rho, radius", [(50, 8, 2, 1.0, 0.05), (5, 3, 1, 0.7, np.inf),
+                                                        (12, 4, 2, 1.3, 0.5)])
+def test_the_compiled_lm_window_step_gives_the_numpy_paths_numbers(window, p, m, rho, radius):
+    """The compiled LM step over a full window against numpy's (compiled=False), sample for
+    sample, to 1e-12: ordinary samples, a run of one repeated regressor (a window of rank
+    one, that only the damping makes solvable), spikes, NaN samples and an active trust
+    region. (A sample that may overflow the normal equations: the test after this one.)"""
+    from softctl.solvers.online_regression import _lm_window_function
+
+    assert _lm_window_function(window, p, m).name().endswith("_c")      # compiled, not the fallback
+    rng = np.random.default_rng(window)
+    W0 = rng.normal(size=(p, m))
+    options = dict(rule="lm", trust_radius=radius, step_size=rho, damping=0.1, window=window)
+    fast, pure = OnlineLinearRegression(W0, **options), OnlineLinearRegression(W0, compiled=False, **options)
+    assert fast._lm_step is not None and pure._lm_step is None
+    repeated = rng.normal(size=p)
+    used = 0
+    for t in range(6 * window):
+        phi, y = rng.normal(size=p), rng.normal(size=m)
+        if 2 * window <= t < 3 * window + 2:
+            phi = repeated.copy()
+        elif t % 17 == 5:
+            phi[t % p] = np.nan
+        elif t % 29 == 3:
+            y *= 1e3
+        assert fast.update(phi, y) == pytest.approx(pure.update(phi, y), rel=1e-12, abs=1e-15)
+        np.testing.assert_allclose(fast.weights, pure.weights, rtol=0, atol=1e-12 * (1 + np.abs(pure.weights).max()))
+        assert (fast.n_updates, fast.n_clipped, fast.n_skipped) == (pure.n_updates, pure.n_clipped, pure.n_skipped)
+        used += fast._filled == window
+    assert used > 4 * window and fast.n_skipped > 0 and (radius == np.inf or fast.n_clipped > 0)
+
+
+def test_a_sample_that_may_overflow_the_normal_equations_takes_numpys_path():
+    """|phi|^2 ~ 1e120 filling the window: numpy's path (under errstate), never the compiled
+    step, with numpy's numbers exactly (the two regressions bit for bit the same before it)."""
+    class Refuse:
+        def __call__(self):
+            raise AssertionError("the compiled step was called")
+
+    rng = np.random.default_rng(3)
+    W0 = rng.normal(size=(4, 2))
+    fast = OnlineLinearRegression(W0, rule="lm", trust_radius=np.inf, window=6)
+    pure = OnlineLinearRegression(W0, rule="lm", trust_radius=np.inf, window=6, compiled=False)
+    for _ in range(5):                                  # a window not yet full: numpy's for both
+        phi, y = rng.normal(size=4), rng.normal(size=2)
+        fast.update(phi, y), pure.update(phi, y)
+    assert np.array_equal(fast.weights, pure.weights)
+    fast._lm_step = Refuse()
+    phi, y = 1e60 * rng.normal(size=4), rng.normal(size=2)
+    assert fast.update(phi, y) == pure.update(phi, y)
+    assert np.array_equal(fast.weights, pure.weights)
+    assert (fast.n_updates, fast.n_skipped) == (pure.n_updates, pure.n_skipped)
+
+
+def test_where_the_lm_window_step_cannot_be_compiled_numpy_takes_it_with_a_warning(monkeypatch):
+    from softctl import _jit
+    from softctl.solvers import online_regression
+
+    monkeypatch.setattr(online_regression, "_LM_FUNCTIONS", {})
+    failing = lambda f, flags, what, **kw: _jit.jit(f, ({"compiler_flags": ["--no-such-flag"]},), what, **kw)
+    monkeypatch.setattr(online_regression, "jit", failing)
+    with pytest.warns(RuntimeWarning, match="the LM window step stays in numpy"):
+        reg = OnlineLinearRegression(np.zeros((3, 1)), rule="lm", window=4)
+    assert reg._lm_step is None
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        reg.update(rng.normal(size=3), rng.normal(size=1))
+    assert reg.n_updates == 8
