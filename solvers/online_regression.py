@@ -33,9 +33,9 @@ and ``W`` (and ``P``, and the window) are left exactly as they were.
 
 The LM step over a full window is one compiled CasADi function (``compiled=True``, the
 default; :func:`softctl._jit.jit`, with its fallback): the residuals, the normal equations
-and their Cholesky solve in one call, where numpy takes one call for each. A window whose
-normal equations it cannot solve (not positive definite, or not finite), or a sample that
-may overflow them, goes to the numpy path, which decides as it always has.
+and their solve in one call, where numpy takes one call for each. A window whose normal
+equations it cannot solve to a finite step, or a sample that may overflow them, goes to the
+numpy path, which decides as it always has.
 """
 
 from __future__ import annotations
@@ -259,28 +259,6 @@ class OnlineLinearRegression:
         return length
 
 
-def _cholesky_solve(H, G):
-    """``H^-1 G`` for a symmetric positive definite ``H`` (p, p) by its Cholesky factor, as
-    CasADi expressions; NaN where ``H`` is not positive definite (the square root of a
-    pivot <= 0, or a division by a zero one)."""
-    p = H.shape[0]
-    L = [[ca.SX(0)] * p for _ in range(p)]
-    for j in range(p):
-        L[j][j] = ca.sqrt(H[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0)))
-        for i in range(j + 1, p):
-            L[i][j] = (H[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
-    columns = []
-    for c in range(G.shape[1]):
-        z = [ca.SX(0)] * p
-        for i in range(p):                                   # L z = g
-            z[i] = (G[i, c] - sum((L[i][k] * z[k] for k in range(i)), ca.SX(0))) / L[i][i]
-        x = [ca.SX(0)] * p
-        for i in reversed(range(p)):                         # L^T x = z
-            x[i] = (z[i] - sum((L[k][i] * x[k] for k in range(i + 1, p)), ca.SX(0))) / L[i][i]
-        columns.append(ca.vertcat(*x))
-    return ca.horzcat(*columns)
-
-
 _LM_FUNCTIONS: dict[tuple[int, int, int], ca.Function | None] = {}
 
 
@@ -289,17 +267,20 @@ def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
     (Y - Phi W)``, compiled once per process per shape. Inputs: ``Phi^T`` (p, w) and ``Y^T``
     (m, w) (the ring buffers' C-order memory as CasADi reads it), ``W`` (p, m), and
     ``[lambda, rho]``; output the step (p, m). At MPC's 2-D size (w 50, p 8, m 2) numpy took
-    about 7 us over its five calls. None where it cannot be compiled: CasADi's virtual machine
-    would be slower than numpy (10.7 us at that size)."""
+    about 7 us over its five calls, this 2.9 us (compiled in 0.15 s; as one unrolled SX
+    expression with its own Cholesky, 3.0 us compiled in 1.2 s). The solve is CasADi's LDL^T
+    factorisation (``ldl``, which generates C): a singular ``H`` gives a step that is not
+    finite, which numpy's path then takes. None where it cannot be compiled: CasADi's virtual
+    machine would be slower than numpy."""
     key = (w, p, m)
     if key not in _LM_FUNCTIONS:
-        PhiT, YT = ca.SX.sym("PhiT", p, w), ca.SX.sym("YT", m, w)
-        W, par = ca.SX.sym("W", p, m), ca.SX.sym("par", 2)
+        PhiT, YT = ca.MX.sym("PhiT", p, w), ca.MX.sym("YT", m, w)
+        W, par = ca.MX.sym("W", p, m), ca.MX.sym("par", 2)
         R = YT.T - PhiT.T @ W
-        H = PhiT @ PhiT.T + par[0] * ca.SX.eye(p)
-        step = par[1] * _cholesky_solve(H, PhiT @ R)
+        H = PhiT @ PhiT.T + par[0] * ca.MX.eye(p)
+        step = par[1] * ca.solve(H, PhiT @ R, "ldl")
         f = ca.Function("lm_window", [PhiT, YT, W, par], [step])
-        # plain -O2: IEEE arithmetic, so that a failed factorisation shows as NaN
+        # plain -O2: IEEE arithmetic, so that a failed solve shows as NaN or infinity
         compiled = jit(f, ({"compiler_flags": ["-O2"]},), "the LM window step", stacklevel=6,
                        instead="stays in numpy (slower)")
         _LM_FUNCTIONS[key] = compiled if compiled is not f else None
