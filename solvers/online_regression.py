@@ -121,7 +121,8 @@ class OnlineLinearRegression:
         self._damping_eye = self.damping * np.eye(p)
         self._Y = np.zeros((self.window, m))     # and of targets
         self._filled = 0
-        self._lm_step = _LMWindowStep.make(self) if compiled and rule == "lm" and self.window > 1 else None
+        self._lm_step = _LMWindowStep.make(self._Phi, self._Y, self.damping) \
+            if compiled and rule == "lm" and self.window > 1 else None
         self.n_updates = 0
         self.n_clipped = 0
         self.n_skipped = 0
@@ -227,7 +228,7 @@ class OnlineLinearRegression:
         """The rule's step over the first ``filled`` window rows, or None if it cannot be solved;
         by ``compiled`` (LM's) where it can take it: a full window it solves to a finite step."""
         if compiled is not None and filled == self.window:
-            step = compiled()
+            step = compiled(self._W, self.step_size)
             if step is not None:
                 return step
         Phi, Y = (self._Phi, self._Y) if filled == self.window else (self._Phi[:filled], self._Y[:filled])
@@ -288,33 +289,32 @@ def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
 
 
 class _LMWindowStep:
-    """:func:`_lm_window_function` bound to one regression's ring buffers (their own memory)
-    and to buffers of its own for ``W`` (copied in: the regression may replace its array) and
-    the step."""
+    """:func:`_lm_window_function` bound to a regression's ring buffers ``Phi`` (w, p) and
+    ``Y`` (w, m), C order (their own memory, read at each call), and to buffers of its own for
+    ``W`` (copied in: the regression may replace its array), ``[lambda, rho]`` and the step."""
 
     @classmethod
-    def make(cls, reg: OnlineLinearRegression) -> _LMWindowStep | None:
-        """The step for ``reg``, or None where it could not be compiled."""
-        w, p = reg._Phi.shape
-        f = _lm_window_function(w, p, reg._Y.shape[1])
-        return None if f is None else cls(reg, f)
+    def make(cls, Phi: np.ndarray, Y: np.ndarray, damping: float) -> _LMWindowStep | None:
+        """The step over these buffers, or None where it could not be compiled."""
+        (w, p), m = Phi.shape, Y.shape[1]
+        f = _lm_window_function(w, p, m)
+        return None if f is None else cls(Phi, Y, damping, f)
 
-    def __init__(self, reg: OnlineLinearRegression, f: ca.Function):
-        w, p = reg._Phi.shape
-        m = reg._Y.shape[1]
-        self.reg = reg
+    def __init__(self, Phi: np.ndarray, Y: np.ndarray, damping: float, f: ca.Function):
+        p, m = Phi.shape[1], Y.shape[1]
         self.W = np.zeros((p, m), order="F")
         self.step = np.zeros((p, m), order="F")
-        self.par = np.array([reg.damping, reg.step_size])
+        self.par = np.array([damping, 1.0])
         self._buffer, self._evaluate = f.buffer()
-        for i, arg in enumerate([reg._Phi, reg._Y, self.W, self.par]):
+        for i, arg in enumerate([Phi, Y, self.W, self.par]):
             self._buffer.set_arg(i, memoryview(arg.reshape(-1, order="A")))
         self._buffer.set_res(0, memoryview(self.step.reshape(-1, order="F")))
 
-    def __call__(self) -> np.ndarray | None:
-        """The step from the regression's window and weights now (this object's array, until
-        the next call), or None where it is not finite."""
-        self.W[...] = self.reg._W
+    def __call__(self, W: np.ndarray, step_size: float) -> np.ndarray | None:
+        """The step from the window now and weights ``W`` (this object's array, until the next
+        call), or None where it is not finite."""
+        self.W[...] = W
+        self.par[1] = step_size
         self._evaluate()
         step = self.step
         return step if math.isfinite(sum(step.ravel(order="F").tolist())) else None

@@ -140,7 +140,7 @@ def test_a_sample_that_may_overflow_the_normal_equations_takes_numpys_path():
     """|phi|^2 ~ 1e120 filling the window: numpy's path (under errstate), never the compiled
     step, with numpy's numbers exactly (the two regressions bit for bit the same before it)."""
     class Refuse:
-        def __call__(self):
+        def __call__(self, W, step_size):
             raise AssertionError("the compiled step was called")
 
     rng = np.random.default_rng(3)
