@@ -528,7 +528,8 @@ def _parser() -> argparse.ArgumentParser:
                     "--controller-file.",
         formatter_class=_DefaultsHelp)
     _add_data_options(fit)
-    fit.add_argument("--controller", default="adapj", choices=("adapj", "mpc"))
+    fit.add_argument("--controller", default="adapj", choices=("adapj", "mpc"),
+                     help="the controller whose model is fitted")
     fit.add_argument("--samples", type=int, default=None,
                      help="samples to fit on (default: the paper's, 100 for adapj, 5000 for mpc)")
     fit.add_argument("--tuned-for", choices=sorted(PLANTS), default=None,
@@ -618,7 +619,8 @@ def _parser() -> argparse.ArgumentParser:
     emulate.add_argument("--tracker", default="udp://127.0.0.1:9000",
                          help="where to send tracker frames; ?key_env=NAME signs them (format v2) "
                               "with the key in the environment variable NAME")
-    emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3))
+    emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3),
+                         help="which of the paper's three manipulators is simulated")
     emulate.add_argument("--preset", default=None, choices=("rig", "smooth"),
                          help="the simulated manipulator's reading (default: rig)")
     emulate.add_argument("--time-scale", type=float, default=1.0,
@@ -660,12 +662,14 @@ def _parser() -> argparse.ArgumentParser:
                                 help="udp://host:port[?from=ADDR[:PORT]&key_env=NAME&latency_ms=L] or "
                                      "vicon://host/subject; listening beyond loopback needs from= "
                                      "(see the README's Security section)")
-    hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS))
+    hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS),
+                                help="controller")
     hil_run_parser.add_argument("--tuned-for", default=None, choices=sorted(TUNED),
                                 help="whose tuned options the controller takes (default: pneumatic, "
                                      "the manipulator's rig reading; pneumatic:smooth for an "
                                      "emulator on --preset smooth)")
-    hil_run_parser.add_argument("--task", default="spiral", choices=sorted(TASKS))
+    hil_run_parser.add_argument("--task", default="spiral", choices=sorted(TASKS),
+                                help="reference trajectory, sampled at --rate")
     hil_run_parser.add_argument("--rate", type=float, default=10.0, help="control rate, Hz (of plant time)")
     hil_run_parser.add_argument("--time-scale", type=float, default=1.0,
                                 help="plant seconds per wall second: 1 on the rig; match an emulator's")
@@ -690,8 +694,8 @@ def _parser() -> argparse.ArgumentParser:
                                 help="a tracker position farther from the last one than this speed "
                                      "allows is a dropout ('implausible'); 0 checks nothing")
     _add_init_options(hil_run_parser)
-    hil_run_parser.add_argument("--seed", type=int, default=0)
-    hil_run_parser.add_argument("--no-progress", action="store_true")
+    hil_run_parser.add_argument("--seed", type=int, default=0, help="seeds the babbling and the controller's fit")
+    hil_run_parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     hil_run_parser.add_argument("--no-cache", action="store_true",
                                     help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     hil_run_parser.set_defaults(handler=_cmd_hil_run)
@@ -735,7 +739,7 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=_DefaultsHelp)
     tune.add_argument("--controller", default="all",
                       help=f"one of {sorted(SEARCH_SPACES)}, several joined by commas, or all")
-    tune.add_argument("--plant", default="finger", choices=sorted(PLANTS))
+    tune.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
     tune.add_argument("--preset", default=None, help=_PRESET_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
     tune.add_argument("--no-cache", action="store_true",

@@ -56,3 +56,26 @@ def test_json_prints_one_object_and_quiet_prints_nothing(tmp_path, capsys):
     assert "Table 2.1" in captured.err              # what the reproduction says goes to stderr
     assert main(["run", "--task", "tuning", "--out", str(out), "-q"]) == 0
     assert capsys.readouterr().out == ""
+
+
+def test_every_option_of_every_command_says_what_it_is():
+    """Each option's --help has a line of its own, and none ends in "(default: None)"."""
+    import argparse
+
+    from softctl import cli
+
+    missing, none_default = [], []
+
+    def walk(parser, name):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for command, sub in action.choices.items():
+                    walk(sub, f"{name} {command}")
+            elif action.option_strings and action.help is None:
+                missing.append(f"{name} {action.option_strings[0]}")
+        if "(default: None)" in " ".join(parser.format_help().split()):
+            none_default.append(name)
+
+    walk(cli._parser(), "softctl")
+    assert not missing, missing
+    assert not none_default, none_default
