@@ -321,15 +321,16 @@ class ParametricQP:
                           l, u, **settings)
             self._solver = _osqp_fast_solver(wrapper)
         else:
-            failed = self._solver.update_data_vec(q=d["q"], l=l, u=u)
+            # positional: pybind's keyword matching costs ~0.2 us a call
+            failed = self._solver.update_data_vec(d["q"], l, u)
             # matrices only when they changed: a new P or A costs a refactorisation. Compared
             # as bytes (0.2 us; == and all() take 1 us): stricter than ==, so a -0.0 for 0.0
             # only costs an update
             new_P = d["Px"].tobytes() != self._last_Px
             new_A = d["Ax"].tobytes() != self._last_Ax
             if not failed and (new_P or new_A):
-                failed = self._solver.update_data_mat(P_x=d["Px"] if new_P else None, P_i=None,
-                                                      A_x=d["Ax"] if new_A else None, A_i=None)
+                failed = self._solver.update_data_mat(d["Px"] if new_P else None, None,   # P_x, P_i
+                                                      d["Ax"] if new_A else None, None)   # A_x, A_i
             if failed:        # OSQP kept its old data: never solve that again as if it were new
                 self.reset()
                 return None, False, f"update refused by OSQP (error {failed})", 0.0

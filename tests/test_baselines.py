@@ -67,6 +67,54 @@ def test_jacobian_update_eq_2_3_learns_a_static_gain_and_respects_the_deadband()
     assert controller.J[0, 0] == 10.0
 
 
+@pytest.mark.parametrize("ds, da", [(1, 1), (2, 2), (2, 4), (3, 2)])
+def test_the_jacobians_fused_step_gives_the_numpy_paths_numbers(ds, da):
+    """Eq. 2.3 and the QP's parameters as one CasADi function (fused=True) against numpy, step by
+    step to 1e-12: both forms, learning on and off, beta2 = 0, over random measurements with
+    missing, non-finite and implausible ones among them (holds, then a step whose ds spans
+    them), and small moves inside the dead-band. The numpy controller starts each step from the
+    fused one's state: in a closed loop, OSQP (to 1e-9) turns a last-digit difference in J into
+    a 1e-10 one in the action, and the runs part."""
+    rng = np.random.default_rng(100 * ds + da)
+    for form in ("qp", "inverse"):
+        for learn, beta in ((True, (1.0, 0.3)), (True, (0.7, 0.0)), (False, (1.0, 0.3))):
+            J0 = rng.normal(0, 2, (ds, da)) + np.eye(ds, da) * 3
+            options = dict(form=form, beta=beta, learn=learn, rate_limit=0.3, deadband=0.05,
+                           max_jump=8.0, max_offset=50.0)
+            fused, plain = Jacobian(J0, **options), Jacobian(J0, fused=False, **options)
+            assert fused._fused is not None and plain._fused is None
+            changed = unchanged = 0
+            for run in range(2):
+                s0 = rng.normal(0, 1, ds)
+                fused.reset(s0)
+                plain.reset(s0)
+                for t in range(200):
+                    s = s0 + rng.normal(0, 1.5, ds)
+                    if t % 17 == 3:
+                        s = None
+                    elif t % 29 == 4:
+                        s = np.full(ds, np.nan)
+                    elif t % 31 == 9:
+                        s = s0 + 1e3                                   # implausible: gated
+                    sd = s0 + rng.normal(0, 0.01 if t % 5 == 0 else 2.0, ds)   # small moves too
+                    plain._J = fused.J
+                    plain._s_prev, plain._a_prev = fused._s_prev.copy(), fused._a_prev.copy()
+                    plain._a_prev2 = fused._a_prev2.copy()
+                    before = fused.J
+                    a, b = fused.act(s, sd), plain.act(s, sd)
+                    scale = max(1.0, np.abs(plain.J).max())
+                    assert np.abs(fused.J - plain.J).max() <= 1e-12 * scale, (form, learn, run, t)
+                    if form == "qp":
+                        assert np.abs(fused.qp._theta - plain.qp._theta).max() <= 1e-12 * scale
+                        assert np.abs(a - b).max() <= 1e-6     # OSQP's tolerance on an equal QP
+                    else:
+                        assert np.abs(a - b).max() <= 1e-12, (form, learn, run, t)
+                    if s is not None and np.isfinite(s).all() and t % 31 != 9:
+                        changed += not np.array_equal(fused.J, before)
+                        unchanged += np.array_equal(fused.J, before)
+            assert (changed > 20) == learn and unchanged > 5, (form, learn, changed, unchanged)
+
+
 def test_jacobian_qp_respects_rate_limit_and_falls_back_when_infeasible():
     controller = Jacobian(np.array([[20.0]]), form="qp", rate_limit=0.1, learn=False)
     controller.reset(np.zeros(1))

@@ -175,8 +175,19 @@ def test_the_osqp_fast_path_is_osqps_public_api_to_the_last_digit():
     fast.solve()
     assert fast.info.status_val == int(osqp.SolverStatus.OSQP_SOLVED)
     assert np.array_equal(np.array(fast.solution.x), reference.x)
+    # positional, in the order solvers/qp.py passes them: (q, l, u) and (P_x, P_i, A_x, A_i)
     q2 = rng.normal(size=4)
-    assert fast.update_data_vec(q=q2, l=l, u=u) == 0
+    assert fast.update_data_vec(q2, l, u) == 0
     public.update(q=q2)
+    fast.solve()
+    assert np.array_equal(np.array(fast.solution.x), public.solve(raise_error=False).x)
+    A2 = sparse.csc_matrix(np.diag(rng.uniform(0.5, 2.0, size=4)))
+    assert fast.update_data_mat(None, None, A2.data, None) == 0
+    public.update(Ax=A2.data)
+    fast.solve()
+    assert np.array_equal(np.array(fast.solution.x), public.solve(raise_error=False).x)
+    P2 = sparse.csc_matrix(np.triu(M @ M.T + 2 * np.eye(4)))
+    assert fast.update_data_mat(P2.data, None, None, None) == 0
+    public.update(Px=P2.data)
     fast.solve()
     assert np.array_equal(np.array(fast.solution.x), public.solve(raise_error=False).x)
