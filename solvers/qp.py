@@ -303,12 +303,12 @@ class ParametricQP:
         return x_max, (excess if excess > 0 else 0.0)
 
     def _solve_osqp(self, d):
-        import osqp
-
         l, u = d["l"], d["u"]
         if self._infinite_bounds:                      # to OSQP's own infinity, 1e30
             l, u = np.maximum(l, -_OSQP_INF), np.minimum(u, _OSQP_INF)
+        Px, Ax = d["Px"].tobytes(), d["Ax"].tobytes()
         if self._solver is None:
+            import osqp
             # No polishing: in OSQP 1.x it prints on every solve without an
             # active set whatever `verbose` says (osqp/osqp#785), and can accept
             # a polished point outside the tolerances (osqp/osqp#790). Tight
@@ -326,15 +326,14 @@ class ParametricQP:
             # matrices only when they changed: a new P or A costs a refactorisation. Compared
             # as bytes (0.2 us; == and all() take 1 us): stricter than ==, so a -0.0 for 0.0
             # only costs an update
-            new_P = d["Px"].tobytes() != self._last_Px
-            new_A = d["Ax"].tobytes() != self._last_Ax
+            new_P, new_A = Px != self._last_Px, Ax != self._last_Ax
             if not failed and (new_P or new_A):
                 failed = self._solver.update_data_mat(d["Px"] if new_P else None, None,   # P_x, P_i
                                                       d["Ax"] if new_A else None, None)   # A_x, A_i
             if failed:        # OSQP kept its old data: never solve that again as if it were new
                 self.reset()
                 return None, False, f"update refused by OSQP (error {failed})", 0.0
-        self._last_Px, self._last_Ax = d["Px"].tobytes(), d["Ax"].tobytes()
+        self._last_Px, self._last_Ax = Px, Ax
         self._solver.solve()
         info = self._solver.info
         ok = info.status_val in _OSQP_SOLVED
