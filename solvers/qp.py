@@ -232,12 +232,20 @@ class ParametricQP:
                  A=_csc(self._A_sparsity, d["Ax"]))
         return d
 
+    @property
+    def theta(self) -> np.ndarray:
+        """The parameter buffer, shape (n_theta,), that the data function reads. A caller may
+        write ``theta`` into it (or bind a CasADi function's output to its memory) and pass it
+        to :meth:`solve`: that skips one conversion and copy (~0.7 us)."""
+        return self._theta
+
     def _values(self, theta) -> dict:
         """Views into one internal buffer, valid until the next call."""
-        theta = np.asarray(theta, dtype=float)
-        if theta.shape != (self.n_theta,) and theta.shape != (self.n_theta, 1):
-            raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
-        self._theta[:] = theta.ravel()
+        if theta is not self._theta:
+            theta = np.asarray(theta, dtype=float)
+            if theta.shape != (self.n_theta,) and theta.shape != (self.n_theta, 1):
+                raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
+            self._theta[:] = theta.ravel()
         self._evaluate()
         return self._views
 

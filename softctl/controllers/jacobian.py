@@ -105,8 +105,8 @@ class Jacobian:
         self.qp = self._build_qp(backend) if form == "qp" else None
         self.last_solution: QPSolution | None = None
         self.gate = JumpGate(max_jump, max_offset)
-        self._fused = _FusedStep(self.state_dim, self.action_dim, (beta1, beta2, self.deadband**2)) \
-            if fused else None
+        self._fused = _FusedStep(self.state_dim, self.action_dim, (beta1, beta2, self.deadband**2),
+                                 None if self.qp is None else self.qp.theta) if fused else None
         self.reset(np.zeros(self.state_dim))
 
     def _build_qp(self, backend: str) -> ParametricQP:
@@ -258,14 +258,15 @@ def _step_function(ds: int, da: int) -> ca.Function:
 class _FusedStep:
     """:func:`_step_function` through bound buffers, ``J`` in two arrays used in turn (each call
     reads one and writes the other: no copy of ``J`` in or out, unless the caller hands in
-    another array, as after a reset)."""
+    another array, as after a reset); ``theta`` is written into the QP's own parameter buffer
+    (:attr:`ParametricQP.theta`) when given."""
 
-    def __init__(self, ds: int, da: int, params):
+    def __init__(self, ds: int, da: int, params, theta: np.ndarray | None = None):
         f = _step_function(ds, da)
         self.J = [np.zeros((ds, da), order="F") for _ in (0, 1)]
         self.z = np.zeros(3 * ds + 2 * da)
         self.p = np.array([*params, 0.0])
-        self.theta = np.zeros(ds * da + 2 * ds + da)
+        self.theta = np.zeros(ds * da + 2 * ds + da) if theta is None else theta
         flat = lambda x: memoryview(x.reshape(-1, order="F"))     # the array's own memory
         self._calls = []
         for k in (0, 1):
