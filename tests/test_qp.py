@@ -33,6 +33,21 @@ def test_backends_agree_on_random_generic_qps():
     assert_agree(solve_all(make, rng.uniform(-3, 3, size=(25, 3))))
 
 
+def test_a_theta_written_into_the_qps_own_buffer_solves_as_a_theta_passed_in():
+    rng = np.random.default_rng(5)
+    x, th = ca.SX.sym("x", 2), ca.SX.sym("th", 3)
+    cost = ca.sumsqr(x - th[:2]) + th[2] ** 2 * ca.sumsqr(x)
+    passed, written = (ParametricQP(x, th, cost, x, [-1, -1], [1, 1]) for _ in range(2))
+    assert written.theta.shape == (3,)
+    for theta in rng.uniform(-3, 3, size=(20, 3)):
+        written.theta[:] = theta
+        a, b = passed.solve(theta.copy()), written.solve(written.theta)
+        assert a.ok and b.ok and np.array_equal(a.x, b.x)
+        assert np.array_equal(passed.data(theta)["q"], written.data(written.theta)["q"])
+    with pytest.raises(ValueError, match="shape"):
+        written.solve(np.zeros(4))          # any other array is still checked
+
+
 def test_backends_agree_on_the_jacobian_qp():
     rng = np.random.default_rng(1)
     thetas = []
