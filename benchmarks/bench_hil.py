@@ -10,7 +10,8 @@ computer does not slow) over TCP and UDP on loopback, and the loop, RigPlant wit
 CPU-bound processes (one per core of this machine) before the row and stops them after it;
 "realtime" (idle and under load) calls :func:`softctl.hil.realtime.enable_realtime` in the loop's process first (what
 ``softctl hil run --realtime`` does). Each condition also times the bare sleep-and-spin wait with
-no I/O at all: the floor the scheduler sets for any loop.
+no I/O at all: the floor the scheduler sets for any loop, with its count of wake-ups more than
+half a period late (in the rig's loop, each would be a "late" dropout).
 
 Goal on an idle machine: at 100 Hz, p99 jitter <= 1 ms, no overruns, no dropouts. On the
 2-core VM this was written on, the plain idle loop meets the p99 but loses 1 to 4 steps in
@@ -72,7 +73,10 @@ def bare_loop(rate: float, seconds: float) -> dict:
         if time.monotonic() > tick:      # the same re-anchoring as RigPlant
             tick = time.monotonic() + period
     late = np.array(late) * 1e6
-    return {"p50": float(np.median(late)), "p99": float(np.percentile(late, 99)), "max": float(late.max())}
+    # wake-ups later than half a period: in the rig's loop, each is a step that cannot end in
+    # time (a "late" dropout, softctl.hil.rig), whatever the loop does
+    return {"p50": float(np.median(late)), "p99": float(np.percentile(late, 99)), "max": float(late.max()),
+            "stalls": int((late > 0.5e6 * period).sum())}
 
 
 def _one(kind: str, rate: float, seconds: float, realtime: bool) -> None:
@@ -125,7 +129,7 @@ def main() -> None:
                 hog.wait()
     for condition, rate, b in bare:
         print(f"{rate:5.0f}Hz bare wait loop, no I/O, {condition}: jitter p50 {b['p50']:.1f}us  "
-              f"p99 {b['p99']:.0f}us  max {b['max']:.0f}us")
+              f"p99 {b['p99']:.0f}us  max {b['max']:.0f}us  wake-ups > half a period late: {b['stalls']}")
     print("goal at 100 Hz on an idle machine: p99 jitter <= 1000 us, no overruns, no dropouts")
 
 
