@@ -19,14 +19,22 @@ import glob
 import os
 import shutil
 import tempfile
+import time
 import warnings
 from collections.abc import Sequence
 
 import casadi as ca
 
-__all__ = ["folder", "jit"]
+__all__ = ["compile_seconds", "folder", "jit"]
 
 _FOLDER: dict[int, str] = {}     # pid -> this process's folder (a forked child makes its own)
+_SECONDS = [0.0]                 # the time spent in jit() by this process, attempts that failed included
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent compiling in :func:`jit` so far (a running total: the
+    difference over a span is the compiling done in it, as ``fitted`` reports a fit's)."""
+    return _SECONDS[0]
 
 
 def folder() -> str:
@@ -88,12 +96,15 @@ def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int
     args = [symbol(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     error = ""
     for flags in flag_sets:
+        start = time.perf_counter()
         try:
             jitted = ca.Function(f.name() + "_c", args, f.call(args), options(flags))
             jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # compile now
             return jitted
         except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
             error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        finally:
+            _SECONDS[0] += time.perf_counter() - start
     warnings.warn(f"{what} {instead}: compiling it failed ({error})",
                   RuntimeWarning, stacklevel=stacklevel)
     return f

@@ -108,7 +108,9 @@ class Previewing(Protocol):
 
 @runtime_checkable
 class Initialised(Protocol):
-    """A controller that reports its initialisation (Table 4.1's columns)."""
+    """A controller that reports its initialisation (Table 4.1's columns): ``fit_time_ms`` is the
+    fit alone; C compiling done within it, once per process and shape, may be reported apart
+    as ``compile_ms``."""
 
     name: str
     fit_time_ms: float
@@ -156,12 +158,14 @@ class Gated(Protocol):
 
 def describe(controller) -> dict:
     """What a controller declares of itself, by the optional protocols: ``controller``
-    (its name), ``n_params``, ``fit_time_ms``, ``n_fit_samples`` and, for an
+    (its name), ``n_params``, ``fit_time_ms``, ``n_fit_samples``, ``compile_ms`` (the C
+    compiling within the fit, where the controller records it: 0 otherwise) and, for an
     :class:`Ordered` one, ``orders``. JSON-ready."""
     info = {"controller": getattr(controller, "name", type(controller).__name__),
             "n_params": int(controller.n_params), "fit_time_ms": 0.0, "n_fit_samples": 0}
     if isinstance(controller, Initialised):
         info.update(fit_time_ms=float(controller.fit_time_ms), n_fit_samples=int(controller.n_fit_samples))
+    info["compile_ms"] = float(getattr(controller, "compile_ms", 0.0))
     if isinstance(controller, Ordered):
         info["orders"] = [int(controller.state_order), int(controller.action_order)]
     return info

@@ -43,7 +43,7 @@ class Result:
         The controller's parameters after reset and after each ``act``, for
         controllers that expose ``parameters`` (AdapJ: ``[A0 A1 B0]^T`` flat).
     info : dict
-        ``controller``, ``plant``, ``task``, ``n_params``, ``fit_time_ms``,
+        ``controller``, ``plant``, ``task``, ``n_params``, ``fit_time_ms``, ``compile_ms``,
         ``n_fit_samples``; for AdapJ, ``matrices_initial`` / ``matrices_final``;
         this run's ``qp_solves`` and ``qp_failures`` (each failure a fallback to
         the controller's safe action) for QP controllers, and
@@ -138,6 +138,7 @@ class Result:
             step_time_us_p99=float(np.percentile(self.step_time, 99) * 1e6),
             n_params=self.info.get("n_params"),
             fit_time_ms=self.info.get("fit_time_ms"),
+            compile_ms=self.info.get("compile_ms"),
             n_fit_samples=self.info.get("n_fit_samples"),
             steps=int(self.a.shape[0]),
             missing_measurements=self.missing,

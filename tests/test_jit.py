@@ -55,3 +55,28 @@ def test_the_folders_of_ended_processes_are_removed_and_of_running_ones_kept(tmp
         (path / "x.so").write_bytes(b"")
     _jit._remove_stale(str(tmp_path))
     assert not stale.exists() and alive.exists() and other.exists()
+
+
+def test_a_fits_compiling_is_reported_apart_from_its_fit_time():
+    """MPC's fit builds its LM window step, compiled once per process and shape: the first fit
+    of a new shape reports that compiling in ``compile_ms``, its fit time without it; the two
+    add up to the wall time, and a second fit of the same shape compiles nothing."""
+    import time
+
+    import softctl
+    from softctl.controllers import IterativeMPC
+    from softctl.models import PseudoRigidFinger
+
+    data = softctl.babble(PseudoRigidFinger(), 300, seed=1)
+    before = _jit.compile_seconds()
+    start = time.perf_counter()
+    first = IterativeMPC.fit(data, n_samples=300, window=37)     # a window no other test uses
+    wall_ms = (time.perf_counter() - start) * 1e3
+    assert first.compile_ms > 20.0, first.compile_ms
+    assert abs((_jit.compile_seconds() - before) * 1e3 - first.compile_ms) < 1e-6
+    assert 0 < first.fit_time_ms < wall_ms - first.compile_ms + 1.0
+    assert first.fit_time_ms + first.compile_ms <= wall_ms + 1e-6
+    second = IterativeMPC.fit(data, n_samples=300, window=37)
+    assert second.compile_ms == 0.0 and second.fit_time_ms > 0
+    info = softctl.run(PseudoRigidFinger(), first, softctl.tasks.sine_steps()).summary()
+    assert info["compile_ms"] == first.compile_ms and info["fit_time_ms"] == first.fit_time_ms

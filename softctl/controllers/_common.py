@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from softctl._checks import as_vector
+from softctl._jit import compile_seconds
 
 
 def row_blocks(W: np.ndarray, sizes) -> list[np.ndarray]:
@@ -131,12 +132,22 @@ def check_bounds(action_bounds) -> tuple[float, float]:
     return low, high
 
 
-def fitted(controller, start: float, n_samples: int, *, s=None, moves=None):
-    """Record on a freshly built ``controller`` its initialisation time (since the
-    ``time.perf_counter()`` value ``start``, in ``fit_time_ms``) and ``n_fit_samples``, and,
-    unless it was given limits, give its outlier gate ``moves`` = ``(max_jump, max_offset)``
-    or those the initialisation measurements ``s`` imply (:func:`plausible_moves`)."""
-    controller.fit_time_ms = (time.perf_counter() - start) * 1e3
+def fit_clock() -> tuple[float, float]:
+    """The start of a fit, for :func:`fitted`: ``time.perf_counter()`` and the process's
+    compiling time so far (:func:`softctl._jit.compile_seconds`)."""
+    return time.perf_counter(), compile_seconds()
+
+
+def fitted(controller, start: tuple[float, float], n_samples: int, *, s=None, moves=None):
+    """Record on a freshly built ``controller`` its initialisation time since ``start``
+    (:func:`fit_clock`), apart from the C compiling done in it: ``fit_time_ms`` is the fit
+    alone, ``compile_ms`` the compiling (a compiled path is built once per process and shape,
+    so a second fit in the same process shows 0 there). Also ``n_fit_samples``, and, unless
+    it was given limits, the outlier gate's ``moves`` = ``(max_jump, max_offset)`` or those
+    the initialisation measurements ``s`` imply (:func:`plausible_moves`)."""
+    compiled = compile_seconds() - start[1]
+    controller.fit_time_ms = (time.perf_counter() - start[0] - compiled) * 1e3
+    controller.compile_ms = compiled * 1e3
     controller.n_fit_samples = int(n_samples)
     gate = controller.gate
     if gate.max_jump is None:

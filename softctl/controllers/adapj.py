@@ -24,7 +24,6 @@ Orders: with ``state_order = ns`` and ``action_order = na`` the law uses
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import casadi as ca
@@ -32,7 +31,16 @@ import numpy as np
 
 from softctl.solvers import OnlineLinearRegression
 
-from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
+from ._common import (
+    JumpGate,
+    check_bounds,
+    finite_rows,
+    fit_clock,
+    fitted,
+    read_inputs,
+    read_start,
+    row_blocks,
+)
 from .defaults import ADAPJ_DEFAULTS, sources
 
 __all__ = ["AdapJ"]
@@ -243,6 +251,7 @@ class AdapJ:
                                     [*params, reg.trust_radius, *self._low, *self._high]) \
             if fused and reg.fusable else None
         self.fit_time_ms = 0.0
+        self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
         self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(ds))
@@ -263,7 +272,7 @@ class AdapJ:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
         if state_order < 1 or action_order < 1:
             raise ValueError("state_order and action_order must be >= 1")
-        start = time.perf_counter()
+        start = fit_clock()
         data = dataset.head(n_samples)
         s, a = data.s, data.a
         n = len(data)

@@ -31,14 +31,13 @@ and the two give the same numbers (``tests/test_baselines.py``, to 1e-12).
 from __future__ import annotations
 
 import functools
-import time
 
 import casadi as ca
 import numpy as np
 
 from softctl.solvers import ParametricQP, QPSolution
 
-from ._common import JUMP_FACTOR, JumpGate, check_bounds, fitted, read_inputs, read_start
+from ._common import JUMP_FACTOR, JumpGate, check_bounds, fit_clock, fitted, read_inputs, read_start
 from .defaults import JACOBIAN_DEFAULTS
 
 __all__ = ["Jacobian"]
@@ -101,6 +100,7 @@ class Jacobian:
         self.action_bounds = check_bounds(action_bounds)
         self._J0 = J.copy()
         self.fit_time_ms = 0.0
+        self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
         self.qp = self._build_qp(backend) if form == "qp" else None
         self.last_solution: QPSolution | None = None
@@ -138,7 +138,7 @@ class Jacobian:
         """
         if not 0 < abs(increment) <= 1 or settle_steps < 1:
             raise ValueError("increment must be in (0, 1] in magnitude and settle_steps >= 1")
-        start = time.perf_counter()
+        start = fit_clock()
         J = np.empty((plant.state_dim, plant.action_dim))
         for i in range(plant.action_dim):
             s0 = plant.reset(seed=seed + i)

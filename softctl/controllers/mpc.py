@@ -24,14 +24,22 @@ protocol); without one, ``sd_{t+1}`` is held over the horizon. A failed solve ho
 from __future__ import annotations
 
 import math
-import time
 
 import casadi as ca
 import numpy as np
 
 from softctl.solvers import OnlineLinearRegression, ParametricQP, QPSolution
 
-from ._common import JumpGate, check_bounds, finite_rows, fitted, read_inputs, read_start, row_blocks
+from ._common import (
+    JumpGate,
+    check_bounds,
+    finite_rows,
+    fit_clock,
+    fitted,
+    read_inputs,
+    read_start,
+    row_blocks,
+)
 from .defaults import MPC_DEFAULTS
 
 __all__ = ["IterativeMPC"]
@@ -92,6 +100,7 @@ class IterativeMPC:
         OnlineLinearRegression(self._W0, **self._update_options)   # validate now
         self.qp = self._build_qp(backend)
         self.fit_time_ms = 0.0
+        self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
         self._reference = None
         self.last_solution: QPSolution | None = None
@@ -123,7 +132,7 @@ class IterativeMPC:
         (rows holding a missing, NaN, measurement are left out)."""
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
-        start = time.perf_counter()
+        start = fit_clock()
         data = dataset.head(n_samples)
         s, a = data.s, data.a
         t = np.arange(1, len(data))

@@ -27,14 +27,12 @@ limited to the range the network was trained on (anti-windup).
 
 from __future__ import annotations
 
-import time
-
 import casadi as ca
 import numpy as np
 
 from .._jit import jit
 from .._optional import require
-from ._common import JumpGate, check_bounds, plausible_moves, read_inputs, read_start
+from ._common import JumpGate, check_bounds, fit_clock, fitted, plausible_moves, read_inputs, read_start
 from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
 from .rnn_training import SEQUENCE_LENGTH, TrainingReport, make_network, sequences, train_network
 
@@ -196,6 +194,7 @@ class RNN:
             self._buffers.append(buffer)
             self._steps.append(evaluate)
         self.fit_time_ms = 0.0
+        self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
         self.report: TrainingReport | None = None
         self.gate = JumpGate(max_jump, max_offset)   # the outlier policy (controllers._common)
@@ -207,10 +206,11 @@ class RNN:
             batch_size: int = D.batch_size, max_epochs: int = D.max_epochs, patience: int = D.patience,
             validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
         """Train on the first ``n_samples`` of ``dataset`` (:func:`softctl.controllers.rnn_training.train_network`);
-        ``fit_time_ms`` is the training time."""
+        ``fit_time_ms`` is the training time, ``compile_ms`` the control step's C compiling
+        (once per process and shape: :func:`softctl.controllers._common.fitted`)."""
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
-        start = time.perf_counter()
+        start = fit_clock()
         data = dataset.head(n_samples)
         s_low, s_high = np.nanmin(data.s, axis=0), np.nanmax(data.s, axis=0)
         X, Y = sequences(data.s, data.a)
@@ -224,14 +224,12 @@ class RNN:
                                       layers=layers, learning_rate=learning_rate, batch_size=batch_size,
                                       max_epochs=max_epochs, patience=patience,
                                       validation_fraction=validation_fraction, seed=seed)
-        elapsed = time.perf_counter() - start
         max_jump, max_offset = plausible_moves(data.s)
         controller = cls(model, s_low, s_high, action_bounds=action_bounds,
                          max_jump=max_jump, max_offset=max_offset)
-        controller.fit_time_ms = elapsed * 1e3
-        controller.n_fit_samples = len(data)
+        fitted(controller, start, len(data), moves=(max_jump, max_offset))
         controller.report = TrainingReport(report.epochs, report.best_epoch, report.train_loss,
-                                           report.validation_loss, time.perf_counter() - start)
+                                           report.validation_loss, controller.fit_time_ms / 1e3)
         return controller
 
     @property
@@ -378,6 +376,7 @@ class IFC:
         self.state_dim, self.action_dim = rnn.state_dim, rnn.action_dim
         self.action_bounds = rnn.action_bounds
         self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
+        self.compile_ms = getattr(rnn, "compile_ms", 0.0)
         self.gate = rnn.gate        # one outlier policy: the network's, seen before the integral
         # the integral's bounds (anti-windup); it is kept in Python floats (0.7 us a step
         # against numpy's 1.6 at these sizes)

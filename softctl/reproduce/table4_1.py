@@ -72,7 +72,10 @@ def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, prese
                   f"{row['step_time_us_mean']:.1f} us/step, fit {row['fit_time_ms']:.1f} ms", flush=True)
     notes = [
         f"Ours: noise-free PseudoRigidFinger (preset {plant.preset}, {1 / plant.dt:g} Hz), sine-steps task, seed 0; "
-        "paper: Table 4.1 (i5-12500H PC). Step time is the mean wall time of `act`.",
+        "paper: Table 4.1 (i5-12500H PC). Step time is the mean wall time of `act`. Fit time is the fit "
+        "alone; the C compiling of a compiled path within it (once per process and shape) is apart, "
+        "`compile_ms` in table4.1.json: "
+        + ", ".join(f"{r['controller']} {r.get('compile_ms') or 0:.0f} ms" for r in rows) + ".",
         "MAE over the sinusoid (0-250 s) / over the holds and their steps (250-500 s), mm: "
         + ", ".join(f"{r['controller']} {r['mae_sine_mm']:.3f} / {r['mae_holds_mm']:.3f}" for r in rows),
     ]

@@ -130,11 +130,14 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
                              "step_time_us_median": float(np.median(steps) * 1e6),
                              "step_time_us_p99": float(np.percentile(steps, 99) * 1e6),
                              "n_params": first["n_params"], "fit_time_ms": first["fit_time_ms"],
+                             "compile_ms": first.get("compile_ms"),
                              "n_fit_samples": first["n_fit_samples"]})
     wins = _lowest_per_row(rows)
     notes = [f"Ours: the simulated PneumaticManipulator, preset {robot1.preset} (tracker noise 0.1 mm), 3 trials per cell "
              "(noise seeds 1-3); MAE and std over the pooled samples of the 3 trials. "
-             "Paper: Table 4.2, the real rig; its 'triangle' rows are our star task.",
+             "Paper: Table 4.2, the real rig; its 'triangle' rows are our star task. Fit time is the first "
+             "trial's fit alone, without the C compiling done in it (`compile_ms` in table4.2.json: once "
+             "per worker process and shape, so only some cells show it).",
              "Lowest MAE per row, ours: " + ", ".join(f"{k}: {v}" for k, v in wins.items())]
     json_path, md_path = write_comparison(out, "table4.2", rows, PAPER, notes)
     figure(runs, scenarios, out / "fig4.3.png", preset)
