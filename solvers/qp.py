@@ -345,7 +345,7 @@ class ParametricQP:
         self._solver.solve()
         info = self._solver.info
         ok = info.status_val in _OSQP_SOLVED
-        x = np.array(self._solver.solution.x)
+        x = self._solver.solution.x     # a new array each time, its own data (tests/test_qp.py)
         if not ok and info.status_val not in _OSQP_INFEASIBLE:
             self.reset()      # out of iterations or worse: its iterates may be anything
         return x, ok, info.status, float(info.run_time)

@@ -190,12 +190,19 @@ def test_the_osqp_fast_path_is_osqps_public_api_to_the_last_digit():
     fast.solve()
     assert fast.info.status_val == int(osqp.SolverStatus.OSQP_SOLVED)
     assert np.array_equal(np.array(fast.solution.x), reference.x)
+    # solvers/qp.py keeps solution.x without copying it: it must be a new array, with its own
+    # data, that the next solve leaves alone
+    x = fast.solution.x
+    assert isinstance(x, np.ndarray) and x.dtype == float and x.flags.owndata
+    assert not np.shares_memory(x, fast.solution.x)
+    kept = x.copy()
     # positional, in the order solvers/qp.py passes them: (q, l, u) and (P_x, P_i, A_x, A_i)
     q2 = rng.normal(size=4)
     assert fast.update_data_vec(q2, l, u) == 0
     public.update(q=q2)
     fast.solve()
     assert np.array_equal(np.array(fast.solution.x), public.solve(raise_error=False).x)
+    assert np.array_equal(x, kept) and not np.array_equal(x, fast.solution.x)
     A2 = sparse.csc_matrix(np.diag(rng.uniform(0.5, 2.0, size=4)))
     assert fast.update_data_mat(None, None, A2.data, None) == 0
     public.update(Ax=A2.data)
