@@ -115,6 +115,27 @@ def test_the_jacobians_fused_step_gives_the_numpy_paths_numbers(ds, da):
             assert (changed > 20) == learn and unchanged > 5, (form, learn, changed, unchanged)
 
 
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("form", ["qp", "inverse"])
+def test_a_measurement_whose_update_overflows_leaves_the_jacobian_finite(fused, form):
+    """Without an outlier gate (none given, no initialise), a measurement of 1.7e308 mm makes
+    eq. 2.3 overflow: the update is skipped, J stays as it was, the actions stay finite, and
+    the next ordinary measurements update J again, on both paths."""
+    c = Jacobian(np.eye(2) * 3, fused=fused, form=form, deadband=0.0)
+    assert c.gate.max_jump is None
+    c.reset(np.zeros(2))
+    for s in ([0.0, 0.0], [1.0, 0.5]):
+        c.act(np.array(s), np.array([1.0, 1.0]))
+    before = c.J
+    for s in ([1.7e308, -1.7e308], [-1.7e308, 1.7e308]):
+        a = c.act(np.array(s), np.array([1.0, 1.0]))
+        assert np.isfinite(a).all() and np.array_equal(c.J, before), c.J
+    for s in ([2.0, 1.0], [3.0, 1.5], [3.5, 2.0]):
+        a = c.act(np.array(s), np.array([4.0, 2.0]))
+        assert np.isfinite(a).all() and np.isfinite(c.J).all()
+    assert not np.array_equal(c.J, before)          # learning goes on
+
+
 def test_jacobian_qp_respects_rate_limit_and_falls_back_when_infeasible():
     controller = Jacobian(np.array([[20.0]]), form="qp", rate_limit=0.1, learn=False)
     controller.reset(np.zeros(1))

@@ -16,14 +16,16 @@ actuator alone by an increment, then used and re-estimated at every step:
       ds = s_t - s_{t-1},  da = a_{t-1} - a_{t-2},
 
   skipped inside a dead-band ``|da| <= deadband``, where ``ds`` is mostly the
-  delayed response to older actions and would corrupt ``J``.
+  delayed response to older actions and would corrupt ``J``, and skipped where it would
+  leave an entry of ``J`` infinite or NaN (a measurement so large that the step
+  overflows, which the outlier gate, once :meth:`Jacobian.initialise` has set it, stops first).
 
 When the QP is infeasible (the target is out of reach within the bounds or
 the rate limit) or fails, the action is eq. 2.2 projected onto the bounds and
 rate limit: the documented safe action.
 
 A step with a measurement takes eq. 2.3 and the QP's parameters as one CasADi
-function (:func:`_step_function`, its virtual machine: 34 instructions at 1-D), in
+function (:func:`_step_function`, its virtual machine: 40 instructions at 1-D), in
 place of six numpy operations and a concatenation; ``fused=False`` keeps them,
 and the two give the same numbers (``tests/test_baselines.py``, to 1e-12).
 """
@@ -193,7 +195,9 @@ class Jacobian:
             return
         beta1, beta2 = self.beta
         residual = (s - self._s_prev) - self._J @ da
-        self._J += (beta1 / (beta1 * dada + beta2)) * residual[:, None] * da[None, :]   # the outer product
+        learned = self._J + (beta1 / (beta1 * dada + beta2)) * residual[:, None] * da[None, :]   # the outer product
+        if np.isfinite(learned).all():       # an update that overflows is skipped: J stays finite
+            self._J = learned
 
     def _inverse_action(self, s, sd_next) -> np.ndarray:
         """Eq. 2.2, projected onto the rate limit and the bounds."""
@@ -239,7 +243,7 @@ def _step_function(ds: int, da: int) -> ca.Function:
     Inputs ``J`` (ds, da); ``z = [s_{t-1}, a_{t-1}, a_{t-2}, s_t, sd_{t+1}]``;
     ``p = [beta1, beta2, deadband^2, update]``, ``update`` 1 when eq. 2.3 is due (the last
     measurement was taken after ``a_{t-2}``, and learning is on). Outputs the new ``J`` (the
-    old one outside the update or inside the dead-band) and
+    old one outside the update, inside the dead-band, or where the update is not finite) and
     ``theta = [vec(J), s_t, sd_{t+1}, a_{t-1}]``, as :meth:`Jacobian._build_qp` orders it.
     """
     J = ca.SX.sym("J", ds, da)
@@ -251,7 +255,10 @@ def _step_function(ds: int, da: int) -> ca.Function:
     dada = ca.dot(da_, da_)
     residual = (s - s_prev) - J @ da_
     learned = J + ((beta1 / (beta1 * dada + beta2)) * residual) @ da_.T      # eq. 2.3
-    J_new = ca.if_else(ca.logic_and(update > 0, dada > deadband2), learned, J)
+    # every entry finite (a comparison: NaN < inf is false; CasADi's if_else_zero gives 0, not
+    # NaN, on the branch not taken), as the numpy path tests with isfinite
+    finite = ca.sum1(ca.vec(ca.fabs(learned) < np.inf)) == ds * da
+    J_new = ca.if_else(ca.logic_and(ca.logic_and(update > 0, dada > deadband2), finite), learned, J)
     return ca.Function("jacobian_step", [J, z, p], [J_new, ca.vertcat(ca.vec(J_new), s, sd, a_prev)])
 
 
