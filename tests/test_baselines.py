@@ -136,6 +136,26 @@ def test_a_measurement_whose_update_overflows_leaves_the_jacobian_finite(fused, 
     assert not np.array_equal(c.J, before)          # learning goes on
 
 
+def test_a_copied_inverse_form_jacobian_goes_on_as_the_original():
+    """copy.deepcopy of a Jacobian in the inverse form mid-run (its fused step's CasADi buffers
+    rebuilt for the copy): both then give the same actions and J, and neither moves the other."""
+    import copy
+
+    rng = np.random.default_rng(8)
+    c = Jacobian(np.array([[3.0, 0.4], [0.1, 2.0]]), form="inverse", deadband=0.0)
+    c.reset(np.zeros(2))
+    for _ in range(7):
+        c.act(rng.normal(0, 1, 2), rng.normal(0, 1, 2))
+    twin = copy.deepcopy(c)
+    assert twin._fused is not c._fused and np.array_equal(twin.J, c.J)
+    for _ in range(20):
+        s, sd = rng.normal(0, 1, 2), rng.normal(0, 1, 2)
+        assert np.array_equal(c.act(s, sd), twin.act(s, sd))
+        assert np.array_equal(c.J, twin.J)
+    twin.act(rng.normal(0, 5, 2), rng.normal(0, 1, 2))     # only the copy learns from this one
+    assert not np.array_equal(c.J, twin.J)
+
+
 def test_jacobian_qp_respects_rate_limit_and_falls_back_when_infeasible():
     controller = Jacobian(np.array([[20.0]]), form="qp", rate_limit=0.1, learn=False)
     controller.reset(np.zeros(1))

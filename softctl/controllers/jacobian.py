@@ -32,6 +32,7 @@ and the two give the same numbers (``tests/test_baselines.py``, to 1e-12).
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import casadi as ca
@@ -269,6 +270,7 @@ class _FusedStep:
     (:attr:`ParametricQP.theta`) when given."""
 
     def __init__(self, ds: int, da: int, params, theta: np.ndarray | None = None):
+        self._args = (ds, da, tuple(params))
         f = _step_function(ds, da)
         self.J = [np.zeros((ds, da), order="F") for _ in (0, 1)]
         self.z = np.zeros(3 * ds + 2 * da)
@@ -284,6 +286,17 @@ class _FusedStep:
             buffer.set_res(1, flat(self.theta))
             self._calls.append((buffer, evaluate))
         self.k = 0
+
+    def __deepcopy__(self, memo):
+        """A copy with buffers of its own (CasADi's cannot be copied), bound to the copy of
+        ``theta`` (the copied QP's, when the controller's copy holds one)."""
+        new = _FusedStep(*self._args, theta=copy.deepcopy(self.theta, memo))
+        memo[id(self)] = new
+        for mine, theirs in zip(new.J, self.J):
+            mine[...] = theirs
+            memo.setdefault(id(theirs), mine)     # the controller's J is one of these arrays
+        new.k = self.k
+        return new
 
     def __call__(self, J, s_prev, a_prev, a_prev2, s, sd, update: bool):
         """``(J_new, theta)``: arrays of this object's, valid until the call after next."""
