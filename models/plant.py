@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from softctl._buffers import bind
 from softctl._checks import as_vector
 from softctl._jit import options as jit_options
 
@@ -175,10 +176,8 @@ class SimulatedPlant:
         self._in_x, self._in_a = np.zeros(nx), np.zeros(self.action_dim)
         self._in_dt = np.array([self._dt])
         self._out = np.zeros(nx + self.state_dim)
-        self._buffer, self._evaluate = self.step_function.buffer()
-        for i, arr in enumerate((self._in_x, self._in_a, self._p, self._in_dt)):
-            self._buffer.set_arg(i, memoryview(arr))
-        self._buffer.set_res(0, memoryview(self._out))
+        self._buffer, self._evaluate = bind(self.step_function, (self._in_x, self._in_a, self._p, self._in_dt),
+                                            (self._out,))
 
     # -- construction ---------------------------------------------------------------
     def _discretise(self, method: str) -> ca.Function:

@@ -40,6 +40,7 @@ numpy path, which decides as it always has.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import casadi as ca
@@ -47,6 +48,7 @@ import numpy as np
 from scipy.linalg.blas import dger
 from scipy.linalg.lapack import dposv
 
+from .._buffers import bind
 from .._jit import jit
 
 __all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
@@ -260,9 +262,7 @@ class OnlineLinearRegression:
         return length
 
 
-_LM_FUNCTIONS: dict[tuple[int, int, int], ca.Function | None] = {}
-
-
+@functools.lru_cache(maxsize=None)
 def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
     """LM's step over a full window of ``w`` samples, ``rho (Phi^T Phi + lambda I)^-1 Phi^T
     (Y - Phi W)``, compiled once per process per shape. Inputs: ``Phi^T`` (p, w) and ``Y^T``
@@ -273,19 +273,16 @@ def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
     factorisation (``ldl``, which generates C): a singular ``H`` gives a step that is not
     finite, which numpy's path then takes. None where it cannot be compiled: CasADi's virtual
     machine would be slower than numpy."""
-    key = (w, p, m)
-    if key not in _LM_FUNCTIONS:
-        PhiT, YT = ca.MX.sym("PhiT", p, w), ca.MX.sym("YT", m, w)
-        W, par = ca.MX.sym("W", p, m), ca.MX.sym("par", 2)
-        R = YT.T - PhiT.T @ W
-        H = PhiT @ PhiT.T + par[0] * ca.MX.eye(p)
-        step = par[1] * ca.solve(H, PhiT @ R, "ldl")
-        f = ca.Function("lm_window", [PhiT, YT, W, par], [step])
-        # plain -O2: IEEE arithmetic, so that a failed solve shows as NaN or infinity
-        compiled = jit(f, ({"compiler_flags": ["-O2"]},), "the LM window step", stacklevel=6,
-                       instead="stays in numpy (slower)")
-        _LM_FUNCTIONS[key] = compiled if compiled is not f else None
-    return _LM_FUNCTIONS[key]
+    PhiT, YT = ca.MX.sym("PhiT", p, w), ca.MX.sym("YT", m, w)
+    W, par = ca.MX.sym("W", p, m), ca.MX.sym("par", 2)
+    R = YT.T - PhiT.T @ W
+    H = PhiT @ PhiT.T + par[0] * ca.MX.eye(p)
+    step = par[1] * ca.solve(H, PhiT @ R, "ldl")
+    f = ca.Function("lm_window", [PhiT, YT, W, par], [step])
+    # plain -O2: IEEE arithmetic, so that a failed solve shows as NaN or infinity
+    compiled = jit(f, ({"compiler_flags": ["-O2"]},), "the LM window step", stacklevel=6,
+                   instead="stays in numpy (slower)")
+    return compiled if compiled is not f else None
 
 
 class _LMWindowStep:
@@ -305,10 +302,7 @@ class _LMWindowStep:
         self.W = np.zeros((p, m), order="F")
         self.step = np.zeros((p, m), order="F")
         self.par = np.array([damping, 1.0])
-        self._buffer, self._evaluate = f.buffer()
-        for i, arg in enumerate([Phi, Y, self.W, self.par]):
-            self._buffer.set_arg(i, memoryview(arg.reshape(-1, order="A")))
-        self._buffer.set_res(0, memoryview(self.step.reshape(-1, order="F")))
+        self._buffer, self._evaluate = bind(f, (Phi, Y, self.W, self.par), (self.step,))
 
     def __call__(self, W: np.ndarray, step_size: float) -> np.ndarray | None:
         """The step from the window now and weights ``W`` (this object's array, until the next

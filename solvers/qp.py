@@ -58,6 +58,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sparse
 
+from .._buffers import bind
 from .._jit import jit
 from .._optional import require
 
@@ -159,20 +160,15 @@ class ParametricQP:
             ca.if_else(ca.sum1(margins <= np.inf) == 2 * m, ca.mmin(margins), np.nan)
         self._check = ca.Function("qp_check", [x, theta], [ca.vertcat(x_max, smallest)])
         self._check_x, self._check_stats = np.zeros(self.n), np.zeros(2)
-        self._check_buffer, self._check_evaluate = self._check.buffer()
-        self._check_buffer.set_arg(0, memoryview(self._check_x))
-        self._check_buffer.set_arg(1, memoryview(self._theta))
-        self._check_buffer.set_res(0, memoryview(self._check_stats))
+        self._check_buffer, self._check_evaluate = bind(self._check, (self._check_x, self._theta),
+                                                        (self._check_stats,))
         # Evaluated through CasADi's buffer interface: arrays bound once, no
         # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))
         self._stats = np.zeros(3)
         # the views of each part into that buffer, made once (the buffer is never reallocated)
         self._views = {k: self._values_out[sl] for k, sl in self._slices.items()}
-        self._buffer, self._evaluate = self._data.buffer()
-        self._buffer.set_arg(0, memoryview(self._theta))
-        self._buffer.set_res(0, memoryview(self._values_out))
-        self._buffer.set_res(1, memoryview(self._stats))
+        self._buffer, self._evaluate = bind(self._data, (self._theta,), (self._values_out, self._stats))
         self.settings = dict(settings or {})
         self.n_theta = int(theta.numel())
         self._solver = None

@@ -80,3 +80,20 @@ def test_a_fits_compiling_is_reported_apart_from_its_fit_time():
     assert second.compile_ms == 0.0 and second.fit_time_ms > 0
     info = softctl.run(PseudoRigidFinger(), first, softctl.tasks.sine_steps()).summary()
     assert info["compile_ms"] == first.compile_ms and info["fit_time_ms"] == first.fit_time_ms
+
+
+def test_a_bound_function_reads_and_writes_the_arrays_own_memory():
+    from softctl._buffers import bind
+
+    A, x = ca.SX.sym("A", 2, 3), ca.SX.sym("x", 3)
+    f = ca.Function("f", [A, x], [A @ x, ca.sum1(x)])
+    A_in, x_in = np.zeros((2, 3), order="F"), np.zeros(3)
+    y, total = np.zeros(2), np.zeros(1)
+    buffer, evaluate = bind(f, (A_in, x_in), (y, total))
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        A_in[...], x_in[:] = rng.normal(size=(2, 3)), rng.normal(size=3)
+        evaluate()
+        assert np.allclose(y, A_in @ x_in, rtol=0, atol=1e-15) and np.isclose(total[0], x_in.sum())
+    with pytest.raises(ValueError, match="contiguous float64"):
+        bind(f, (A_in, np.zeros(6)[::2]), (y, total))      # a strided view: CasADi would get a copy

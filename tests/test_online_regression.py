@@ -162,11 +162,14 @@ def test_where_the_lm_window_step_cannot_be_compiled_numpy_takes_it_with_a_warni
     from softctl import _jit
     from softctl.solvers import online_regression
 
-    monkeypatch.setattr(online_regression, "_LM_FUNCTIONS", {})
     failing = lambda f, flags, what, **kw: _jit.jit(f, ({"compiler_flags": ["--no-such-flag"]},), what, **kw)
     monkeypatch.setattr(online_regression, "jit", failing)
-    with pytest.warns(RuntimeWarning, match="the LM window step stays in numpy"):
-        reg = OnlineLinearRegression(np.zeros((3, 1)), rule="lm", window=4)
+    online_regression._lm_window_function.cache_clear()        # compile afresh, and fail
+    try:
+        with pytest.warns(RuntimeWarning, match="the LM window step stays in numpy"):
+            reg = OnlineLinearRegression(np.zeros((3, 1)), rule="lm", window=4)
+    finally:
+        online_regression._lm_window_function.cache_clear()    # the failure is not kept
     assert reg._lm_step is None
     rng = np.random.default_rng(0)
     for _ in range(8):

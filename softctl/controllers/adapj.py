@@ -29,6 +29,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
+from softctl._buffers import bind
 from softctl.solvers import OnlineLinearRegression
 
 from ._common import (
@@ -138,13 +139,9 @@ class _CompiledStep:
         self.params = np.asarray(params, dtype=float)
         self.info = np.zeros(2)
         self._buffers, self._calls = [], []
-        flat = lambda x: memoryview(x.reshape(-1, order="A"))     # the array's own memory
         for k in (0, 1):
-            buffer, evaluate = f.buffer()
-            for i, arg in enumerate([*self.state[k], self.s, self.sd, self.params]):
-                buffer.set_arg(i, flat(arg))
-            for i, res in enumerate([*self.state[1 - k], self.info]):
-                buffer.set_res(i, flat(res))
+            buffer, evaluate = bind(f, [*self.state[k], self.s, self.sd, self.params],
+                                    [*self.state[1 - k], self.info])
             self._buffers.append(buffer)
             self._calls.append(evaluate)
         self.k = 0

@@ -38,6 +38,7 @@ import functools
 import casadi as ca
 import numpy as np
 
+from softctl._buffers import bind
 from softctl.solvers import ParametricQP, QPSolution
 
 from ._common import JUMP_FACTOR, JumpGate, check_bounds, fit_clock, fitted, read_inputs, read_start
@@ -276,15 +277,7 @@ class _FusedStep:
         self.z = np.zeros(3 * ds + 2 * da)
         self.p = np.array([*params, 0.0])
         self.theta = np.zeros(ds * da + 2 * ds + da) if theta is None else theta
-        flat = lambda x: memoryview(x.reshape(-1, order="F"))     # the array's own memory
-        self._calls = []
-        for k in (0, 1):
-            buffer, evaluate = f.buffer()
-            for i, arg in enumerate((self.J[k], self.z, self.p)):
-                buffer.set_arg(i, flat(arg))
-            buffer.set_res(0, flat(self.J[1 - k]))
-            buffer.set_res(1, flat(self.theta))
-            self._calls.append((buffer, evaluate))
+        self._calls = [bind(f, (self.J[k], self.z, self.p), (self.J[1 - k], self.theta)) for k in (0, 1)]
         self.k = 0
 
     def __deepcopy__(self, memo):

@@ -30,6 +30,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .._buffers import bind
 from .._jit import jit
 from .._optional import require
 from ._common import JumpGate, check_bounds, fit_clock, fitted, plausible_moves, read_inputs, read_start
@@ -185,12 +186,8 @@ class RNN:
         self._scale_vector = np.concatenate([sc.s_mid, sc.s_half, np.full(da, sc.a_mid), np.full(da, sc.a_half)])
         self._steps, self._buffers = [], []
         for k in (0, 1):
-            buffer, evaluate = step.buffer()
-            for i, arg in enumerate((self._histories[k], self._s_in, self._target_in, self._weights,
-                                     self._scale_vector)):
-                buffer.set_arg(i, memoryview(arg.reshape(-1)))
-            buffer.set_res(0, memoryview(self._histories[1 - k].reshape(-1)))
-            buffer.set_res(1, memoryview(self._a_out))
+            buffer, evaluate = bind(step, (self._histories[k], self._s_in, self._target_in, self._weights,
+                                           self._scale_vector), (self._histories[1 - k], self._a_out))
             self._buffers.append(buffer)
             self._steps.append(evaluate)
         self.fit_time_ms = 0.0
@@ -227,7 +224,7 @@ class RNN:
         max_jump, max_offset = plausible_moves(data.s)
         controller = cls(model, s_low, s_high, action_bounds=action_bounds,
                          max_jump=max_jump, max_offset=max_offset)
-        fitted(controller, start, len(data), moves=(max_jump, max_offset))
+        fitted(controller, start, len(data))          # its gate has its limits already
         controller.report = TrainingReport(report.epochs, report.best_epoch, report.train_loss,
                                            report.validation_loss, controller.fit_time_ms / 1e3)
         return controller
@@ -375,8 +372,7 @@ class IFC:
         self.rnn, self.gain = rnn, float(gain)
         self.state_dim, self.action_dim = rnn.state_dim, rnn.action_dim
         self.action_bounds = rnn.action_bounds
-        self.fit_time_ms, self.n_fit_samples = rnn.fit_time_ms, rnn.n_fit_samples
-        self.compile_ms = getattr(rnn, "compile_ms", 0.0)
+        self.fit_time_ms, self.n_fit_samples, self.compile_ms = rnn.fit_time_ms, rnn.n_fit_samples, rnn.compile_ms
         self.gate = rnn.gate        # one outlier policy: the network's, seen before the integral
         # the integral's bounds (anti-windup); it is kept in Python floats (0.7 us a step
         # against numpy's 1.6 at these sizes)
