@@ -27,6 +27,15 @@ capture (offset in s, drift as a fraction; a real tracker's clock is not the
 loop's). Tests map stamps back to capture instants with :meth:`capture_instant`.
 Positions are in the tracker's frame: the manipulator's rest position is at
 ``tracker_origin`` (mm), as a motion-capture frame puts it anywhere.
+The tracker's noise (``noise_std`` mm on each axis) is drawn once per capture
+from a generator of its own, seeded by ``noise_seed`` (``seed`` if not
+given): the ``k``-th capture's noise is row ``k - 1`` of
+:func:`tracker_noise`, whatever the physics steps, the faults or the other
+threads drew (the frame numbers count captures, dropped ones included, until
+a ``tracker_restart_at``). So a second run with another ``noise_seed`` meets
+the same phase with an independent draw of the noise. (Before, the plant's own
+noise was drawn at every physics step: two runs of one seed drew nearly the
+same noise, and AdapJ's spiral error repeated to within 3 %.)
 The chamber set-points drive the model through the inverse of eq. 3.2,
 ``a = [a_I - a_II, a_III - a_IV]``, exact for commands built by eq. 3.2.
 
@@ -60,10 +69,18 @@ from softctl.models.pneumatic import action_from_levels
 from . import protocol as p
 from .tracker import key_from_env, pack_datagram
 
-__all__ = ["RigEmulator"]
+__all__ = ["RigEmulator", "tracker_noise"]
 
 FIRMWARE_VERSION = (1, 1, 0)
 WATCHDOG_S = 0.250
+TRACKER_NOISE_STREAM = 1        # the tracker noise's generator: default_rng([seed, this])
+
+
+def tracker_noise(seed: int, captures: int, noise_std: float = 0.1) -> np.ndarray:
+    """The noise of an emulator whose ``noise_seed`` is ``seed`` on its first ``captures``
+    captures, mm: ``(captures, 2)``, row ``k - 1`` added to capture ``k`` (frame ``k`` of a
+    stream that has not restarted)."""
+    return np.random.default_rng([seed, TRACKER_NOISE_STREAM]).normal(0.0, noise_std, (captures, 2))
 
 
 class RigEmulator:
@@ -76,14 +93,21 @@ class RigEmulator:
                  tracker_origin=(0.0, 0.0),
                  drop: float = 0.0, corrupt: float = 0.0, tracker_drop: float = 0.0,
                  occlude: float = 0.0, latency: float = 0.0, seed: int = 0,
+                 noise_seed: int | None = None,
                  tracker_restart_at: float | None = None, tracker_glitch=None,
                  setpoint_ceiling: int = p.LIMIT_CEILING, **plant_params):
         if not tracker_rate > 0 or not time_scale > 0 or not tracker_latency >= 0:
             raise ValueError("tracker_rate and time_scale must be > 0 and tracker_latency >= 0")
         from softctl.models import PneumaticManipulator
 
-        self.plant = PneumaticManipulator(robot, dt=physics_dt, noise_std=noise_std, seed=seed,
+        # the plant's own measurement noise is off: the tracker adds its own, once per capture
+        self.plant = PneumaticManipulator(robot, dt=physics_dt, noise_std=0.0, seed=seed,
                                           **plant_params)
+        if not (np.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be >= 0 mm, got {noise_std!r}")
+        self.noise_std = float(noise_std)
+        self.noise_seed = int(seed if noise_seed is None else noise_seed)
+        self._noise = np.random.default_rng([self.noise_seed, TRACKER_NOISE_STREAM])
         self.plant.reset(seed=seed)
         self.time_scale = float(time_scale)
         self._frame_interval = 1.0 / tracker_rate        # simulated seconds between frames
@@ -282,13 +306,14 @@ class RigEmulator:
             while next_frame_at <= sim_time + 1e-9:
                 next_frame_at += self._frame_interval
             frame += 1
+            noise = self._noise.normal(0.0, self.noise_std, 2)   # row frame - 1 of tracker_noise
             if self.restart_at is not None and sim_time >= self.restart_at:
                 frame, self.restart_at = 0, None           # the streamer restarts: numbers begin again
             if self._rng.random() < self.faults["tracker_drop"]:
                 self.n_tracker_dropped += 1
                 continue
             occluded = self._rng.random() < self.faults["occlude"]
-            x, y = s + self.tracker_origin
+            x, y = s + self.tracker_origin + noise
             if self.glitch is not None and sim_time >= self.glitch[0]:
                 x, self.glitch = x + self.glitch[1], None  # one frame, displaced
             datagram = pack_datagram(frame, self.tracker_clock(now), x, y, occluded, key=self._key)

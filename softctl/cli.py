@@ -409,7 +409,7 @@ def _cmd_hil_emulate(args) -> int:
                            tracker_clock_drift=args.tracker_clock_drift_ppm * 1e-6,
                            tracker_origin=_pair(args.tracker_origin, "--tracker-origin"),
                            drop=args.drop, corrupt=args.corrupt, tracker_drop=args.tracker_drop,
-                           latency=args.latency_ms / 1e3, seed=args.seed,
+                           latency=args.latency_ms / 1e3, seed=args.seed, noise_seed=args.noise_seed,
                            tracker_restart_at=args.tracker_restart_at,
                            tracker_glitch=None if args.tracker_glitch is None
                            else _pair(args.tracker_glitch, "--tracker-glitch"),
@@ -648,6 +648,9 @@ def _parser() -> argparse.ArgumentParser:
                          help="the first frame at or after S s of plant time reports x off by MM mm")
     emulate.add_argument("--seed", type=int, default=0,
                          help="seeds the faults, the noise and the tracker's phase against the loop")
+    emulate.add_argument("--noise-seed", type=int, default=None,
+                         help="seeds the tracker's noise alone (default: --seed): the same phase "
+                              "with an independent draw of the noise")
     emulate.set_defaults(handler=_cmd_hil_emulate)
     hil_run_parser = hil_sub.add_parser(
         "run", help="babble, initialise and run a controller on the rig",
