@@ -171,7 +171,8 @@ def check_fresh(out, offset=1000.0, drift=50e-6):
 def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_the_simulation(tmp_path):
     """AdapJ on the spiral with the default `hil run` options (pacing auto): loop at 10 Hz with
     trackers at 10, 15, 30 and 100 Hz, each at 4 seeded phases; loops at 8 and 15 Hz with a 100 Hz
-    tracker; a 10 Hz tracker losing 5 % of its frames; a 10 Hz tracker 30 ms late (reported)."""
+    tracker; a 10 Hz tracker losing 5 % of its frames; a 10 Hz tracker 30 ms late (reported).
+    A run over its bound runs once more at its phase with another noise draw (below)."""
     from concurrent.futures import ThreadPoolExecutor
 
     scenarios = [(10, tracker, seed, ()) for tracker in (10, 15, 30, 100) for seed in (1, 2, 3, 4)]
