@@ -221,9 +221,9 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         # run is one draw of a wide spread, whatever the loop does: AdapJ's error is set by the
         # initial model it fits on 100 noisy babbling samples (from the model a rig run fitted,
         # the simulated spiral's error spread 1-7 % over noise draws; from its own fits, 8-14 %).
-        # 54 faithful runs of the 1.3x cases (three runs of this test, one of them CI's) were
+        # In four runs of this test (one of them CI's) the 72 runs of the 1.3x cases were
         # 0.74-1.37x the mean: one over 1.3x, that CI run's failure; the 5 %-drop case was 1.21,
-        # 1.38 and 1.44x (bound 1.5). A loop at fault (a stale frame taken for the response, a
+        # 1.24, 1.38 and 1.44x (bound 1.5), and 0.84x in a fifth. A loop at fault (a stale frame taken for the response, a
         # stall it does not catch) is at fault at that phase in both runs; check_fresh holds
         # for every run, the second included.
         over = [r for r in results if r[1] > limit(r[0]) * r[2]]
