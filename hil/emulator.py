@@ -35,7 +35,7 @@ threads drew (the frame numbers count captures, dropped ones included, until
 a ``tracker_restart_at``). So a second run with another ``noise_seed`` meets
 the same phase with an independent draw of the noise. (Before, the plant's own
 noise was drawn at every physics step: two runs of one seed drew nearly the
-same noise, and AdapJ's spiral error repeated to within 3 %.)
+same noise, and AdapJ's spiral error repeated to within 1-6 %.)
 The chamber set-points drive the model through the inverse of eq. 3.2,
 ``a = [a_I - a_II, a_III - a_IV]``, exact for commands built by eq. 3.2.
 
