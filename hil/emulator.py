@@ -80,7 +80,11 @@ def tracker_noise(seed: int, captures: int, noise_std: float = 0.1) -> np.ndarra
     """The noise of an emulator whose ``noise_seed`` is ``seed`` on its first ``captures``
     captures, mm: ``(captures, 2)``, row ``k - 1`` added to capture ``k`` (frame ``k`` of a
     stream that has not restarted)."""
-    return np.random.default_rng([seed, TRACKER_NOISE_STREAM]).normal(0.0, noise_std, (captures, 2))
+    return _noise_generator(seed).normal(0.0, noise_std, (captures, 2))
+
+
+def _noise_generator(seed: int) -> np.random.Generator:
+    return np.random.default_rng([seed, TRACKER_NOISE_STREAM])
 
 
 class RigEmulator:
@@ -107,7 +111,7 @@ class RigEmulator:
             raise ValueError(f"noise_std must be >= 0 mm, got {noise_std!r}")
         self.noise_std = float(noise_std)
         self.noise_seed = int(seed if noise_seed is None else noise_seed)
-        self._noise = np.random.default_rng([self.noise_seed, TRACKER_NOISE_STREAM])
+        self._noise = _noise_generator(self.noise_seed)
         self.plant.reset(seed=seed)
         self.time_scale = float(time_scale)
         self._frame_interval = 1.0 / tracker_rate        # simulated seconds between frames

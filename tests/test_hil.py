@@ -223,9 +223,9 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
         # the simulated spiral's error spread 1-7 % over noise draws; from its own fits, 8-14 %).
         # In four runs of this test (one of them CI's) the 72 runs of the 1.3x cases were
         # 0.74-1.37x the mean: one over 1.3x, that CI run's failure; the 5 %-drop case was 1.21,
-        # 1.24, 1.38 and 1.44x (bound 1.5), and 0.84x in a fifth. A loop at fault (a stale frame taken for the response, a
-        # stall it does not catch) is at fault at that phase in both runs; check_fresh holds
-        # for every run, the second included.
+        # 1.24, 1.38 and 1.44x (bound 1.5), and 0.84x in a fifth. A loop at fault (a stale
+        # frame taken for the response, a stall it does not catch) is at fault at that phase
+        # in both runs; check_fresh holds for every run, the second included.
         over = [r for r in results if r[1] > limit(r[0]) * r[2]]
         again = {r[0]: reference(run) for r, run in
                  zip(over, pool.map(lambda r: one(r[0], noise_seed=1000 + r[0][2]), over))}
@@ -364,29 +364,24 @@ def test_the_emulated_trackers_noise_is_one_draw_per_capture_seeded_on_its_own()
     from softctl.hil.emulator import RigEmulator, tracker_noise
     from softctl.hil.tracker import DATAGRAM
 
-    def frames(*args):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
-            rx.bind(("127.0.0.1", 0))
-            rx.settimeout(5)
-            emu = Emulator.__new__(Emulator)            # the helper, on a port bound here first
-            emu.tracker_port = rx.getsockname()[1]
-            emu.proc = subprocess.Popen(
-                [sys.executable, "-m", "softctl.cli", "hil", "emulate", "--serial", "tcp://127.0.0.1:0",
-                 "--tracker", f"udp://127.0.0.1:{emu.tracker_port}", "--preset", PRESET,
-                 "--tracker-origin", "3,-4", "--time-scale", "5", *args], stdout=subprocess.PIPE, text=True)
-            try:
+    def frames(*args):          # 60 frames, whichever: each is known by its number
+        emu = Emulator("--tracker-origin", "3,-4", "--time-scale", "5", *args)
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+                rx.bind(("127.0.0.1", emu.tracker_port))
+                rx.settimeout(5)
                 got = {}
                 while len(got) < 60:
-                    _, frame, stamp, x, y, _, _ = DATAGRAM.unpack(rx.recv(64))
-                    got[frame] = (x, y, stamp)
-            finally:
-                emu.stop()
+                    _, frame, _, x, y, _, _ = DATAGRAM.unpack(rx.recv(64))
+                    got[frame] = (x, y)
+        finally:
+            emu.stop()
         return got
 
     plain, other = frames("--seed", "3"), frames("--seed", "3", "--noise-seed", "11")
     for got, seed in ((plain, 3), (other, 11)):
         k = np.array(sorted(got))
-        xy = np.array([got[i][:2] for i in k]) - [3.0, -4.0]
+        xy = np.array([got[i] for i in k]) - [3.0, -4.0]
         noise = tracker_noise(seed, int(k.max()))[k - 1]
         assert np.allclose(xy, noise, rtol=0, atol=1e-5), (seed, np.abs(xy - noise).max())
         assert 0.05 < xy.std() < 0.2                    # noise_std 0.1 mm
