@@ -147,7 +147,7 @@ def main(argv=None) -> None:
     rnn = make_controller("rnn", finger, data=data)
     rnn_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    make_controller("rnn_100", finger, data=data)
+    rnn_100 = make_controller("rnn_100", finger, data=data)
     rnn_100_seconds = time.perf_counter() - start
 
     rows = {
@@ -179,14 +179,18 @@ def main(argv=None) -> None:
         if getattr(controller, "qp", None) is not None:
             print(f"{'':>22} of which the QP solver's own clock: {_solver_us(controller, run):.2f} us")
     print()
-    print("Training (s, seeded, the tuned options, as `softctl run --no-cache` trains)")
-    print(f"{'row':>22} {'seconds':>8} {'goal':>7}  met")
-    for name, seconds, goal in (("rnn, 5000 samples", rnn_seconds, 3.0),
-                                ("rnn_100, 100 samples", rnn_100_seconds, 0.3)):
-        print(f"{name:>22} {seconds:8.2f} {f'<={goal:g}':>7}  {'yes' if seconds <= goal else 'no'}")
-    report = getattr(rnn, "report", None)
-    if report is not None:
-        print(f"{'':>22} rnn: {report.epochs} epochs, best at {report.best_epoch}")
+    print("Training (s, seeded, the tuned options, as `softctl run --no-cache` trains): the"
+          " training itself (fit_time_ms; the goal's), the compiling in it apart (XLA's epochs,"
+          " the control step's C; once per process and shape, loaded from softctl's cache"
+          " where an earlier process compiled them), and the wall clock of the whole build,"
+          " the trainer's import included")
+    print(f"{'row':>22} {'training':>8} {'goal':>7}  met {'compile':>8} {'wall':>8}  trainer, epochs")
+    for name, controller, wall, goal in (("rnn, 5000 samples", rnn, rnn_seconds, 3.0),
+                                         ("rnn_100, 100 samples", rnn_100, rnn_100_seconds, 0.3)):
+        seconds, report = controller.fit_time_ms / 1e3, controller.report
+        print(f"{name:>22} {seconds:8.2f} {f'<={goal:g}':>7}  {'yes' if seconds <= goal else 'no ':>3} "
+              f"{controller.compile_ms / 1e3:8.2f} {wall:8.2f}  {report.trainer}, {report.epochs} "
+              f"(best at {report.best_epoch})")
     print()
     print("Finger simulation, 500 s at 10 Hz step by step (s)")
     radau = finger_seconds("radau")

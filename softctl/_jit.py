@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import casadi as ca
 
-__all__ = ["compile_seconds", "folder", "jit"]
+__all__ = ["compile_seconds", "count_compile_seconds", "folder", "jit"]
 
 _FOLDER: dict[int, str] = {}     # pid -> this process's folder (a forked child makes its own)
 _SECONDS = [0.0]                 # the time spent in jit() by this process, attempts that failed included
@@ -35,6 +35,11 @@ def compile_seconds() -> float:
     """Seconds this process has spent compiling in :func:`jit` so far (a running total: the
     difference over a span is the compiling done in it, as ``fitted`` reports a fit's)."""
     return _SECONDS[0]
+
+
+def count_compile_seconds(seconds: float) -> None:
+    """Add compiling done outside :func:`jit` (XLA's, for the RNN's JAX trainer) to the total."""
+    _SECONDS[0] += seconds
 
 
 def folder() -> str:

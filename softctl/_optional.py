@@ -13,7 +13,7 @@ from types import ModuleType
 
 #: module -> (extra that installs it, what softctl uses it for)
 EXTRAS = {
-    "torch": ("rnn", "the RNN and IFC controllers train with PyTorch"),
+    "torch": ("rnn", "the RNN and IFC controllers are PyTorch networks"),
     "cvxpy": ("cvxpy", "the QP layer's cvxpy backend"),
     "distributed": ("dask", "sweeps on a Dask cluster (--scheduler)"),
     "pyvicon_datastream": ("vicon", "the Vicon tracker (vicon://)"),

@@ -8,14 +8,20 @@ back instead of training again.
 
 **The key** is the SHA-256 of: the training data's bytes (``s`` and ``a``, as
 float64, with their shapes), the number of samples, the seed, the training
-options (JSON, sorted), and the versions of softctl, PyTorch and NumPy. Any
-change of these trains anew.
+options (JSON, sorted), the trainer that runs (``jax`` or ``torch``:
+:func:`softctl.controllers.rnn_training.resolve_trainer`), and the versions of softctl,
+PyTorch, JAX (with jaxlib) and NumPy. Any change of these trains anew.
 
 **The folder** is ``$SOFTCTL_CACHE_DIR``, else ``$XDG_CACHE_HOME/softctl``, else
 ``~/.cache/softctl``; each entry is ``rnn-KEY.npz`` (the weights, arrays only)
 beside ``rnn-KEY.json`` (everything else): nothing is unpickled. An entry that
 cannot be read is ignored (and trained again). ``SOFTCTL_NO_CACHE=1`` (the CLI's
 ``--no-cache``) trains every time and writes nothing.
+
+**XLA's programs.** The JAX trainer's compiled epochs go to JAX's persistent compilation
+cache in ``xla/`` under the same folder (unless JAX's own cache folder was set first), so a
+later process loads them instead of compiling (JAX keys them by the program, its shapes and
+the versions of JAX, jaxlib and the machine's backend).
 """
 from __future__ import annotations
 
@@ -55,8 +61,12 @@ def network_key(s: np.ndarray, a: np.ndarray, n_samples: int, seed: int, options
         arr = np.ascontiguousarray(arr, dtype=np.float64)
         h.update(str(arr.shape).encode())
         h.update(arr.tobytes())
+    from softctl.controllers.rnn_training import resolve_trainer
+    trainer = resolve_trainer(options.get("trainer"))       # what runs, however it was asked for
+    options = {k: v for k, v in options.items() if k != "trainer"}
     h.update(json.dumps({"n_samples": int(n_samples), "seed": int(seed), "options": options,
-                         "softctl": _version("softctl"), "torch": _version("torch"),
+                         "trainer": trainer, "softctl": _version("softctl"), "torch": _version("torch"),
+                         "jax": _version("jax"), "jaxlib": _version("jaxlib"),
                          "numpy": np.__version__}, sort_keys=True, default=str).encode())
     return h.hexdigest()
 

@@ -236,6 +236,57 @@ def test_rnn_training_is_reproducible_by_seed(finger_data):
     assert not np.array_equal(a._weights, c._weights)
 
 
+@pytest.mark.parametrize("ds, da, layers", [(1, 1, 2), (2, 2, 1)])
+def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, layers):
+    """In float64 the two trainers (softctl.controllers.rnn_training) give the same weights,
+    losses and stopping epoch to 1e-12: the same start, split and batch order, a last batch
+    that is not full, and early stopping within the run (patience 2 at a learning rate that
+    overshoots)."""
+    from softctl.controllers.rnn_training import train_network
+    rng = np.random.default_rng(ds)
+    s = np.tanh(finger_data.s[:201] / 20.0) if ds == 1 else rng.uniform(-1, 1, (201, ds))
+    a = finger_data.a[:200] if da == 1 else rng.uniform(-1, 1, (200, da))
+    X, Y = sequences(s, a)                  # 195 sequences: 156 train, 5 batches of 32, the last of 28
+    runs = {}
+    for trainer in ("torch", "jax"):
+        model, report = train_network(X, Y, ds + da, da, hidden=6, layers=layers, learning_rate=0.05,
+                                      batch_size=32, max_epochs=40, patience=2, validation_fraction=0.2,
+                                      seed=5, trainer=trainer, dtype="float64")
+        runs[trainer] = ({k: v.detach().numpy() for k, v in model.state_dict().items()}, report)
+    (torch_w, torch_r), (jax_w, jax_r) = runs["torch"], runs["jax"]
+    assert jax_r.trainer == "jax" and torch_r.trainer == "torch"
+    assert torch_r.epochs < 40 and torch_r.best_epoch < torch_r.epochs     # it stopped early
+    assert (jax_r.epochs, jax_r.best_epoch) == (torch_r.epochs, torch_r.best_epoch)
+    assert abs(jax_r.train_loss - torch_r.train_loss) < 1e-12
+    assert abs(jax_r.validation_loss - torch_r.validation_loss) < 1e-12
+    start = _network_start(ds, da, layers)
+    for name, w in torch_w.items():
+        assert w.dtype == jax_w[name].dtype == np.float64
+        assert np.abs(w - start[name]).max() > 1e-3, f"{name} did not train"
+        assert np.abs(w - jax_w[name]).max() < 1e-12, name
+
+
+def _network_start(ds, da, layers):
+    from softctl.controllers.rnn_training import make_network
+    return {k: v.detach().numpy() for k, v in make_network(ds + da, da, 6, layers, seed=5).state_dict().items()}
+
+
+def test_the_trainer_is_checked_and_falls_back_to_torch_without_jax(finger_data, monkeypatch):
+    from softctl import cache
+    from softctl.controllers import rnn_training
+    with pytest.raises(ValueError, match="trainer must be one of"):
+        rnn_training.resolve_trainer("tensorflow")
+    key = cache.network_key(finger_data.s, finger_data.a, 100, 0, {})
+    assert cache.network_key(finger_data.s, finger_data.a, 100, 0, {"trainer": "torch"}) != key
+    monkeypatch.setattr(rnn_training, "_jax_available", lambda: False)
+    with pytest.warns(RuntimeWarning, match="JAX is not installed"):
+        rnn = RNN.fit(finger_data, 100, max_epochs=1)
+    assert rnn.report.trainer == "torch"
+    with pytest.warns(RuntimeWarning, match="JAX is not installed"):    # the key names what runs
+        assert cache.network_key(finger_data.s, finger_data.a, 100, 0, {}) == \
+            cache.network_key(finger_data.s, finger_data.a, 100, 0, {"trainer": "torch"})
+
+
 def test_rnn_sequences_end_with_target_and_last_action():
     s = np.arange(12.0)[:, None]           # s_t = t
     a = 100 + np.arange(11.0)[:, None]     # a_t = 100 + t

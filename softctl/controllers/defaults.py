@@ -82,6 +82,8 @@ class RNNDefaults:
     patience: int = _default(30, "softctl: epochs without a better validation loss before stopping")
     validation_fraction: float = _default(0.2, "softctl: a seeded random 20 % of the sequences, for early stopping")
     n_samples: int = _default(5000, "paper section 3.1: 5000 babbling samples (RNN_100, section 4.1: 100)")
+    trainer: str = _default("jax", "softctl (issue 16): the recipe's epochs compiled by XLA, ~5x PyTorch "
+                                   "eager's speed on the CPU; 'torch' runs the same recipe in PyTorch")
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,14 @@ from .._jit import jit
 from .._optional import require
 from ._common import JumpGate, check_bounds, fit_clock, fitted, plausible_moves, read_inputs, read_start
 from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
-from .rnn_training import SEQUENCE_LENGTH, TrainingReport, make_network, sequences, train_network
+from .rnn_training import (
+    SEQUENCE_LENGTH,
+    TrainingReport,
+    make_network,
+    prepare_trainer,
+    sequences,
+    train_network,
+)
 
 __all__ = ["RNN", "IFC", "TrainingReport", "SEQUENCE_LENGTH", "sequences"]
 
@@ -201,12 +208,15 @@ class RNN:
     def fit(cls, dataset, n_samples: int = D.n_samples, *, hidden: int = D.hidden,
             layers: int = D.layers, learning_rate: float = D.learning_rate,
             batch_size: int = D.batch_size, max_epochs: int = D.max_epochs, patience: int = D.patience,
-            validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0)) -> RNN:
+            validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0),
+            trainer: str = D.trainer) -> RNN:
         """Train on the first ``n_samples`` of ``dataset`` (:func:`softctl.controllers.rnn_training.train_network`);
-        ``fit_time_ms`` is the training time, ``compile_ms`` the control step's C compiling
-        (once per process and shape: :func:`softctl.controllers._common.fitted`)."""
+        ``trainer`` is ``"jax"`` or ``"torch"`` (the same recipe: :mod:`~softctl.controllers.rnn_training`).
+        ``fit_time_ms`` is the training time, ``compile_ms`` the compiling (XLA's epoch and the
+        control step's C; once per process and shape: :func:`softctl.controllers._common.fitted`)."""
         if len(dataset) < n_samples:
             raise ValueError(f"fit needs {n_samples} samples, the dataset has {len(dataset)}")
+        trainer = prepare_trainer(trainer)     # its library imported: not part of the fit's time
         start = fit_clock()
         data = dataset.head(n_samples)
         s_low, s_high = np.nanmin(data.s, axis=0), np.nanmax(data.s, axis=0)
@@ -220,13 +230,13 @@ class RNN:
         model, report = train_network(scale.sequence(X), scale.action(Y), ds + da, da, hidden=hidden,
                                       layers=layers, learning_rate=learning_rate, batch_size=batch_size,
                                       max_epochs=max_epochs, patience=patience,
-                                      validation_fraction=validation_fraction, seed=seed)
+                                      validation_fraction=validation_fraction, seed=seed, trainer=trainer)
         max_jump, max_offset = plausible_moves(data.s)
         controller = cls(model, s_low, s_high, action_bounds=action_bounds,
                          max_jump=max_jump, max_offset=max_offset)
         fitted(controller, start, len(data))          # its gate has its limits already
         controller.report = TrainingReport(report.epochs, report.best_epoch, report.train_loss,
-                                           report.validation_loss, controller.fit_time_ms / 1e3)
+                                           report.validation_loss, controller.fit_time_ms / 1e3, report.trainer)
         return controller
 
     @property
@@ -252,7 +262,8 @@ class RNN:
                 "s_low": self._scale.s_low, "s_high": self._scale.s_high,
                 "action_bounds": self.action_bounds, "name": self.name, "max_jump": self.gate.max_jump,
                 "max_offset": self.gate.max_offset,
-                "fit_time_ms": self.fit_time_ms, "n_fit_samples": self.n_fit_samples,
+                "fit_time_ms": self.fit_time_ms, "compile_ms": self.compile_ms,
+                "n_fit_samples": self.n_fit_samples,
                 "report": self.report}
 
     @classmethod
@@ -268,6 +279,7 @@ class RNN:
         controller.report = TrainingReport(**report) if isinstance(report, dict) else report
         controller.name = exported["name"]
         controller.fit_time_ms = exported["fit_time_ms"]
+        controller.compile_ms = exported.get("compile_ms", 0.0)      # the fit's, as fit_time_ms is
         controller.n_fit_samples = exported["n_fit_samples"]
         return controller
 

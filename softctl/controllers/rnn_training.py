@@ -1,24 +1,50 @@
-"""Training of the RNN baseline's network in PyTorch (the ``rnn`` extra); inference is
+"""Training of the RNN baseline's network (the ``rnn`` extra); inference is
 :mod:`softctl.controllers.rnn`'s, in CasADi.
 
 The network is ``LSTM(ds + da, hidden, num_layers=layers)`` then ``Linear(hidden, da)``
-on the last step's output (eq. 2.5); it is trained on sequences rescaled to [-1, 1]
-with MSE loss, Adam, mini-batches, and early stopping on a seeded validation
-split, deterministic on the CPU for a given seed.
+on the last step's output (eq. 2.5), a PyTorch module (:func:`make_network`, the paper's
+library); it is trained on sequences rescaled to [-1, 1] with MSE loss, Adam, mini-batches,
+and early stopping on a seeded validation split, deterministic on the CPU for a given seed.
+
+**Two trainers run that one recipe** (:func:`train_network`'s ``trainer``), from the same
+initial weights (PyTorch's, seeded), the same validation split and the same batch order
+(PyTorch's generator): only the arithmetic of an epoch differs.
+
+- ``"jax"`` (the default): each epoch's Adam steps are one XLA program (``jax.jit`` of a
+  ``lax.scan`` over the mini-batches), so no Python runs between steps. On the 2-core CPU
+  this was written on, a step of the tuned finger recipe (batch 32) took ~0.27 ms, against
+  ~1.3 ms in PyTorch (``benchmarks/bench_core.py``). The program is compiled once per
+  process and shape (~1.5 s; reported apart, as ``compile_ms``).
+- ``"torch"``: PyTorch eager, the reference, and the fallback (with a warning) where JAX is
+  not installed.
+
+Both compute the same numbers up to rounding (tests: float64, to 1e-12 after several
+epochs); in float32, the rounding of ~20 000 steps makes their networks differ, as two
+seeds' do, not in how well they fit.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import functools
+import importlib.util
+import time
+import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from .._jit import count_compile_seconds
 from .._optional import require
 
-__all__ = ["SEQUENCE_LENGTH", "TrainingReport", "make_network", "sequences", "train_network"]
+__all__ = ["SEQUENCE_LENGTH", "TRAINERS", "TrainingReport", "make_network", "prepare_trainer",
+           "resolve_trainer", "sequences", "train_network"]
 
 SEQUENCE_LENGTH = 5
+TRAINERS = ("jax", "torch")
+_ADAM = (0.9, 0.999, 1e-8)          # PyTorch's Adam defaults: beta1, beta2, eps
 
 
 def _adam_options(torch) -> dict:
@@ -33,6 +59,33 @@ def _torch():
     return require("torch")
 
 
+def _jax_available() -> bool:
+    return importlib.util.find_spec("jax") is not None
+
+
+def resolve_trainer(trainer: str | None = None) -> str:
+    """The trainer that ``trainer`` (default ``"jax"``) runs with: ``"torch"`` where JAX is
+    asked for but not installed, with a warning (the same recipe, ~5x slower)."""
+    trainer = "jax" if trainer is None else trainer
+    if trainer not in TRAINERS:
+        raise ValueError(f"trainer must be one of {TRAINERS}, not {trainer!r}")
+    if trainer == "jax" and not _jax_available():
+        warnings.warn("JAX is not installed: training the RNN with PyTorch instead (the same "
+                      "recipe and start, ~5x slower; pip install jax)", RuntimeWarning, stacklevel=3)
+        return "torch"
+    return trainer
+
+
+def prepare_trainer(trainer: str | None = None) -> str:
+    """:func:`resolve_trainer`, with the trainer's libraries imported (JAX's takes ~1 s) and
+    its programs defined (not yet compiled: that needs the shapes)."""
+    trainer = resolve_trainer(trainer)
+    _torch()
+    if trainer == "jax":
+        _jax_programs()
+    return trainer
+
+
 @dataclass
 class TrainingReport:
     epochs: int
@@ -40,6 +93,7 @@ class TrainingReport:
     train_loss: float
     validation_loss: float
     seconds: float
+    trainer: str = "torch"
 
 
 def make_network(input_size: int, output_size: int, hidden: int, layers: int, seed: int):
@@ -76,44 +130,213 @@ def sequences(s: np.ndarray, a: np.ndarray):
     return np.concatenate([S, A], axis=2), a[t]
 
 
-def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: int, *, hidden: int,
-                  layers: int, learning_rate: float, batch_size: int, max_epochs: int, patience: int,
-                  validation_fraction: float, seed: int):
-    """Train a fresh network (:func:`make_network`, seeded) on scaled sequences ``X``
-    (N, 5, input_size) and actions ``Y`` (N, output_size); return it with its best
-    validation loss's weights, and a :class:`TrainingReport`."""
-    torch = _torch()
-    model = make_network(input_size, output_size, hidden, layers, seed)
-    Xs = torch.tensor(X, dtype=torch.float32)
-    Ys = torch.tensor(Y, dtype=torch.float32)
-    gen = torch.Generator().manual_seed(seed)
-    order = torch.randperm(len(Xs), generator=gen)
-    n_val = max(1, int(round(validation_fraction * len(Xs))))
-    val, train = order[:n_val], order[n_val:]
-    optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **_adam_options(torch))
-    loss_fn = torch.nn.MSELoss()
-    best, best_state, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
-    train_loss = np.nan
-    for epoch in range(1, max_epochs + 1):
-        model.train()
-        perm = train[torch.randperm(len(train), generator=gen)]
+class _TorchEpochs:
+    """Adam in PyTorch eager, one mini-batch at a time."""
+
+    def __init__(self, model, X, Y, learning_rate: float, dtype):
+        torch = self._torch = _torch()
+        self.model = model.to(dtype)
+        self.X, self.Y = torch.tensor(X, dtype=dtype), torch.tensor(Y, dtype=dtype)
+        self.optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **_adam_options(torch))
+        self.loss = torch.nn.MSELoss()
+
+    def epoch(self, perm, batch_size: int) -> float:
+        """One pass over the training sequences ``perm`` in order; the mean training loss."""
+        self.model.train()
         total = 0.0
         for i in range(0, len(perm), batch_size):
             idx = perm[i: i + batch_size]
-            optimiser.zero_grad()
-            loss = loss_fn(model(Xs[idx]), Ys[idx])
+            self.optimiser.zero_grad()
+            loss = self.loss(self.model(self.X[idx]), self.Y[idx])
             loss.backward()
-            optimiser.step()
+            self.optimiser.step()
             total += loss.item() * len(idx)
-        train_loss = total / len(perm)
-        model.eval()
-        with torch.no_grad():
-            val_loss = loss_fn(model(Xs[val]), Ys[val]).item()
+        return total / len(perm)
+
+    def validation_loss(self, val) -> float:
+        self.model.eval()
+        with self._torch.no_grad():
+            return self.loss(self.model(self.X[val]), self.Y[val]).item()
+
+    def weights(self):
+        return copy.deepcopy(self.model.state_dict())
+
+    def finish(self, weights) -> None:
+        self.model.load_state_dict(weights)
+
+
+@functools.lru_cache(maxsize=None)
+def _jax_programs():
+    """The jitted epoch and validation loss (built once; XLA compiles each per shape, and
+    keeps what it compiled in JAX's persistent cache: :func:`_use_compilation_cache`)."""
+    import jax
+    import jax.numpy as jnp
+
+    _use_compilation_cache(jax)
+
+    def forward(p, x):                  # x (B, T, input) -> (B, output); nn.LSTM's equations
+        seq, layer = x, 0
+        while f"lstm.weight_ih_l{layer}" in p:
+            w_ih, w_hh = p[f"lstm.weight_ih_l{layer}"], p[f"lstm.weight_hh_l{layer}"]
+            inputs = seq @ w_ih.T + (p[f"lstm.bias_ih_l{layer}"] + p[f"lstm.bias_hh_l{layer}"])
+            h = jnp.zeros((x.shape[0], w_hh.shape[1]), x.dtype)
+            c, outputs = h, []
+            for t in range(x.shape[1]):
+                i, f, g, o = jnp.split(inputs[:, t] + h @ w_hh.T, 4, axis=1)    # PyTorch's order
+                c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+                h = jax.nn.sigmoid(o) * jnp.tanh(c)
+                outputs.append(h)
+            seq, layer = jnp.stack(outputs, axis=1), layer + 1
+        return seq[:, -1] @ p["head.weight"].T + p["head.bias"]
+
+    def batch_loss(p, x, y, w):         # MSE over the batch's real rows (w: 1 real, 0 padding)
+        r = forward(p, x) - y
+        return jnp.sum(w[:, None] * r * r) / (jnp.sum(w) * y.shape[1])
+
+    beta1, beta2, eps = _ADAM
+
+    @jax.jit
+    def epoch(state, X, Y, index, mask, learning_rate):
+        def step(state, batch):         # PyTorch's Adam (no weight decay), term for term
+            p, m, v, t = state
+            idx, w = batch
+            loss, grad = jax.value_and_grad(batch_loss)(p, X[idx], Y[idx], w)
+            t = t + 1
+            m = jax.tree.map(lambda m, g: beta1 * m + (1 - beta1) * g, m, grad)
+            v = jax.tree.map(lambda v, g: beta2 * v + (1 - beta2) * g * g, v, grad)
+            step_size = learning_rate / (1 - beta1 ** t)
+            root_correction = jnp.sqrt(1 - beta2 ** t)
+            p = jax.tree.map(lambda p, m, v: p - step_size * m / (jnp.sqrt(v) / root_correction + eps),
+                             p, m, v)
+            return (p, m, v, t), loss * jnp.sum(w)
+        return jax.lax.scan(step, state, (index, mask))
+
+    @jax.jit
+    def validation(p, X, Y, val):
+        r = forward(p, X[val]) - Y[val]
+        return jnp.mean(r * r)
+
+    return _Compiled(epoch), _Compiled(validation)
+
+
+def _use_compilation_cache(jax) -> None:
+    """Point JAX's persistent compilation cache at ``<softctl's cache folder>/xla`` (what XLA
+    compiled for the trainer is then loaded, not compiled again, by later processes: ~1.5 s ->
+    ~0.3 s here), unless the cache is off (:func:`softctl.cache.cache_dir`) or JAX's own cache
+    folder is set already (then it is left as the user set it)."""
+    from softctl.cache import cache_dir
+    folder = cache_dir()
+    if folder is None or jax.config.jax_compilation_cache_dir:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(folder / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+class _Compiled:
+    """A jitted JAX function, compiled ahead of its first call for each ``shapes`` (the
+    caller's key for its arguments' shapes and dtypes: cheaper than JAX's own look-up's ~60 us),
+    the compiling counted in :func:`softctl._jit.compile_seconds`."""
+
+    def __init__(self, jitted):
+        self.jitted, self.by_shape = jitted, {}
+
+    def __call__(self, shapes, *args):
+        compiled = self.by_shape.get(shapes)
+        if compiled is None:
+            start = time.perf_counter()
+            compiled = self.by_shape[shapes] = self.jitted.lower(*args).compile()
+            count_compile_seconds(time.perf_counter() - start)
+        return compiled(*args)
+
+
+class _JaxEpochs:
+    """Adam in JAX, each epoch one compiled program (:func:`_jax_programs`)."""
+
+    def __init__(self, model, X, Y, learning_rate: float, dtype):
+        import jax
+        import jax.numpy as jnp
+        self._jax, self._jnp = jax, jnp
+        self.model, self.dtype = model, dtype
+        self._programs = _jax_programs()
+        np_dtype = np.float64 if str(dtype).endswith("float64") else np.float32
+        self._np_dtype = np_dtype
+        with self._precision():
+            self._setup(model, X, Y, learning_rate)
+
+    def _precision(self):
+        """JAX's 64-bit mode for a float64 run (off by default in JAX), else nothing."""
+        return self._jax.enable_x64(True) if self._np_dtype is np.float64 else contextlib.nullcontext()
+
+    def _setup(self, model, X, Y, learning_rate) -> None:
+        jax, jnp, np_dtype = self._jax, self._jnp, self._np_dtype
+        self.X, self.Y = jnp.asarray(X, np_dtype), jnp.asarray(Y, np_dtype)
+        p = {k: jnp.asarray(v.detach().cpu().numpy(), np_dtype) for k, v in model.state_dict().items()}
+        zeros = jax.tree.map(jnp.zeros_like, p)
+        self.state = (p, zeros, zeros, jnp.zeros((), np_dtype))
+        self.learning_rate = jnp.asarray(learning_rate, np_dtype)
+        self._val: Any = None               # the validation indices, on the device at first use
+        self._shapes = (self.X.shape, self.Y.shape, tuple((k, v.shape) for k, v in p.items()),
+                        np.dtype(np_dtype).str)
+
+    def epoch(self, perm, batch_size: int) -> float:
+        perm = np.asarray(perm)
+        n = len(perm)
+        batches = -(-n // batch_size)
+        index = np.zeros(batches * batch_size, dtype=np.int32)       # the last batch padded
+        index[:n] = perm
+        mask = np.zeros(batches * batch_size, dtype=self._np_dtype)
+        mask[:n] = 1.0
+        with self._precision():
+            self.state, losses = self._programs[0](self._shapes + (batches, batch_size), self.state, self.X, self.Y, index.reshape(batches, -1),
+                                                   mask.reshape(batches, -1), self.learning_rate)
+        return float(np.asarray(losses, dtype=float).sum()) / n
+
+    def validation_loss(self, val) -> float:
+        with self._precision():
+            if self._val is None:
+                self._val = self._jnp.asarray(np.asarray(val), dtype=np.int32)
+            return float(self._programs[1](self._shapes + (len(val),), self.state[0], self.X, self.Y, self._val))
+
+    def weights(self):
+        return self.state[0]                # immutable arrays: no copy needed
+
+    def finish(self, weights) -> None:
+        torch = _torch()
+        self.model.to(self.dtype).load_state_dict({k: torch.tensor(np.asarray(v)) for k, v in weights.items()})
+
+
+def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: int, *, hidden: int,
+                  layers: int, learning_rate: float, batch_size: int, max_epochs: int, patience: int,
+                  validation_fraction: float, seed: int, trainer: str | None = None,
+                  dtype: str = "float32"):
+    """Train a fresh network (:func:`make_network`, seeded) on scaled sequences ``X``
+    (N, 5, input_size) and actions ``Y`` (N, output_size) with ``trainer`` (module docstring;
+    :func:`resolve_trainer`); return it with its best validation loss's weights (float32),
+    and a :class:`TrainingReport`. ``dtype="float64"`` trains in double precision (the tests'
+    cross-check of the trainers)."""
+    torch = _torch()
+    trainer = resolve_trainer(trainer)
+    if dtype not in ("float32", "float64"):
+        raise ValueError(f"dtype must be 'float32' or 'float64', not {dtype!r}")
+    model = make_network(input_size, output_size, hidden, layers, seed)
+    gen = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(X), generator=gen)
+    n_val = max(1, int(round(validation_fraction * len(X))))
+    val, train = order[:n_val], order[n_val:]
+    epochs_of = _JaxEpochs if trainer == "jax" else _TorchEpochs
+    run = epochs_of(model, X, Y, learning_rate, getattr(torch, dtype))
+    start = time.perf_counter()
+    best, best_weights, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
+    train_loss = np.nan
+    for epoch in range(1, max_epochs + 1):
+        perm = train[torch.randperm(len(train), generator=gen)]
+        train_loss = run.epoch(perm, batch_size)
+        val_loss = run.validation_loss(val)
         if val_loss < best - 1e-7:
-            best, best_state, best_epoch, stale = val_loss, copy.deepcopy(model.state_dict()), epoch, 0
+            best, best_weights, best_epoch, stale = val_loss, run.weights(), epoch, 0
         else:
             stale += 1
             if stale >= patience:
                 break
-    model.load_state_dict(best_state)
-    return model, TrainingReport(epoch, best_epoch, train_loss, best, 0.0)
+    run.finish(best_weights)
+    return model, TrainingReport(epoch, best_epoch, train_loss, best, time.perf_counter() - start, trainer)
