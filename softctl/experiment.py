@@ -138,7 +138,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
         "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10},
         "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
-        "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 30},
+        "rnn_100": {"learning_rate": 1e-2, "batch_size": 32, "patience": 10},
         "ifc": {"gain": 1e-3},
     },
     "pneumatic": {
@@ -146,7 +146,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "jacobian": {"form": "inverse", "settle_steps": 1, "beta": (1.0, 1.0)},
         "mpc": {"horizon": 5, "r_weight": 1.0, "window": 50},
         "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
-        "ifc": {"gain": 1e-3},
+        "ifc": {"gain": 1.145e-2},
     },
     "finger:paper": {
         "adapj": {"rule": "lm", "trust_radius": 3e-4},

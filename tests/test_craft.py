@@ -110,3 +110,23 @@ def test_the_plot_returns_its_figure_and_saves_only_when_asked(tmp_path):
 def test_one_version_source():
     from importlib.metadata import version
     assert softctl.__version__ == version("softctl")
+
+
+def test_the_tuned_options_are_the_winners_their_records_name():
+    """softctl.experiment.TUNED is data chosen by the tuning records under docs/tuning/: each
+    controller's tuned options there are the record's winner, the lowest MAE of its trials."""
+    import json
+    from pathlib import Path
+
+    from softctl.experiment import TUNED
+    root = Path(__file__).resolve().parent.parent / "docs" / "tuning"
+    checked = 0
+    for reading, controllers in TUNED.items():
+        for name, options in controllers.items():
+            record = json.loads((root / reading.replace(":", "_") / f"tuning_{name}.json").read_text())
+            winner = min(record["trials"], key=lambda t: t["mae_mm"])["params"]
+            assert record["best"] == winner, (reading, name)
+            assert {k: (tuple(v) if isinstance(v, list) else v) for k, v in winner.items()} == options, \
+                (reading, name, winner, options)
+            checked += 1
+    assert checked >= 20

@@ -12,15 +12,21 @@ initial weights (PyTorch's, seeded), the same validation split and the same batc
 
 - ``"jax"`` (the default): each epoch's Adam steps are one XLA program (``jax.jit`` of a
   ``lax.scan`` over the mini-batches), so no Python runs between steps. On the 2-core CPU
-  this was written on, a step of the tuned finger recipe (batch 32) took ~0.27 ms, against
-  ~1.3 ms in PyTorch (``benchmarks/bench_core.py``). The program is compiled once per
-  process and shape (~1.5 s; reported apart, as ``compile_ms``).
+  this was written on, a step of the tuned finger recipe (batch 32) took 0.25-0.33 ms,
+  against 1.3 ms in PyTorch; the 5000-sample training, 32 s in PyTorch, took 6-9 s
+  (``benchmarks/bench_core.py``). The program is compiled once per process and shape
+  (~1.5 s; reported apart, as ``compile_ms``; loaded from JAX's persistent cache, ~0.3 s, by
+  later processes).
 - ``"torch"``: PyTorch eager, the reference, and the fallback (with a warning) where JAX is
   not installed.
 
-Both compute the same numbers up to rounding (tests: float64, to 1e-12 after several
-epochs); in float32, the rounding of ~20 000 steps makes their networks differ, as two
-seeds' do, not in how well they fit.
+Both compute the same numbers up to rounding (a test: float64, to 1e-12 over several
+epochs). In float32 their roundings differ, and early stopping's threshold (a validation
+loss lower by 1e-7) can fall between them. On Table 4.1's finger data they stopped at the
+same epoch with the same MAE (to 4 digits) for 4 seeds of 4 of the RNN and 9 of 10 of
+RNN_100; at RNN_100's seed 0, PyTorch's epoch 116 beat its best by 1.2e-7 and JAX's by
+5.7e-8, so JAX kept epoch 105's network (validation loss 0.06 % higher, sine-steps MAE
+0.48 mm against 0.33).
 """
 
 from __future__ import annotations

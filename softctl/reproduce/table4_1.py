@@ -73,7 +73,8 @@ def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, prese
     notes = [
         f"Ours: noise-free PseudoRigidFinger (preset {plant.preset}, {1 / plant.dt:g} Hz), sine-steps task, seed 0; "
         "paper: Table 4.1 (i5-12500H PC). Step time is the mean wall time of `act`. Fit time is the fit "
-        "alone; the C compiling of a compiled path within it (once per process and shape) is apart, "
+        "alone; the compiling within it (a compiled path's C, the RNN trainer's XLA; once per process and "
+        "shape) is apart, "
         "`compile_ms` in table4.1.json: "
         + ", ".join(f"{r['controller']} {r.get('compile_ms') or 0:.0f} ms" for r in rows) + ".",
         "MAE over the sinusoid (0-250 s) / over the holds and their steps (250-500 s), mm: "
