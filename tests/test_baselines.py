@@ -279,12 +279,14 @@ def test_the_trainer_is_checked_and_falls_back_to_torch_without_jax(finger_data,
     key = cache.network_key(finger_data.s, finger_data.a, 100, 0, {})
     assert cache.network_key(finger_data.s, finger_data.a, 100, 0, {"trainer": "torch"}) != key
     monkeypatch.setattr(rnn_training, "_jax_available", lambda: False)
-    with pytest.warns(RuntimeWarning, match="JAX is not installed"):
+    monkeypatch.setattr(rnn_training, "_FALLBACK_WARNED", [False])
+    with pytest.warns(RuntimeWarning, match="JAX is not installed") as warned:
         rnn = RNN.fit(finger_data, 100, max_epochs=1)
-    assert rnn.report.trainer == "torch"
-    with pytest.warns(RuntimeWarning, match="JAX is not installed"):    # the key names what runs
+        # the key names what runs; the warning was given once
         assert cache.network_key(finger_data.s, finger_data.a, 100, 0, {}) == \
             cache.network_key(finger_data.s, finger_data.a, 100, 0, {"trainer": "torch"})
+    assert rnn.report.trainer == "torch"
+    assert sum("JAX is not installed" in str(w.message) for w in warned) == 1
 
 
 def test_rnn_sequences_end_with_target_and_last_action():

@@ -69,15 +69,23 @@ def _jax_available() -> bool:
     return importlib.util.find_spec("jax") is not None
 
 
+_FALLBACK_WARNED = [False]
+
+
 def resolve_trainer(trainer: str | None = None) -> str:
     """The trainer that ``trainer`` (default ``"jax"``) runs with: ``"torch"`` where JAX is
-    asked for but not installed, with a warning (the same recipe, ~5x slower)."""
+    asked for but not installed, with a warning (once per process: the same recipe, ~5x
+    slower). PyTorch is needed either way (the network is a PyTorch module): without it, the
+    missing extra's one-line error (:func:`softctl._optional.require`)."""
     trainer = "jax" if trainer is None else trainer
     if trainer not in TRAINERS:
         raise ValueError(f"trainer must be one of {TRAINERS}, not {trainer!r}")
+    _torch()
     if trainer == "jax" and not _jax_available():
-        warnings.warn("JAX is not installed: training the RNN with PyTorch instead (the same "
-                      "recipe and start, ~5x slower; pip install jax)", RuntimeWarning, stacklevel=3)
+        if not _FALLBACK_WARNED[0]:
+            _FALLBACK_WARNED[0] = True
+            warnings.warn("JAX is not installed: training the RNN with PyTorch instead (the same "
+                          "recipe and start, ~5x slower; pip install jax)", RuntimeWarning, stacklevel=3)
         return "torch"
     return trainer
 
@@ -86,7 +94,6 @@ def prepare_trainer(trainer: str | None = None) -> str:
     """:func:`resolve_trainer`, with the trainer's libraries imported (JAX's takes ~1 s) and
     its programs defined (not yet compiled: that needs the shapes)."""
     trainer = resolve_trainer(trainer)
-    _torch()
     if trainer == "jax":
         _jax_programs()
     return trainer
