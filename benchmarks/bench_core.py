@@ -181,9 +181,9 @@ def main(argv=None) -> None:
     print()
     print("Training (s, seeded, the tuned options, as `softctl run --no-cache` trains): the"
           " training itself (fit_time_ms; the goal's), the compiling in it apart (XLA's epochs,"
-          " the control step's C; once per process and shape, loaded from softctl's cache"
-          " where an earlier process compiled them), and the wall clock of the whole build,"
-          " the trainer's import included")
+          " the control step's C; once per process and shape, and compiled anew here: this"
+          " bench turns softctl's cache off), and the wall clock of the whole build, the"
+          " trainer's import included")
     print(f"{'row':>22} {'training':>8} {'goal':>7}  met {'compile':>8} {'wall':>8}  trainer, epochs")
     for name, controller, wall, goal in (("rnn, 5000 samples", rnn, rnn_seconds, 3.0),
                                          ("rnn_100, 100 samples", rnn_100, rnn_100_seconds, 0.3)):
