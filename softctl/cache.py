@@ -22,6 +22,10 @@ cannot be read is ignored (and trained again). ``SOFTCTL_NO_CACHE=1`` (the CLI's
 cache in ``xla/`` under the same folder (unless JAX's own cache folder was set first), so a
 later process loads them instead of compiling (JAX keys them by the program, its shapes and
 the versions of JAX, jaxlib and the machine's backend).
+
+**Compiled C.** The shared libraries of the JIT-compiled CasADi functions (the RNN's control
+step, large QP data functions, MPC's LM step) are kept in ``c/`` under the same folder, keyed
+by the function, the compiler, its flags, CasADi's version and the CPU (:mod:`softctl._jit`).
 """
 from __future__ import annotations
 

@@ -35,13 +35,53 @@ def test_each_process_compiles_into_its_own_folder_and_removes_it_at_exit(tmp_pa
     code = ("from softctl import _jit; import casadi as ca, os; x = ca.SX.sym('x');"
             "_jit.jit(ca.Function('g', [x], [x * x]), ({'compiler_flags': ['-O1']},), 'g');"
             "print(_jit.folder()); print(sorted(os.listdir(_jit.folder())))")
-    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    env = {**os.environ, "TMPDIR": str(temp), "SOFTCTL_NO_CACHE": "1"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     where, files = out.stdout.splitlines()
-    assert where.startswith(str(tmp_path)) and "tmp_casadi_compiler_shell" in files
+    assert where.startswith(str(temp)) and ".so'" in files and ".c'" in files    # the C and its library
     assert not os.path.exists(where)                   # removed at exit
-    assert os.listdir(tmp_path) == []                  # and nothing else left behind
+    assert os.listdir(temp) == []                      # and nothing else left behind
     assert "WARNING" not in out.stderr
+
+
+def _compile_in_a_new_process(cache, flags="-O1"):
+    """(seconds compiling, g(3)) from a fresh process whose softctl cache folder is ``cache``."""
+    code = ("from softctl import _jit; import casadi as ca; x = ca.SX.sym('x');"
+            f"g = _jit.jit(ca.Function('g', [x], [ca.sin(x) * x]), ({{'compiler_flags': ['{flags}']}},), 'g');"
+            "assert g.name() == 'g_c', g.name();"
+            "print(_jit.compile_seconds(), float(g(3.0)))")
+    env = {**os.environ, "SOFTCTL_CACHE_DIR": str(cache)}
+    env.pop("SOFTCTL_NO_CACHE", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    seconds, value = out.stdout.split()
+    return float(seconds), float(value)
+
+
+def test_a_compiled_library_is_kept_and_loaded_by_the_next_process_and_rebuilt_if_broken(tmp_path):
+    """The first process compiles and keeps the library in the cache's c/; the next loads it
+    (the same numbers, nothing generated or compiled in its own folder); other flags are
+    another library; a kept library that cannot be loaded is compiled again."""
+    import math
+
+    cache = tmp_path / "cache"
+    _, first = _compile_in_a_new_process(cache)
+    assert first == pytest.approx(math.sin(3.0) * 3.0, rel=0, abs=1e-15)
+    kept = sorted((cache / "c").iterdir())
+    assert [p.name[:4] for p in kept] == ["g_c-"] and kept[0].suffix == ".so"
+    code = ("from softctl import _jit; import casadi as ca; x = ca.SX.sym('x');"
+            "g = _jit.jit(ca.Function('g', [x], [ca.sin(x) * x]), ({'compiler_flags': ['-O1']},), 'g');"
+            "import os; print(g.name(), float(g(3.0)), len(os.listdir(_jit.folder())))")
+    env = {**os.environ, "SOFTCTL_CACHE_DIR": str(cache)}
+    env.pop("SOFTCTL_NO_CACHE", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.split() == ["g_c", repr(first), "0"], out.stderr
+    _compile_in_a_new_process(cache, "-O2")
+    assert len(list((cache / "c").iterdir())) == 2
+    kept[0].write_bytes(b"not a library")
+    _, again = _compile_in_a_new_process(cache)
+    assert again == first and kept[0].stat().st_size > 1000
 
 
 def test_the_folders_of_ended_processes_are_removed_and_of_running_ones_kept(tmp_path):
