@@ -210,11 +210,15 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
                 f"rig {mae:.3f} sim {sim:.3f} ({mae / sim:.2f}x) pacing {t['pacing']} "
                 f"dropouts {t['tracker_dropouts_by_reason']} age p99 {t['age_ms_p99']:.2f} ms")
 
-    # 7 at once: 3 rounds of about 45 s, then the references (about 30 s). Each emulator and
-    # loop pair takes about a tenth of a core. (Against one noise draw each, 7 at once spread
-    # the rig/simulation ratios to 0.77-1.23x, 4 at once to 0.80-1.15x; against the mean of 32
-    # draws, 7 at once gave 0.87-1.17x.)
-    with ThreadPoolExecutor(7) as pool:
+    # 4 at once: 5 rounds of about 45 s, then the references (about 30 s). Each emulator and
+    # loop pair takes about a tenth of a core on a fast machine, and more on a slow one, where
+    # the test's own load shows: on a 2-core VM running at 1.6x its usual times, 7 at once
+    # put 5-6 of the 18 bounded runs over 1.3x on their first run and failed a CI run (actions
+    # later in their periods: measurement age p99 4-11 ms against 2-3 ms idle; the same with
+    # the code before and after the change at hand). (Against one noise draw each, 7 at once
+    # spread the rig/simulation ratios to 0.77-1.23x, 4 at once to 0.80-1.15x; against the mean
+    # of 32 draws, 7 at once gave 0.87-1.17x on an unloaded machine.)
+    with ThreadPoolExecutor(4) as pool:
         results = [reference(run) for run in list(pool.map(one, scenarios))]
         # A run over its bound runs once more at the same phase with an independent draw of the
         # tracker noise (--noise-seed), and the case passes only if that run is within it. One
