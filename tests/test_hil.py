@@ -213,7 +213,7 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
     # 4 at once: 5 rounds of about 45 s, then the references (about 30 s). Each emulator and
     # loop pair takes about a tenth of a core on a fast machine, and more on a slow one, where
     # the test's own load shows: on a 2-core VM running at 1.6x its usual times, 7 at once
-    # put 5-6 of the 18 bounded runs over 1.3x on their first run and failed a CI run (actions
+    # put 5-8 of the 18 bounded runs over 1.3x on their first run and failed a CI run (actions
     # later in their periods: measurement age p99 4-11 ms against 2-3 ms idle; the same with
     # the code before and after the change at hand). (Against one noise draw each, 7 at once
     # spread the rig/simulation ratios to 0.77-1.23x, 4 at once to 0.80-1.15x; against the mean
