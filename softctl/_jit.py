@@ -121,7 +121,7 @@ def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int
             jitted = _library(f, flags)
             jitted(*[ca.DM.zeros(f.sparsity_in(i)) for i in range(f.n_in())])    # loaded and callable
             return jitted
-        except Exception as exc:       # no C compiler, or CasADi's JIT unavailable here
+        except Exception as exc:       # no C compiler, it failed, or the library would not load
             error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         finally:
             _SECONDS[0] += time.perf_counter() - start
