@@ -19,9 +19,10 @@ Backends (``backend=``):
 
 ``"osqp"``   the fast path: OSQP set up once, then ``update`` with the new
     ``P``, ``q``, ``A``, ``l``, ``u`` values and ``solve``, warm-started from
-    the last solution (not polished: see ``_solve_osqp``). An update OSQP
+    the last solution (not polished: see ``_osqp_settings``). An update OSQP
     refuses, or a failed solve, is a failure, and the next solve sets OSQP up
-    afresh (its iterates may be anything then).
+    afresh (its iterates may be anything then). With ``compiled=True`` the same
+    solve runs in OSQP's generated C, in one call (:mod:`softctl.solvers._osqp_compiled`).
 ``"cvxpy"``  built once per pattern of finite bounds with ``cp.Parameter`` data
     (DPP: cvxpy compiles it on the first solve, then only fills in numbers) and
     solved by Clarabel (an interior-point method: an independent cross-check,
@@ -52,6 +53,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -59,7 +61,7 @@ import numpy as np
 import scipy.sparse as sparse
 
 from .._buffers import bind
-from .._jit import jit
+from .._jit import count_compile_seconds, jit
 from .._optional import require
 
 __all__ = ["ParametricQP", "QPSolution", "QP_BACKENDS"]
@@ -102,10 +104,19 @@ class ParametricQP:
         to 1e-4, so the solve fails ("badly scaled data"). A bound beyond it
         is infinite on its open side (``lower < -max_magnitude``,
         ``upper > max_magnitude``) and infeasible on the other.
+    compiled : bool
+        With the OSQP backend: solve in C generated for this problem by OSQP's own code
+        generation, one call a solve (:mod:`softctl.solvers._osqp_compiled`; built at
+        construction, ~2 s, then kept in softctl's cache folder for every problem of the same
+        sparsity and settings). The same numbers as the Python path (a test, to 1e-12) in about
+        half its time around OSQP's own; where it cannot be built, the Python path with a
+        warning. The controllers' QPs use it; off by default, because each new sparsity costs a
+        build.
     """
 
     def __init__(self, x, theta, cost, constraints=None, lower=None, upper=None, *,
-                 backend: str = "osqp", settings: dict | None = None, max_magnitude: float = 1e10):
+                 backend: str = "osqp", settings: dict | None = None, max_magnitude: float = 1e10,
+                 compiled: bool = False):
         if backend not in QP_BACKENDS:
             raise ValueError(f"backend must be one of {QP_BACKENDS}, got {backend!r}")
         if not max_magnitude > 0:
@@ -179,6 +190,8 @@ class ParametricQP:
         self.n_solves = 0
         self.n_failures = 0
         getattr(self, f"_check_settings_{backend}")()
+        self._compiled_osqp = self._compile_osqp() if compiled and backend == "osqp" else None
+        self._last_out: list = []
 
     # -- settings, checked once ------------------------------------------------------------
     def _check_settings_osqp(self) -> None:
@@ -212,10 +225,34 @@ class ParametricQP:
         with _quiet_stdout():     # qpOASES prints its copyright notice whatever printLevel says
             return ca.conic("qp", "qpoases", {"h": self._H_sparsity, "a": self._A_sparsity}, opts)
 
+    def _compile_osqp(self):
+        """OSQP's generated C for this problem (:mod:`softctl.solvers._osqp_compiled`), its solves
+        then made by :meth:`_solve_osqp_compiled`; None, with a warning, where it cannot be
+        built (the Python path, :meth:`_solve_osqp`, solves then)."""
+        from ._osqp_compiled import compiled_osqp
+        start = time.perf_counter()
+        try:
+            offsets = {k.lower(): self._slices[k].start for k in ("Px", "q", "Ax", "l", "u")}
+            solver = compiled_osqp(self._P_sparsity, self._A_sparsity, self.n, self.m, offsets,
+                                   _osqp_settings(self.settings), self._values_out)
+        except Exception as exc:      # no compiler, OSQP's code generation or the build failed
+            error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            warnings.warn(f"the QP is solved through OSQP's Python interface (slower): compiling "
+                          f"OSQP's generated C failed ({error})", RuntimeWarning, stacklevel=4)
+            return None
+        finally:
+            count_compile_seconds(time.perf_counter() - start)
+        _osqp_statuses()
+        self._backend_solve = self._solve_osqp_compiled
+        self._measure = self._measured_in_c
+        return solver
+
     def reset(self) -> None:
         """Forget the warm start (and any solver state): the next solve starts cold."""
         if self.backend == "osqp":
             self._solver = None
+            if self._compiled_osqp is not None:
+                self._compiled_osqp.reset()
         self._last_Px = self._last_Ax = b""
 
     # -- data ------------------------------------------------------------------------------
@@ -306,6 +343,14 @@ class ParametricQP:
         excess = -smallest - 1e-6 * (1.0 + x_max)
         return x_max, (excess if excess > 0 else 0.0)
 
+    def _measured_in_c(self, x: np.ndarray) -> tuple[float, float]:
+        """:meth:`_measure`, from the numbers the compiled solve computed for ``x`` (its check is
+        ``qp_check``'s, in C)."""
+        n = self.n
+        x_max, smallest = self._last_out[n + 3], self._last_out[n + 4]
+        excess = -smallest - 1e-6 * (1.0 + x_max)
+        return x_max, (excess if excess > 0 else 0.0)
+
     def _solve_osqp(self, d):
         l, u = d["l"], d["u"]
         if self._infinite_bounds:                      # to OSQP's own infinity, 1e30
@@ -313,16 +358,9 @@ class ParametricQP:
         Px, Ax = d["Px"].tobytes(), d["Ax"].tobytes()
         if self._solver is None:
             import osqp
-            # No polishing: in OSQP 1.x it prints on every solve without an
-            # active set whatever `verbose` says (osqp/osqp#785), and can accept
-            # a polished point outside the tolerances (osqp/osqp#790). Tight
-            # ADMM tolerances instead; warm starts keep that cheap.
-            settings = {"verbose": False, "polishing": False, "warm_starting": True,
-                        "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000}
-            settings.update(self.settings)
             wrapper = osqp.OSQP()
             wrapper.setup(_csc(self._P_sparsity, d["Px"]), d["q"], _csc(self._A_sparsity, d["Ax"]),
-                          l, u, **settings)
+                          l, u, **_osqp_settings(self.settings))
             self._solver = _osqp_fast_solver(wrapper)
         else:
             # positional: pybind's keyword matching costs ~0.2 us a call
@@ -345,6 +383,19 @@ class ParametricQP:
         if not ok and info.status_val not in _OSQP_INFEASIBLE:
             self.reset()      # out of iterations or worse: its iterates may be anything
         return x, ok, info.status, float(info.run_time)
+
+    def _solve_osqp_compiled(self, d):
+        """:meth:`_solve_osqp`'s solve in OSQP's generated C (one call; the same warm starts,
+        resets and statuses), which also checks ``x`` (:meth:`_measured_in_c`)."""
+        solver, n = self._compiled_osqp, self.n
+        if solver.solve():    # OSQP kept its old data; the next solve starts afresh
+            return None, False, f"update refused by OSQP (error {int(solver.out[n + 5])})", 0.0
+        out = self._last_out = solver.out.tolist()
+        status = int(out[n])
+        ok = status in _OSQP_SOLVED
+        if not ok and status not in _OSQP_INFEASIBLE:
+            solver.reset()    # out of iterations or worse: its iterates may be anything
+        return solver.out[:n].copy(), ok, solver.status(status), out[n + 1]
 
     def _solve_cvxpy(self, d):
         cp = require("cvxpy")
@@ -426,11 +477,26 @@ _OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.Solve
 _OSQP_INF = 1e30                           # osqp.constant("OSQP_INFTY"), checked by _osqp_fast_solver
 
 
+def _osqp_settings(user: dict) -> dict:
+    """OSQP's settings for a ParametricQP: no polishing (in OSQP 1.x it prints on every solve
+    without an active set whatever ``verbose`` says, osqp/osqp#785, and can accept a polished
+    point outside the tolerances, osqp/osqp#790), tight ADMM tolerances instead (warm starts
+    keep that cheap); then the ``user``'s."""
+    return {"verbose": False, "polishing": False, "warm_starting": True,
+            "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000, **user}
+
+
 def _osqp_fast_solver(wrapper):
     """The extension's solver object inside ``osqp.OSQP``: its ``update_data_vec``,
     ``update_data_mat`` and ``solve`` cost ~2 us, the public wrapper's ~25 us (a namespace of
     every info field per solve, module look-ups per update). This is the one place that
     reaches past OSQP's public API; ``tests/test_qp.py`` fails if those internals change."""
+    _osqp_statuses()
+    return wrapper._solver
+
+
+def _osqp_statuses() -> None:
+    """Read OSQP's status values and infinity (once)."""
     global _OSQP_SOLVED, _OSQP_INFEASIBLE, _OSQP_INF
     import osqp
     if _OSQP_SOLVED is None:
@@ -440,7 +506,6 @@ def _osqp_fast_solver(wrapper):
         _OSQP_INFEASIBLE = tuple(int(getattr(status, name)) for name in (
             "OSQP_PRIMAL_INFEASIBLE", "OSQP_PRIMAL_INFEASIBLE_INACCURATE",
             "OSQP_DUAL_INFEASIBLE", "OSQP_DUAL_INFEASIBLE_INACCURATE"))
-    return wrapper._solver
 
 
 @contextlib.contextmanager

@@ -127,7 +127,7 @@ class Jacobian:
         lower = ca.vertcat(ca.DM.zeros(ds), low * ca.DM.ones(da), -r * ca.DM.ones(da))
         upper = ca.vertcat(ca.DM.zeros(ds), high * ca.DM.ones(da), r * ca.DM.ones(da))
         theta = ca.vertcat(ca.vec(J), s, sd, a_prev)
-        return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend)
+        return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend, compiled=True)
 
     @classmethod
     def initialise(cls, plant, increment: float = D.increment, settle_steps: int = D.settle_steps, *,

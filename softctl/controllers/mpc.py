@@ -124,7 +124,7 @@ class IterativeMPC:
         low, high = self.action_bounds
         theta = ca.vertcat(ca.vec(W), s, s_prev, a_prev, ca.vec(sd))
         return ParametricQP(ca.vec(u), theta, cost, ca.vec(u), low * np.ones(da * N),
-                            high * np.ones(da * N), backend=backend)
+                            high * np.ones(da * N), backend=backend, compiled=True)
 
     @classmethod
     def fit(cls, dataset, n_samples: int = D.n_samples, **options) -> IterativeMPC:

@@ -1,0 +1,131 @@
+"""OSQP's generated C (ParametricQP(compiled=True)) against OSQP's Python interface, on problems
+written here: the same solves, statuses and failures, bit for bit between resets, and within
+1e-9 (OSQP's tolerance here) across them; its own state per solver; the Python path, with a
+warning, where no compiler works.
+
+Why not bit for bit across a reset: the Python path sets OSQP up afresh, the compiled one starts
+its solver cold and sends all the data again, and the data's scaling then comes out different in
+the last bit (the vectors pass through the old scaling); warm-started solves carried that to
+8e-12 within six solves on the first problem below."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from softctl.solvers import ParametricQP
+
+
+def tracking_qp(compiled, ds=2, da=3, rate=0.3, **options):
+    """A rate-limited tracking QP like eq. 2.1 with an equality on J (ds x da, in theta), written
+    here: min |a|^2 + 0.1 |a - a_prev|^2 s.t. J (a - a_prev) = e, -1 <= a <= 1, |a - a_prev| <= rate."""
+    a = ca.SX.sym("a", da)
+    J, e, a_prev = ca.SX.sym("J", ds, da), ca.SX.sym("e", ds), ca.SX.sym("a_prev", da)
+    cost = ca.sumsqr(a) + 0.1 * ca.sumsqr(a - a_prev)
+    constraints = ca.vertcat(J @ (a - a_prev) - e, a, a - a_prev)
+    lower = np.concatenate([np.zeros(ds), -np.ones(da), -rate * np.ones(da)])
+    upper = np.concatenate([np.zeros(ds), np.ones(da), rate * np.ones(da)])
+    return ParametricQP(a, ca.vertcat(ca.vec(J), e, a_prev), cost, constraints, lower, upper,
+                        compiled=compiled, **options)
+
+
+def box_qp(compiled):
+    """A dense cost of theta, one-sided and infinite bounds (an open side of 1e12: beyond
+    max_magnitude, so made infinite) and a bound of theta."""
+    x, th = ca.SX.sym("x", 3), ca.SX.sym("th", 4)
+    M = ca.DM(np.random.default_rng(3).normal(size=(3, 3)))
+    cost = ca.sumsqr(M @ x - th[:3]) + 0.05 * th[3] ** 2 * ca.sumsqr(x)
+    constraints = ca.vertcat(x[0] + x[1], x[2], x[0] - x[2])
+    return ParametricQP(x, th, cost, constraints, [-np.inf, -1.0, -1e12], [1.0, np.inf, th[3]],
+                        compiled=compiled)
+
+
+def thetas_tracking(rng, n, ds=2, da=3):
+    """Feasible and infeasible instances, a NaN one, J often unchanged (matrices not sent)."""
+    J = rng.uniform(-2, 2, (ds, da))
+    out = []
+    for k in range(n):
+        if k % 3 == 0:
+            J = rng.uniform(-2, 2, (ds, da))
+        e = rng.uniform(-0.6, 0.6, ds) * (8.0 if k % 11 == 5 else 1.0)   # some out of reach
+        a_prev = rng.uniform(-0.8, 0.8, da)
+        theta = np.concatenate([J.ravel(order="F"), e, a_prev])
+        if k % 17 == 9:
+            theta[0] = np.nan
+        out.append(theta)
+    return out
+
+
+def assert_same_solves(make, thetas, reset_every=None):
+    python, compiled = make(False), make(True)
+    assert python._compiled_osqp is None and compiled._compiled_osqp is not None
+    statuses = set()
+    for k, theta in enumerate(thetas):
+        if reset_every and k % reset_every == reset_every - 1:
+            python.reset()
+            compiled.reset()
+        p, c = python.solve(theta), compiled.solve(theta)
+        assert (p.ok, p.status) == (c.ok, c.status), k
+        if p.status != "non-finite data":     # the iterations: a warm start where a cold one is due shows
+            assert python._solver.info.iter == compiled._last_out[compiled.n + 2], k
+        if reset_every:
+            np.testing.assert_allclose(c.x, p.x, rtol=0, atol=1e-9, err_msg=f"solve {k}")
+        else:
+            assert np.array_equal(c.x, p.x), (k, c.x - p.x)
+        assert c.solver_time > 0 or not c.ok
+        statuses.add(p.status)
+    assert (python.n_solves, python.n_failures) == (compiled.n_solves, compiled.n_failures)
+    return statuses
+
+
+@pytest.mark.parametrize("reset_every", [None, 7])
+def test_the_compiled_solves_are_the_python_paths(reset_every):
+    rng = np.random.default_rng(0)
+    statuses = assert_same_solves(tracking_qp, thetas_tracking(rng, 120), reset_every)
+    # the sequence met solved, infeasible and non-finite instances
+    assert "solved" in statuses and "non-finite data" in statuses
+    assert any("infeasible" in s for s in statuses)
+    statuses = assert_same_solves(box_qp, list(rng.uniform(-3, 3, (60, 4))), reset_every and 13)
+    assert "solved" in statuses
+
+
+def test_two_compiled_solvers_of_one_problem_keep_their_own_state():
+    """The generated solver's workspace is static C data: each solver loads its own copy."""
+    rng = np.random.default_rng(1)
+    first, second = thetas_tracking(rng, 40), thetas_tracking(rng, 40)
+    alone = tracking_qp(False)
+    expected = [alone.solve(t).x for t in first]
+    a, b = tracking_qp(True), tracking_qp(True)
+    for k, (t1, t2) in enumerate(zip(first, second)):
+        assert np.array_equal(a.solve(t1).x, expected[k]), k
+        b.solve(t2)
+
+
+def test_a_solver_collected_leaves_its_copy_to_the_next_which_starts_cold():
+    rng = np.random.default_rng(2)
+    thetas = thetas_tracking(rng, 20)
+    reference = tracking_qp(False)
+    expected = [reference.solve(t).x for t in thetas]
+    used = tracking_qp(True)
+    for t in thetas[:9]:
+        used.solve(t)
+    library = used._compiled_osqp._lib
+    del used
+    import gc
+    gc.collect()
+    again = tracking_qp(True)
+    assert again._compiled_osqp._lib is library          # the copy was reused ...
+    for k, t in enumerate(thetas):                       # ... from a cold start
+        np.testing.assert_allclose(again.solve(t).x, expected[k], rtol=0, atol=1e-9)
+
+
+def test_without_a_compiler_the_qp_warns_and_solves_through_python(monkeypatch, tmp_path):
+    failing = tmp_path / "cc"
+    failing.write_text("#!/bin/sh\nexit 1\n")
+    failing.chmod(0o755)
+    monkeypatch.setenv("CC", str(failing))
+    monkeypatch.setenv("SOFTCTL_NO_CACHE", "1")
+    with pytest.warns(RuntimeWarning, match="OSQP's Python interface"):
+        qp = tracking_qp(True, ds=1, da=2, rate=0.25)      # a sparsity no other test compiles
+    assert qp._compiled_osqp is None
+    theta = np.array([1.0, 0.5, 0.1, 0.0, 0.0])
+    assert qp.solve(theta).ok
