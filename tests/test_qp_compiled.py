@@ -8,6 +8,8 @@ its solver cold and sends all the data again, and the data's scaling then comes 
 the last bit (the vectors pass through the old scaling); warm-started solves carried that to
 8e-12 within six solves on the first problem below."""
 
+import gc
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -109,9 +111,9 @@ def test_a_solver_collected_leaves_its_copy_to_the_next_which_starts_cold():
     for t in thetas[:9]:
         used.solve(t)
     library = used._compiled_osqp._lib
+    gc.collect()                 # other tests' solvers first: then this one's copy is the last freed
     del used
-    import gc
-    gc.collect()
+    gc.collect()                 # (a ParametricQP holds its bound methods: a cycle)
     again = tracking_qp(True)
     assert again._compiled_osqp._lib is library          # the copy was reused ...
     for k, t in enumerate(thetas):                       # ... from a cold start
@@ -129,3 +131,22 @@ def test_without_a_compiler_the_qp_warns_and_solves_through_python(monkeypatch, 
     assert qp._compiled_osqp is None
     theta = np.array([1.0, 0.5, 0.1, 0.0, 0.0])
     assert qp.solve(theta).ok
+
+
+@pytest.mark.parametrize("kind", ["jacobian", "mpc"])
+def test_the_controllers_run_the_same_with_the_qp_compiled_or_not(kind):
+    """A closed-loop run on the finger (one run from construction: no reset in between), every
+    action the same bit for bit."""
+    import softctl
+    from softctl.experiment import make_controller
+    from softctl.models import PseudoRigidFinger
+    finger = PseudoRigidFinger()
+    options = {"form": "qp"} if kind == "jacobian" else {"data": softctl.babble(finger, 5000, seed=1)}
+    task = softctl.tasks.sine_steps()
+    runs = []
+    for compiled in (True, False):
+        controller = make_controller(kind, finger, compiled_qp=compiled, **options)
+        assert (controller.qp._compiled_osqp is not None) is compiled
+        runs.append(softctl.run(finger, controller, task))
+    assert runs[0].a.shape[0] > 100
+    assert np.array_equal(runs[0].a, runs[1].a)

@@ -74,6 +74,10 @@ class Jacobian:
         less a step at 1-D) or, False, in numpy; the same numbers either way.
     backend : str
         QP backend (``"osqp"``, ``"cvxpy"``, ``"qpsol"``).
+    compiled_qp : bool
+        With the OSQP backend, solve in OSQP's generated C, one call a step (default; the same
+        numbers, :class:`softctl.solvers.ParametricQP`'s ``compiled``), or through OSQP's Python
+        interface (False).
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all (:mod:`softctl.controllers._common`);
         :meth:`initialise` sets it, when not given, from the measured ``J``: ``JUMP_FACTOR``
@@ -87,7 +91,7 @@ class Jacobian:
                  beta=D.beta, rate_limit: float = D.rate_limit,
                  deadband: float = D.deadband, backend: str = "osqp", learn: bool = True,
                  action_bounds=(-1.0, 1.0), max_jump: float | None = None,
-                 max_offset: float | None = None, fused: bool = True):
+                 max_offset: float | None = None, fused: bool = True, compiled_qp: bool = True):
         J = np.atleast_2d(np.asarray(J, dtype=float))
         if not np.isfinite(J).all():
             raise ValueError("J must be finite")
@@ -106,14 +110,14 @@ class Jacobian:
         self.fit_time_ms = 0.0
         self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
-        self.qp = self._build_qp(backend) if form == "qp" else None
+        self.qp = self._build_qp(backend, compiled_qp) if form == "qp" else None
         self.last_solution: QPSolution | None = None
         self.gate = JumpGate(max_jump, max_offset)
         self._fused = _FusedStep(self.state_dim, self.action_dim, (beta1, beta2, self.deadband**2),
                                  None if self.qp is None else self.qp.theta) if fused else None
         self.reset(np.zeros(self.state_dim))
 
-    def _build_qp(self, backend: str) -> ParametricQP:
+    def _build_qp(self, backend: str, compiled: bool) -> ParametricQP:
         """Eq. 2.1 in the decision ``a``; parameters ``[vec(J), s_t, sd_{t+1}, a_{t-1}]``."""
         ds, da = self.state_dim, self.action_dim
         a = ca.SX.sym("a", da)
@@ -127,7 +131,7 @@ class Jacobian:
         lower = ca.vertcat(ca.DM.zeros(ds), low * ca.DM.ones(da), -r * ca.DM.ones(da))
         upper = ca.vertcat(ca.DM.zeros(ds), high * ca.DM.ones(da), r * ca.DM.ones(da))
         theta = ca.vertcat(ca.vec(J), s, sd, a_prev)
-        return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend, compiled=True)
+        return ParametricQP(a, theta, cost, constraints, lower, upper, backend=backend, compiled=compiled)
 
     @classmethod
     def initialise(cls, plant, increment: float = D.increment, settle_steps: int = D.settle_steps, *,

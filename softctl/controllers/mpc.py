@@ -72,6 +72,10 @@ class IterativeMPC:
         Of the model update (see :class:`~softctl.solvers.OnlineLinearRegression`).
     backend : str
         QP backend.
+    compiled_qp : bool
+        With the OSQP backend, solve in OSQP's generated C, one call a step (default; the same
+        numbers, :class:`softctl.solvers.ParametricQP`'s ``compiled``), or through OSQP's Python
+        interface (False).
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all
         (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the
@@ -84,7 +88,7 @@ class IterativeMPC:
                  r_weight: float = D.r_weight, window: int = D.window,
                  damping: float = D.damping, trust_radius: float = D.trust_radius, backend: str = "osqp",
                  learn: bool = True, action_bounds=(-1.0, 1.0), max_jump: float | None = None,
-                 max_offset: float | None = None):
+                 max_offset: float | None = None, compiled_qp: bool = True):
         Th = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (Th1, Th2, Th3, Th4)]
         ds, da = Th[0].shape[0], Th[2].shape[1]
         if Th[0].shape != (ds, ds) or Th[1].shape != (ds, ds) or Th[3].shape != (ds, da):
@@ -98,7 +102,7 @@ class IterativeMPC:
         self._update_options = {"rule": "lm", "window": window, "damping": damping,
                                 "trust_radius": trust_radius}
         OnlineLinearRegression(self._W0, **self._update_options)   # validate now
-        self.qp = self._build_qp(backend)
+        self.qp = self._build_qp(backend, compiled_qp)
         self.fit_time_ms = 0.0
         self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
@@ -107,7 +111,7 @@ class IterativeMPC:
         self.gate = JumpGate(max_jump, max_offset)
         self.reset(np.zeros(ds))
 
-    def _build_qp(self, backend: str) -> ParametricQP:
+    def _build_qp(self, backend: str, compiled: bool) -> ParametricQP:
         ds, da, N = self.state_dim, self.action_dim, self.horizon
         u = ca.SX.sym("a", da, N)                     # a_t .. a_{t+N-1}
         W = ca.SX.sym("W", 2 * ds + 2 * da, ds)       # the model, as the regression holds it
@@ -124,7 +128,7 @@ class IterativeMPC:
         low, high = self.action_bounds
         theta = ca.vertcat(ca.vec(W), s, s_prev, a_prev, ca.vec(sd))
         return ParametricQP(ca.vec(u), theta, cost, ca.vec(u), low * np.ones(da * N),
-                            high * np.ones(da * N), backend=backend, compiled=True)
+                            high * np.ones(da * N), backend=backend, compiled=compiled)
 
     @classmethod
     def fit(cls, dataset, n_samples: int = D.n_samples, **options) -> IterativeMPC:
