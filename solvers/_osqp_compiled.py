@@ -43,6 +43,7 @@ _GLUE = Path(__file__).with_name("_osqp_step.c")
 _FLAGS = {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]}   # IEEE arithmetic: the check's NaN tests
 _FREE: dict[str, list] = {}       # a kept library's path -> loaded copies no solver holds
 _COPIES = itertools.count()
+_BUILT: dict[str, Path] = {}      # the key's texts -> the library this process built or loaded
 
 
 def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, settings: dict,
@@ -81,7 +82,11 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
         return compile_library(sources, where / (stem + ".so"), _FLAGS,
                                include=(source, source / "inc" / "public", source / "inc" / "private"))
 
+    memo = "\0".join(key)
+    if memo in _BUILT:                  # built by this process already (with the cache off, too)
+        return CompiledOSQP(_BUILT[memo], _load(_BUILT[memo])[1], values, n)
     library, loaded = kept_library("osqp_step", key, build, _load)
+    _BUILT[memo] = library
     return CompiledOSQP(library, loaded, values, n)
 
 
