@@ -13,35 +13,42 @@ makes one ``ctypes`` call and reads one buffer.
 
 - **Built once per sparsity and settings**: the solver is generated from placeholder values
   (P's diagonal 1, A's entries 1, bounds +-1), which only fix OSQP's structures; every solve
-  sends the real data, and the first after a reset starts cold (``x = y = 0``, ``rho`` as set
-  up, matrices sent), as a new setup of the Python path does. The library is kept in softctl's
+  sends the real data; the first solve of a loaded library sends all of it and starts cold
+  (``x = y = 0``, ``rho`` as set up), as a new setup of the Python path does. The library is kept in softctl's
   cache folder (:func:`softctl._jit.kept_library`): a later process, or a controller with other
   weights but the same sparsity, loads it.
 - **One copy per solver**: the generated solver's workspace is static C data, so each
   :class:`CompiledOSQP` loads its own copy of the library (a file copy into this process's
-  :func:`softctl._jit.folder`); a copy whose owner was collected is reused by the next.
+  :func:`softctl._jit.folder`, unloaded and removed when the solver is collected). A reset
+  unloads the copy and loads it again (~0.1 ms): the solver is then as generated, and the next
+  solve gives, to the bit, what a new setup of OSQP's Python interface gives. (A cold start of
+  the used solver would not: sending all the data again passes the vectors through the old
+  scaling, and warm-started solves carried that last-bit difference to 8e-12 within six
+  solves on one of the tests' problems.)
 - Where no C compiler works, :func:`compiled_osqp` returns None, and ``ParametricQP`` keeps the
   Python path with a warning.
 """
 
 from __future__ import annotations
 
+import _ctypes
 import ctypes
 import itertools
 import json
 import shutil
+import time
 import weakref
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .._jit import compile_library, folder, kept_library
+from .._jit import compile_library, count_compile_seconds, folder, kept_library
 
 __all__ = ["CompiledOSQP", "compiled_osqp"]
 
 _GLUE = Path(__file__).with_name("_osqp_step.c")
 _FLAGS = {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]}   # IEEE arithmetic: the check's NaN tests
-_FREE: dict[str, list] = {}       # a kept library's path -> loaded copies no solver holds
 _COPIES = itertools.count()
 _BUILT: dict[str, Path] = {}      # the key's texts -> the library this process built or loaded
 
@@ -83,44 +90,61 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
                                include=(source, source / "inc" / "public", source / "inc" / "private"))
 
     memo = "\0".join(key)
-    if memo in _BUILT:                  # built by this process already (with the cache off, too)
-        return CompiledOSQP(_BUILT[memo], _load(_BUILT[memo])[1], values, n)
-    library, loaded = kept_library("osqp_step", key, build, _load)
-    _BUILT[memo] = library
-    return CompiledOSQP(library, loaded, values, n)
+    if memo not in _BUILT:              # built by this process already (with the cache off, too)
+        start = time.perf_counter()
+        try:
+            _BUILT[memo] = kept_library("osqp_step", key, build, _check_loads)
+        finally:                        # a fit's compiling is reported apart (compile_ms)
+            count_compile_seconds(time.perf_counter() - start)
+    return CompiledOSQP(_BUILT[memo], values, n)
 
 
-def _load(path: Path):
-    """``(path, a loaded copy of it no solver holds)``; raises OSError where it does not load."""
-    free = _FREE.setdefault(str(path), [])
-    return path, (free.pop() if free else ctypes.CDLL(str(_copy(path))))
-
-
-def _copy(path: Path) -> Path:
-    target = Path(folder()) / f"{path.stem}-{next(_COPIES)}.so"
-    shutil.copyfile(path, target)
-    return target
+def _check_loads(path: Path) -> Path:
+    """``path``, once a copy of it loaded (raises OSError where it does not)."""
+    CompiledOSQP(path, np.zeros(1), 0).close()
+    return path
 
 
 class CompiledOSQP:
-    """One loaded copy of a problem's library, bound to the data buffer ``values``.
+    """A problem's library, loaded from a copy of its own, bound to the data buffer ``values``.
 
     ``solve()`` returns 0 after a solve, whatever its status, and nonzero where OSQP refused
-    an update (``error``); then ``x``, ``status_val``, ``run_time`` (s), ``x_max`` and
-    ``smallest`` (the constraint check: ``|x|_inf`` and the smallest margin) are the last
-    solve's, read from :attr:`out`."""
+    an update (``error``); then ``x``, ``status_val``, ``run_time`` (s), ``iterations``,
+    ``x_max`` and ``smallest`` (the constraint check: ``|x|_inf`` and the smallest margin) are
+    the last solve's, in :attr:`out` in that order. :meth:`reset` unloads the copy and loads it
+    again: its solver is then as generated (a new setup's state, to the bit), and the next
+    solve sends all the data and starts cold."""
 
-    def __init__(self, library: Path, loaded, values: np.ndarray, n: int):
-        self._lib = loaded
-        self._lib.softctl_status.restype = ctypes.c_char_p
+    def __init__(self, library: Path, values: np.ndarray, n: int):
+        self._path = Path(folder()) / f"{library.stem}-{next(_COPIES)}.so"
+        shutil.copyfile(library, self._path)
         self.n = n
         self.out = np.zeros(n + 6)
         self._values = values                     # held: C reads it
-        self._lib.softctl_bind(values.ctypes.data_as(ctypes.c_void_p), self.out.ctypes.data_as(ctypes.c_void_p))
-        self.solve = self._lib.softctl_solve
-        self.reset = self._lib.softctl_reset
         self._names: dict[int, str] = {}
-        weakref.finalize(self, _FREE[str(library)].append, loaded)
+        self._lib: Any = None
+        self._load()
+        self._closer = weakref.finalize(self, _unload, self._lib, self._path)
+
+    def _load(self) -> None:
+        lib = self._lib = ctypes.CDLL(str(self._path))
+        lib.softctl_status.restype = ctypes.c_char_p
+        lib.softctl_bind(self._values.ctypes.data_as(ctypes.c_void_p), self.out.ctypes.data_as(ctypes.c_void_p))
+        self.solve = lib.softctl_solve
+
+    def reset(self) -> None:
+        """The solver as generated (its static data reloaded), x = y = 0, all data sent next."""
+        if _dlclose is None:                      # cannot unload: a cold start instead
+            self._lib.softctl_reset()
+            return
+        _dlclose(self._lib._handle)
+        self._load()
+        self._closer.detach()
+        self._closer = weakref.finalize(self, _unload, self._lib, self._path)
+
+    def close(self) -> None:
+        """Unload the library and remove its copy (also done when this object is collected)."""
+        self._closer()
 
     def status(self, value: int) -> str:
         """OSQP's status string for ``value`` (read from the solver once per value)."""
@@ -128,3 +152,12 @@ class CompiledOSQP:
         if name is None:
             name = self._names[value] = self._lib.softctl_status().decode()
         return name
+
+
+_dlclose: Any = getattr(_ctypes, "dlclose", None)     # POSIX; elsewhere a reset is a cold start
+
+
+def _unload(lib, path: Path) -> None:
+    if _dlclose is not None:
+        _dlclose(lib._handle)
+    path.unlink(missing_ok=True)

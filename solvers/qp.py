@@ -61,7 +61,7 @@ import numpy as np
 import scipy.sparse as sparse
 
 from .._buffers import bind
-from .._jit import count_compile_seconds, jit
+from .._jit import jit
 from .._optional import require
 
 __all__ = ["ParametricQP", "QPSolution", "QP_BACKENDS"]
@@ -108,7 +108,7 @@ class ParametricQP:
         With the OSQP backend: solve in C generated for this problem by OSQP's own code
         generation, one call a solve (:mod:`softctl.solvers._osqp_compiled`; built at
         construction, ~2 s, then kept in softctl's cache folder for every problem of the same
-        sparsity and settings). The same numbers as the Python path (a test, to 1e-12) in about
+        sparsity and settings). The same numbers as the Python path (a test: bit for bit) in about
         half its time around OSQP's own; where it cannot be built, the Python path with a
         warning. The controllers' QPs use it; off by default, because each new sparsity costs a
         build.
@@ -230,7 +230,6 @@ class ParametricQP:
         then made by :meth:`_solve_osqp_compiled`; None, with a warning, where it cannot be
         built (the Python path, :meth:`_solve_osqp`, solves then)."""
         from ._osqp_compiled import compiled_osqp
-        start = time.perf_counter()
         try:
             offsets = {k.lower(): self._slices[k].start for k in ("Px", "q", "Ax", "l", "u")}
             solver = compiled_osqp(self._P_sparsity, self._A_sparsity, self.n, self.m, offsets,
@@ -240,8 +239,6 @@ class ParametricQP:
             warnings.warn(f"the QP is solved through OSQP's Python interface (slower): compiling "
                           f"OSQP's generated C failed ({error})", RuntimeWarning, stacklevel=4)
             return None
-        finally:
-            count_compile_seconds(time.perf_counter() - start)
         _osqp_statuses()
         self._backend_solve = self._solve_osqp_compiled
         self._measure = self._measured_in_c

@@ -1,12 +1,6 @@
 """OSQP's generated C (ParametricQP(compiled=True)) against OSQP's Python interface, on problems
-written here: the same solves, statuses and failures, bit for bit between resets, and within
-1e-9 (OSQP's tolerance here) across them; its own state per solver; the Python path, with a
-warning, where no compiler works.
-
-Why not bit for bit across a reset: the Python path sets OSQP up afresh, the compiled one starts
-its solver cold and sends all the data again, and the data's scaling then comes out different in
-the last bit (the vectors pass through the old scaling); warm-started solves carried that to
-8e-12 within six solves on the first problem below."""
+written here: the same solves, statuses, iterations and failures, bit for bit, resets included;
+its own state per solver; the Python path, with a warning, where no compiler works."""
 
 import gc
 
@@ -69,10 +63,7 @@ def assert_same_solves(make, thetas, reset_every=None):
         assert (p.ok, p.status) == (c.ok, c.status), k
         if p.status != "non-finite data":     # the iterations: a warm start where a cold one is due shows
             assert python._solver.info.iter == compiled._last_out[compiled.n + 2], k
-        if reset_every:
-            np.testing.assert_allclose(c.x, p.x, rtol=0, atol=1e-9, err_msg=f"solve {k}")
-        else:
-            assert np.array_equal(c.x, p.x), (k, c.x - p.x)
+        assert np.array_equal(c.x, p.x), (k, c.x - p.x)
         assert c.solver_time > 0 or not c.ok
         statuses.add(p.status)
     assert (python.n_solves, python.n_failures) == (compiled.n_solves, compiled.n_failures)
@@ -102,22 +93,16 @@ def test_two_compiled_solvers_of_one_problem_keep_their_own_state():
         b.solve(t2)
 
 
-def test_a_solver_collected_leaves_its_copy_to_the_next_which_starts_cold():
-    rng = np.random.default_rng(2)
-    thetas = thetas_tracking(rng, 20)
-    reference = tracking_qp(False)
-    expected = [reference.solve(t).x for t in thetas]
-    used = tracking_qp(True)
-    for t in thetas[:9]:
-        used.solve(t)
-    library = used._compiled_osqp._lib
-    gc.collect()                 # other tests' solvers first: then this one's copy is the last freed
-    del used
-    gc.collect()                 # (a ParametricQP holds its bound methods: a cycle)
-    again = tracking_qp(True)
-    assert again._compiled_osqp._lib is library          # the copy was reused ...
-    for k, t in enumerate(thetas):                       # ... from a cold start
-        np.testing.assert_allclose(again.solve(t).x, expected[k], rtol=0, atol=1e-9)
+def test_a_solver_collected_unloads_and_removes_its_copy():
+    qp = tracking_qp(True)
+    qp.solve(thetas_tracking(np.random.default_rng(2), 1)[0])
+    copy = qp._compiled_osqp._path
+    assert copy.is_file()
+    qp.reset()                                 # unloaded and loaded again: the same file
+    assert copy.is_file()
+    del qp
+    gc.collect()                               # (a ParametricQP holds its bound methods: a cycle)
+    assert not copy.exists()
 
 
 def test_without_a_compiler_the_qp_warns_and_solves_through_python(monkeypatch, tmp_path):
