@@ -111,8 +111,10 @@ def test_without_a_compiler_the_qp_warns_and_solves_through_python(monkeypatch, 
     failing.chmod(0o755)
     monkeypatch.setenv("CC", str(failing))
     monkeypatch.setenv("SOFTCTL_NO_CACHE", "1")
+    from softctl.solvers import _osqp_compiled
+    monkeypatch.setattr(_osqp_compiled, "_BUILT", {})    # what this process built: forgotten
     with pytest.warns(RuntimeWarning, match="OSQP's Python interface"):
-        qp = tracking_qp(True, ds=1, da=2, rate=0.25)      # a sparsity no other test compiles
+        qp = tracking_qp(True, ds=1, da=2, rate=0.25)
     assert qp._compiled_osqp is None
     theta = np.array([1.0, 0.5, 0.1, 0.0, 0.0])
     assert qp.solve(theta).ok
