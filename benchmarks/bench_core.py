@@ -7,7 +7,7 @@ Per-step rows: the median wall time of ``act`` (with each controller's online
 update) over a recorded trajectory, each controller built the CLI's way
 (``softctl.experiment.make_controller``, the tuned options of the reading), 1-D
 on the finger's sine-steps task and 2-D on the pneumatic manipulator's spiral.
-Each QP controller's "python path" row is the same controller with its QP solved
+Each QP controller's "python" row is the same controller with its QP solved
 through OSQP's Python interface (``compiled_qp=False``) instead of OSQP's generated C.
 
 **The Python floor**, measured in the same run by the same harness: one empty
@@ -159,12 +159,12 @@ def main(argv=None) -> None:
         "adapj lm, 2-D": (make_controller("adapj", rig, data=rig_data, rule="lm"), rig_recorded),
         "adapj nlms, 2-D": (make_controller("adapj", rig, data=rig_data, rule="nlms"), rig_recorded),
         "jacobian qp, 1-D": (make_controller("jacobian", finger, form="qp"), recorded),
-        "jacobian qp, python path": (make_controller("jacobian", finger, form="qp", compiled_qp=False), recorded),
+        "jacobian qp, python": (make_controller("jacobian", finger, form="qp", compiled_qp=False), recorded),
         "jacobian inverse, 1-D": (make_controller("jacobian", finger, form="inverse"), recorded),
         "mpc, 1-D": (make_controller("mpc", finger, data=data), recorded),
-        "mpc 1-D, python path": (make_controller("mpc", finger, data=data, compiled_qp=False), recorded),
+        "mpc 1-D, python": (make_controller("mpc", finger, data=data, compiled_qp=False), recorded),
         "mpc, 2-D": (make_controller("mpc", rig, data=rig_data), rig_recorded),
-        "mpc 2-D, python path": (make_controller("mpc", rig, data=rig_data, compiled_qp=False), rig_recorded),
+        "mpc 2-D, python": (make_controller("mpc", rig, data=rig_data, compiled_qp=False), rig_recorded),
         "rnn, 1-D": (rnn, recorded),
         "ifc, 1-D": (make_controller("ifc", finger, data=data), recorded),
     }
