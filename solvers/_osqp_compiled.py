@@ -20,8 +20,9 @@ makes one ``ctypes`` call and reads one buffer.
 - **One copy per solver**: the generated solver's workspace is static C data, so each
   :class:`CompiledOSQP` loads its own copy of the library (a file copy into this process's
   :func:`softctl._jit.folder`, unloaded and removed when the solver is collected). A reset
-  unloads the copy and loads it again (0.3 ms here; the Python path's new setup on its next solve took 1.1 ms): the solver is then as generated, and the next
-  solve gives, to the bit, what a new setup of OSQP's Python interface gives. (A cold start of
+  unloads the copy and loads it again (0.3 ms here; the Python path's new setup on its next
+  solve took 1.1 ms): the solver is then as generated, and the next solve gives, to the bit,
+  what a new setup of OSQP's Python interface gives. (A cold start of
   the used solver would not: sending all the data again passes the vectors through the old
   scaling, and warm-started solves carried that last-bit difference to 8e-12 within six
   solves on one of the tests' problems.)
