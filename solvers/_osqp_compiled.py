@@ -22,7 +22,8 @@ makes one ``ctypes`` call and reads one buffer.
   :func:`softctl._jit.folder`, unloaded and removed when the solver is collected). A reset
   unloads the copy and loads it again (0.3 ms here; the Python path's new setup on its next
   solve took 1.1 ms): the solver is then as generated, and the next solve gives, to the bit,
-  what a new setup of OSQP's Python interface gives. (A cold start of
+  what a new setup of OSQP's Python interface gives. A forked child resets from a copy of its
+  own, and leaves the parent's copies to the parent. (A cold start of
   the used solver would not: sending all the data again passes the vectors through the old
   scaling, and warm-started solves carried that last-bit difference to 8e-12 within six
   solves on one of the tests' problems.)
@@ -36,6 +37,7 @@ import _ctypes
 import ctypes
 import itertools
 import json
+import os
 import shutil
 import time
 import weakref
@@ -100,6 +102,13 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
     return CompiledOSQP(_BUILT[memo], values, n)
 
 
+def _copy(path: Path) -> Path:
+    """A copy of the library ``path`` in this process's folder (its own static data once loaded)."""
+    target = Path(folder()) / f"osqp_step-{os.getpid()}-{next(_COPIES)}.so"
+    shutil.copyfile(path, target)
+    return target
+
+
 def _check_loads(path: Path) -> Path:
     """``path``, once a copy of it loaded (raises OSError where it does not)."""
     CompiledOSQP(path, np.zeros(1), 0).close()
@@ -117,35 +126,51 @@ class CompiledOSQP:
     solve sends all the data and starts cold."""
 
     def __init__(self, library: Path, values: np.ndarray, n: int):
-        self._path = Path(folder()) / f"{library.stem}-{next(_COPIES)}.so"
-        shutil.copyfile(library, self._path)
+        self._library = library
+        self._path = _copy(library)
+        self._owner = os.getpid()               # the process that made the copy removes it
         self.n = n
         self.out = np.zeros(n + 6)
-        self._values = values                     # held: C reads it
+        self._values = values                   # held: C reads it
         self._names: dict[int, str] = {}
         self._lib: Any = None
+        self._closer: weakref.finalize | None = None
         self._load()
-        self._closer = weakref.finalize(self, _unload, self._lib, self._path)
 
     def _load(self) -> None:
         lib = self._lib = ctypes.CDLL(str(self._path))
         lib.softctl_status.restype = ctypes.c_char_p
         lib.softctl_bind(self._values.ctypes.data_as(ctypes.c_void_p), self.out.ctypes.data_as(ctypes.c_void_p))
         self.solve = lib.softctl_solve
+        if self._closer is not None:          # the old handle is closed already
+            self._closer.detach()
+        self._closer = weakref.finalize(self, _unload, lib, self._path, self._owner)
 
     def reset(self) -> None:
-        """The solver as generated (its static data reloaded), x = y = 0, all data sent next."""
-        if _dlclose is None:                      # cannot unload: a cold start instead
+        """The solver as generated (its static data reloaded), x = y = 0, all data sent next.
+        In a forked child, from a copy of the child's own: the parent removes its copy when it is
+        done with it. Where neither can be done (no ``dlclose``; no library file left to copy),
+        a cold start of the solver as it is (the same solution to OSQP's tolerance, not to the
+        bit)."""
+        fresh = None
+        if _dlclose is not None and os.getpid() != self._owner:
+            source = next((p for p in (self._library, self._path) if p.is_file()), None)
+            fresh = None if source is None else _copy(source)
+            if fresh is None:
+                self._lib.softctl_reset()
+                return
+        if _dlclose is None:
             self._lib.softctl_reset()
             return
         _dlclose(self._lib._handle)
+        if fresh is not None:
+            self._path, self._owner = fresh, os.getpid()
         self._load()
-        self._closer.detach()
-        self._closer = weakref.finalize(self, _unload, self._lib, self._path)
 
     def close(self) -> None:
         """Unload the library and remove its copy (also done when this object is collected)."""
-        self._closer()
+        if self._closer is not None:
+            self._closer()
 
     def status(self, value: int) -> str:
         """OSQP's status string for ``value`` (read from the solver once per value)."""
@@ -158,7 +183,8 @@ class CompiledOSQP:
 _dlclose: Any = getattr(_ctypes, "dlclose", None)     # POSIX; elsewhere a reset is a cold start
 
 
-def _unload(lib, path: Path) -> None:
+def _unload(lib, path: Path, owner: int) -> None:
     if _dlclose is not None:
         _dlclose(lib._handle)
-    path.unlink(missing_ok=True)
+    if os.getpid() == owner:                    # not a forked child's: the parent may still use it
+        path.unlink(missing_ok=True)

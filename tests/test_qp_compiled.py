@@ -3,6 +3,7 @@ written here: the same solves, statuses, iterations and failures, bit for bit, r
 its own state per solver; the Python path, with a warning, where no compiler works."""
 
 import gc
+import os
 
 import casadi as ca
 import numpy as np
@@ -137,3 +138,36 @@ def test_the_controllers_run_the_same_with_the_qp_compiled_or_not(kind):
         runs.append(softctl.run(finger, controller, task))
     assert runs[0].a.shape[0] > 100
     assert np.array_equal(runs[0].a, runs[1].a)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="os.fork")
+def test_a_forked_child_resets_from_a_copy_of_its_own_and_leaves_the_parents():
+    """A controller built before a fork: the child's reset and clean-up must not take the
+    parent's copy of the library away (the parent resets from it later)."""
+    rng = np.random.default_rng(4)
+    thetas = thetas_tracking(rng, 12)
+    expected = [x.x for x in (lambda q: [q.solve(t) for t in thetas])(tracking_qp(False))]
+    qp = tracking_qp(True)
+    for t in thetas[:5]:
+        qp.solve(t)
+    other = tracking_qp(True)
+    parents = qp._compiled_osqp._path, other._compiled_osqp._path
+    pid = os.fork()
+    if pid == 0:          # the child: reset one and solve, drop both (the other never reset)
+        code = 1
+        try:
+            qp.reset()
+            ok = qp._compiled_osqp._path not in parents and all(
+                np.array_equal(qp.solve(t).x, e) for t, e in zip(thetas, expected))
+            del qp, other
+            gc.collect()
+            code = 0 if ok else 1
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert all(p.is_file() for p in parents)           # the child left the parent's copies
+    for solver in (qp, other):
+        solver.reset()
+        for t, e in zip(thetas, expected):
+            assert np.array_equal(solver.solve(t).x, e)
