@@ -85,10 +85,9 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
             f"#define SQ_RHO {rho!r}",
             f"static const int sq_A_p[{n + 1}] = {{{', '.join(map(str, A_col))}}};",
             f"static const int sq_A_i[{max(len(A_row), 1)}] = {{{', '.join(map(str, A_row)) or '0'}}};", ""]))
-        sources = [*sorted((source / "src").glob("*.c")), source / "sq_workspace.c", _GLUE]
         glue = source / _GLUE.name
         shutil.copyfile(_GLUE, glue)
-        sources[-1] = glue
+        sources = [*sorted((source / "src").glob("*.c")), source / "sq_workspace.c", glue]
         return compile_library(sources, where / (stem + ".so"), _FLAGS,
                                include=(source, source / "inc" / "public", source / "inc" / "private"))
 
@@ -152,19 +151,15 @@ class CompiledOSQP:
         done with it. Where neither can be done (no ``dlclose``; no library file left to copy),
         a cold start of the solver as it is (the same solution to OSQP's tolerance, not to the
         bit)."""
-        fresh = None
-        if _dlclose is not None and os.getpid() != self._owner:
+        copy: Path | None = self._path
+        if _dlclose is not None and os.getpid() != self._owner:        # a forked child
             source = next((p for p in (self._library, self._path) if p.is_file()), None)
-            fresh = None if source is None else _copy(source)
-            if fresh is None:
-                self._lib.softctl_reset()
-                return
-        if _dlclose is None:
+            copy = None if source is None else _copy(source)
+        if _dlclose is None or copy is None:
             self._lib.softctl_reset()
             return
         _dlclose(self._lib._handle)
-        if fresh is not None:
-            self._path, self._owner = fresh, os.getpid()
+        self._path, self._owner = copy, os.getpid()
         self._load()
 
     def close(self) -> None:

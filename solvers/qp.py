@@ -336,17 +336,12 @@ class ParametricQP:
         finite."""
         self._check_x[:] = x
         self._check_evaluate()
-        x_max, smallest = self._check_stats.tolist()
-        excess = -smallest - 1e-6 * (1.0 + x_max)
-        return x_max, (excess if excess > 0 else 0.0)
+        return _violation(*self._check_stats.tolist())
 
     def _measured_in_c(self, x: np.ndarray) -> tuple[float, float]:
         """:meth:`_measure`, from the numbers the compiled solve computed for ``x`` (its check is
         ``qp_check``'s, in C)."""
-        n = self.n
-        x_max, smallest = self._last_out[n + 3], self._last_out[n + 4]
-        excess = -smallest - 1e-6 * (1.0 + x_max)
-        return x_max, (excess if excess > 0 else 0.0)
+        return _violation(self._last_out[self.n + 3], self._last_out[self.n + 4])
 
     def _solve_osqp(self, d):
         l, u = d["l"], d["u"]
@@ -472,6 +467,13 @@ def _compiled(f: ca.Function) -> ca.Function:
 
 _OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.SolverStatus
 _OSQP_INF = 1e30                           # osqp.constant("OSQP_INFTY"), checked by _osqp_fast_solver
+
+
+def _violation(x_max: float, smallest: float) -> tuple[float, float]:
+    """``(|x|_inf, violation)`` from ``|x|_inf`` and the smallest constraint margin: how far
+    beyond the tolerance, 1e-6 (1 + |x|_inf), the margin is negative (0 if it is not)."""
+    excess = -smallest - 1e-6 * (1.0 + x_max)
+    return x_max, (excess if excess > 0 else 0.0)
 
 
 def _osqp_settings(user: dict) -> dict:
