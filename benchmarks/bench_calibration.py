@@ -7,8 +7,10 @@ tracker noise, twice: without its pressure fluctuations (the model's own dynamic
 parameters are recoverable) and with them (a recording that no deterministic model fits
 exactly, as a real rig's). Calibrated by :func:`softctl.models.calibrate` with its default
 parameters (pressure_gain, damping, fill_time, vent_time) started 30 % off, the tracker
-frame free, 20 % held out, its default compilation (JIT above 1000 samples, in each call:
-a fresh process pays it once). Goal (issue 13): 4000 samples in <= 60 s on this machine.
+frame free, 20 % held out, its default compilation (JIT above 300 samples with the cache on:
+the first run on a machine compiles the step's derivatives, later runs copy the objects from
+softctl's cache, ``c/objects/``; with ``SOFTCTL_NO_CACHE=1``, JIT above 1000 samples and each
+process compiles, as the build column then shows). Goal (issue 13): 4000 samples in <= 60 s on this machine.
 Printed per size: the whole call, its parts (problem build, IPOPT and the share of the
 exact Hessian in it, then standard errors / free-run fits / ARX), iterations, held-out fit.
 Run it on an idle machine.

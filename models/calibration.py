@@ -50,6 +50,12 @@ _INTERPRETED: dict = {}
 HESSIANS = ("exact", "limited-memory")
 # -O1: measured on 4000 samples, -O0 compiles in 11 s but IPOPT then takes 77 s; -O1 22 s and 29 s
 JIT_FLAGS = "-O1"
+# When compiled is not given: compile for recordings longer than this. The compiling (about 30 s
+# on a 2-core machine) is paid once per machine with the cache on (softctl._object_cache keeps
+# the objects), once per process without. Measured here, interpreted against compiled with the
+# objects compiled / kept: 250 samples 9.9 s against 32.9 / 3.9 s; 600 samples 85 s against
+# 60 / 22 s.
+COMPILE_ABOVE, COMPILE_ABOVE_KEPT = 1000, 300
 
 
 def _step(plant, compiled: bool = False) -> ca.Function:
@@ -127,9 +133,10 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         rootfinder), or IPOPT's L-BFGS (measured slower here: 100 iterations without
         converging on 2000 samples, where the exact one takes 25).
     compiled : bool, optional
-        JIT-compile the step's derivatives with the system C compiler (about 20 s once per
-        process, then IPOPT's iterations about 3x faster). Default: when there is a compiler
-        and the recording is longer than 1000 samples.
+        JIT-compile the step's derivatives with the system C compiler (about 30 s, then IPOPT's
+        iterations about 4x faster; with the cache on, the objects are kept and later
+        processes load them). Default: when there is a compiler and the recording's training
+        part is longer than 300 samples with the cache on, 1000 with it off.
     progress : callable, optional
         Called with one line of text after each start.
 
@@ -200,8 +207,10 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     M_data = ca.reshape(data[da * N + ds * (N + 1):], ds, N + 1)
     data_value = np.concatenate([a[:N].ravel(), np.where(known, meas, 0.0).ravel(), known.ravel().astype(float)])
     if compiled is None:
+        from softctl.cache import cache_dir
+
         from .plant import _have_compiler
-        compiled = _have_compiler() and N > 1000
+        compiled = _have_compiler() and N > (COMPILE_ABOVE if cache_dir() is None else COMPILE_ABOVE_KEPT)
     nxt = _step(plant, compiled).map(N, "thread", 2)(X[:, :N], A_data, P[:, :N], ca.DM.ones(1, N) * dt)
     g = ca.vec(ca.vertcat(X[:, 1:] - nxt[:nx, :], U[:, 1:] - U[:, :N]))
     y = plant.output_function.map(N + 1)(X, P)

@@ -32,8 +32,10 @@ import hashlib
 import json
 import os
 import platform
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -100,11 +102,35 @@ def _running(pid: int) -> bool:
 def options(flags: dict) -> dict:
     """CasADi Function options for a JIT compilation with the shell compiler's ``flags``
     (``compiler_flags``, ``linker_flags``), into :func:`folder` (CasADi's own clean-up off:
-    the folder goes at exit, and CasADi would warn about files already gone)."""
+    the folder goes at exit, and CasADi would warn about files already gone).
+
+    The compiler is :func:`_compiler`'s. With the cache on, CasADi calls it through
+    :mod:`softctl._object_cache`, which keeps each object in ``c/objects/`` of the cache folder
+    under the SHA-256 of the compiler's path and version, the CPU, the flags and the generated
+    source: a later process copies the object instead of compiling it (the calibration's step
+    derivatives took 38 s of compiling per process on a 2-core machine, the manipulator's step
+    about 1.3 s)."""
     where = folder()
+    shell = {**flags, "verbose": False, "directory": where, "cleanup": False}
+    try:
+        compiler = _compiler()
+    except RuntimeError:
+        compiler = None                  # CasADi's default: it fails, and the caller falls back
+    from softctl.cache import cache_dir
+    root = cache_dir()
+    if compiler is not None:
+        shell["linker"] = compiler
+        shell["compiler"] = compiler if root is None else " ".join(shlex.quote(part) for part in (
+            sys.executable, "-I", str(Path(__file__).with_name("_object_cache.py")),
+            str(root / "c" / "objects"), _salt(compiler), compiler))
     return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": "softctl_jit",
-            "jit_temp_suffix": True,
-            "jit_options": {**flags, "verbose": False, "directory": where, "cleanup": False}}
+            "jit_temp_suffix": True, "jit_options": shell}
+
+
+def _salt(compiler: str) -> str:
+    """What an object compiled by ``compiler`` depends on besides its flags and source: the
+    compiler's path and version and the CPU (hex)."""
+    return hashlib.sha256("\0".join([compiler, _compiler_version(compiler), _cpu()]).encode()).hexdigest()
 
 
 def jit(f: ca.Function, flag_sets: Sequence[dict], what: str, *, stacklevel: int = 3,

@@ -26,6 +26,9 @@ the versions of JAX, jaxlib and the machine's backend).
 **Compiled C.** The shared libraries of the JIT-compiled CasADi functions (the RNN's control
 step, large QP data functions, MPC's LM step) are kept in ``c/`` under the same folder, keyed
 by the function, the compiler, its flags, CasADi's version and the CPU (:mod:`softctl._jit`).
+The objects CasADi's own JIT compiles (the plants' steps, and the calibration's step
+derivatives) are kept in ``c/objects/``, keyed by the compiler, the CPU, the flags and the
+generated source (:mod:`softctl._object_cache`).
 """
 from __future__ import annotations
 

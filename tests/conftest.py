@@ -1,15 +1,20 @@
 """Shared test helpers."""
 
 import os
+import shutil
 import tempfile
 
 import numpy as np
 import pytest
 
-# softctl's cache of trained networks (softctl.cache): one of the test session's own, never the
-# user's (subprocesses inherit it)
-os.environ["SOFTCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="softctl-test-cache-")
+# softctl's cache (softctl.cache: trained networks, compiled code): one of the test session's own,
+# never the user's (subprocesses inherit it), removed when the session ends
+_CACHE = os.environ["SOFTCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="softctl-test-cache-")
 os.environ.pop("SOFTCTL_NO_CACHE", None)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 class ArxPlant:

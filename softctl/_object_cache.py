@@ -1,0 +1,89 @@
+"""A C compiler's front that keeps what it compiles: CasADi's own JIT (:func:`softctl._jit.options`:
+the plants' steps, and the derivatives of the calibration's step that IPOPT asks for) calls it
+as its compiler, so a later process loads each object instead of compiling it again.
+
+Run as a script, not imported (it is named by path, with Python's isolated mode, so it starts in
+tens of milliseconds and imports nothing of softctl's)::
+
+    python -I _object_cache.py FOLDER SALT COMPILER ARG...
+
+- A call with ``-c SOURCE -o OBJECT`` (how CasADi's shell compiler compiles) looks for
+  ``FOLDER/<key>.o``, where the key is the SHA-256 of ``SALT`` (the caller's: the compiler's path
+  and version and the CPU, :func:`softctl._jit._salt`), the arguments other than the source and
+  the object (the flags, in order) and the source's bytes. It is copied to ``OBJECT`` when it is
+  there; otherwise ``COMPILER ARG...`` runs, and what it writes is kept (under a temporary name,
+  then renamed, so a process that reads it meets a whole file or none).
+- Any other call (linking) runs ``COMPILER ARG...`` as it is.
+
+The compiler's exit status is this script's; if the folder cannot be written, the object is
+still compiled, only not kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+
+
+def key(salt: str, args: list[str], source: str) -> str | None:
+    """The hex key of compiling ``source`` with ``args`` (without the source and the object), or
+    None when the source cannot be read."""
+    try:
+        with open(source, "rb") as f:
+            text = f.read()
+    except OSError:
+        return None
+    digest = hashlib.sha256(salt.encode())
+    for arg in args:
+        digest.update(b"\0" + arg.encode())
+    digest.update(b"\0\0" + text)
+    return digest.hexdigest()
+
+
+def split(args: list[str]) -> tuple[str, str, list[str]] | None:
+    """``(source, object, the other args)`` of a compile-only call, else None."""
+    if "-c" not in args or args.count("-o") != 1:
+        return None
+    out = args.index("-o")
+    if out + 1 >= len(args):
+        return None
+    rest = args[:out] + args[out + 2:]
+    sources = [a for a in rest if a.endswith(".c")]
+    if len(sources) != 1:
+        return None
+    return sources[0], args[out + 1], [a for a in rest if a != sources[0]]
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 3:
+        print("usage: _object_cache.py FOLDER SALT COMPILER ARG...", file=sys.stderr)
+        return 2
+    folder, salt, compiler, args = argv[0], argv[1], argv[2], argv[3:]
+    call = split(args)
+    name = None if call is None else key(salt, call[2], call[0])
+    if call is None or name is None:
+        return subprocess.run([compiler, *args]).returncode
+    kept = os.path.join(folder, name + ".o")
+    if os.path.isfile(kept):
+        try:
+            shutil.copyfile(kept, call[1])
+            return 0
+        except OSError:
+            pass
+    status = subprocess.run([compiler, *args]).returncode
+    if status == 0:
+        try:
+            os.makedirs(folder, exist_ok=True)
+            partial = f"{kept}.{os.getpid()}"
+            shutil.copyfile(call[1], partial)
+            os.replace(partial, kept)
+        except OSError:
+            pass
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
