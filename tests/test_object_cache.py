@@ -56,13 +56,13 @@ def test_an_object_is_compiled_once_and_copied_after(tmp_path, compiler, monkeyp
     # a failing compiler: its status, and nothing kept
     monkeypatch.setenv("FAIL", "1")
     source.write_text("double f(double x) { return 4 * x; }\n")
-    assert build(tmp_path / "f.o", "-O2") == 3
+    assert build(tmp_path / "f.o", "-O2") == 3 and compiles(log) == 5
     assert len(list(Path(folder).glob("*.o"))) == 4
     # a link passes through as it is
     monkeypatch.delenv("FAIL")
     assert _object_cache.main([folder, "salt", str(cc), str(tmp_path / "a.o"), "-o", str(tmp_path / "a.so"),
                                "-shared"]) == 0
-    assert (tmp_path / "a.so").stat().st_size > 0 and compiles(log) == 4
+    assert (tmp_path / "a.so").stat().st_size > 0 and compiles(log) == 5
 
 
 CHILD = """
