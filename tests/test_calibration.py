@@ -10,17 +10,21 @@ import pytest
 
 import softctl
 from softctl.models import PneumaticManipulator, calibrate
+from softctl.models.calibration import default_params
 
 
 def test_calibration_recovers_the_parameters_of_the_model_itself():
     """2000 samples of the model's own dynamics (no pressure fluctuations), 0.1 mm tracker noise,
-    3 % of the frames dropped (NaN), three parameters started 30 % off: within 5 % and 3 stderr."""
+    3 % of the frames dropped (NaN), the four default parameters started 30 % off: within 5 % and
+    3 stderr. (Measured: within 0.8 % and 1.3 stderr. The same four as the next test's: the
+    derivatives compiled for IPOPT here serve it too, from the cache.)"""
     truth = PneumaticManipulator(seed=4, pressure_noise=0)          # 0.1 mm tracker noise
     data = softctl.babble(truth, 2000, seed=4, kind="walk")
     lost = np.random.default_rng(0).random(len(data.s)) < 0.03
     lost[:3] = False
     data.s[lost] = np.nan
-    names = ["pressure_gain", "damping", "fill_time"]
+    names = default_params(truth)
+    assert names == ["pressure_gain", "damping", "fill_time", "vent_time"]
     start = {k: 1.3 * truth.params[k] for k in names}        # 30 % off
     report = calibrate(PneumaticManipulator(pressure_noise=0), data, names, start=start)
     assert report["solver"]["success"], report["solver"]
