@@ -3,9 +3,9 @@ compiler works, the function stays in CasADi's virtual machine and a warning say
 :func:`jit` (CasADi's code generator, then the compiler, the library kept: below) serves the
 RNN's control step (:mod:`softctl.controllers.rnn`), the QP layer's data
 (:mod:`softctl.solvers.qp`) and the LM window step (:mod:`softctl.solvers.online_regression`);
-:func:`options` (CasADi's own JIT, the ``shell`` compiler, per process) the plants' steps
+:func:`options` (CasADi's own JIT, the ``shell`` compiler) the plants' steps
 (:mod:`softctl.models.plant`, :mod:`softctl.models.calibration`), whose derivatives CasADi
-compiles as IPOPT asks for them.
+compiles as IPOPT asks for them; their objects are kept by :mod:`softctl._object_cache`.
 
 **Compiled libraries are kept** (:func:`jit`): each compiled function's shared library goes to
 ``c/`` in softctl's cache folder (:func:`softctl.cache.cache_dir`), named by the SHA-256 of
@@ -182,8 +182,7 @@ def kept_library(name: str, key: Sequence[str], build, load):
     kept with the cache on (written under a temporary name, then renamed: a process that reads
     it meets a whole file or none). A kept library that does not load is built again."""
     from softctl.cache import cache_dir
-    compiler = _compiler()
-    digest = hashlib.sha256("\0".join([compiler, _compiler_version(compiler), _cpu(), *key]).encode()).hexdigest()
+    digest = hashlib.sha256("\0".join([_salt(_compiler()), *key]).encode()).hexdigest()
     root = cache_dir()
     kept = None if root is None else root / "c" / f"{name}-{digest[:40]}.so"
     if kept is not None and kept.is_file():
