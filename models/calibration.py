@@ -231,6 +231,9 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     options = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
                "ipopt.tol": 1e-9, "ipopt.sb": "yes"}
     options["ipopt.hessian_approximation"] = hessian
+    if progress and compiled:
+        progress(f"building the problem ({N + 1} nodes) with the step's derivatives for IPOPT in C: compiled "
+                 "the first time on a machine (30-50 s on 2 cores), copied from softctl's cache after")
     solver = ca.nlpsol("calibration", "ipopt", {"x": w, "p": data, "f": ca.sumsqr(residual), "g": g},
                        options)
 
