@@ -269,20 +269,29 @@ def _cmd_tune(args) -> int:
 
     def show(trial):
         params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
-        print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm  ({trial['seconds']:.1f} s)", flush=True)
+        spread = f" (mean; sd {trial['mae_sd_mm']:.4f} over the seeds)" if "mae_sd_mm" in trial else ""
+        print(f"  {params:40s} MAE {trial['mae_mm']:.4f} mm{spread}  ({trial['seconds']:.1f} s)", flush=True)
 
     from .experiment import reading
 
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
     which = reading(make_plant(args.plant, preset=args.preset))
     out = args.out / which.replace(":", "_")
     out.mkdir(parents=True, exist_ok=True)
     for name in names:
-        print(f"tuning {name} on {which}'s tuning task, budget {BUDGET} runs", flush=True)
-        result = tune(name, plant=args.plant, preset=args.preset, progress=show)
+        seeds = f" of {args.seeds} seeds each" if args.seeds > 1 else ""
+        print(f"tuning {name} on {which}'s tuning task, budget {BUDGET} runs{seeds}", flush=True)
+        result = tune(name, plant=args.plant, preset=args.preset, seeds=args.seeds, progress=show)
         path = out / f"tuning_{name}.json"
         path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        print(f"best for {name}: {result.best}\nwrote {path}", flush=True)
+        print(f"best for {name}: {result.best}", flush=True)
+        margin = result.margin()
+        if margin is not None:
+            print(f"  it beats the runner-up by {margin[0]:.4f} mm; its own sd over the seeds is "
+                  f"{margin[1]:.4f} mm", flush=True)
+        print(f"wrote {path}", flush=True)
     return 0
 
 
@@ -745,6 +754,9 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
     tune.add_argument("--preset", default=None, help=_PRESET_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
+    tune.add_argument("--seeds", type=int, default=1,
+                      help="run each candidate from this many seeds and rank by the mean MAE (K times the "
+                           "runs): shows whether the winner wins by more than the seeds' spread")
     tune.add_argument("--no-cache", action="store_true",
                           help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     tune.set_defaults(handler=_cmd_tune)

@@ -14,6 +14,9 @@ The procedure, the same for each controller:
    :func:`softctl.tasks.tuning_2d`), which is not a scored task (different
    shape, different levels, different length).
 3. The candidate with the lowest MAE wins (ties: the first in grid order).
+   Each candidate runs once, from seed 0; ``seeds`` (``softctl tune --seeds K``) runs it
+   from K seeds and ranks by the mean, to show whether a winner wins by more than the
+   seeds' spread (:func:`tune`).
    The winners are ``softctl.experiment.TUNED``, which ``make_controller``
    (and so the CLI and the reproductions) applies; ``softctl tune
    --controller NAME`` regenerates them. IFC is tuned on RNN's tuned network
@@ -60,11 +63,21 @@ class TuningResult:
     plant: str
     best: dict
     trials: list          # [{"params": {...}, "mae_mm": ..., "std_mm": ..., "seconds": ...}]
+    seeds: int = 1        # each candidate's runs (tune's seeds)
 
     def to_dict(self) -> dict:
-        return {"controller": self.controller, "plant": self.plant, "best": self.best,
-                "budget": BUDGET, "task": "tuning" if self.plant.startswith("finger") else "tuning-2d",
-                "trials": self.trials}
+        record = {"controller": self.controller, "plant": self.plant, "best": self.best,
+                  "budget": BUDGET, "task": "tuning" if self.plant.startswith("finger") else "tuning-2d",
+                  "trials": self.trials}
+        return record if self.seeds == 1 else {**record, "seeds": self.seeds}
+
+    def margin(self) -> tuple[float, float] | None:
+        """With several seeds: the runner-up's mean MAE minus the winner's (mm), and the
+        winner's standard deviation over the seeds (mm); None with one seed or one candidate."""
+        if self.seeds == 1 or len(self.trials) < 2:
+            return None
+        first, second = sorted(self.trials, key=lambda t: t["mae_mm"])[:2]
+        return second["mae_mm"] - first["mae_mm"], first["mae_sd_mm"]
 
 
 def candidates(space: dict, budget: int = BUDGET, seed: int = 0) -> list[dict]:
@@ -83,21 +96,37 @@ def tuning_task(plant, dt: float):
 
 
 def tune(controller: str, *, plant: str = "finger", preset: str | None = None, budget: int = BUDGET,
-         seed: int = 0, progress=None) -> TuningResult:
+         seed: int = 0, seeds: int = 1, progress=None) -> TuningResult:
     """Run the procedure of this module's docstring for one controller on one plant reading
-    (``preset``: one of ``softctl.experiment.PRESETS[plant]``, the default if None)."""
+    (``preset``: one of ``softctl.experiment.PRESETS[plant]``, the default if None).
+
+    ``seeds`` > 1 runs each candidate from ``seeds`` seeds (``seed``, ``seed + 1``, ...: the
+    babbling, the controller's own and the plant's noise) and ranks the candidates by their
+    mean MAE; each trial then also has ``mae_mm_by_seed`` and ``mae_sd_mm`` (the sample standard
+    deviation over the seeds). It costs ``seeds`` times the runs, and shows whether a winner
+    wins by more than the seeds' spread: on the manipulator, the Jacobian's candidates spread
+    by 5-10 mm (sd over 8 seeds) where the best three means lie within 1 mm. The records in
+    ``docs/tuning`` and ``softctl.experiment.TUNED`` are the one-seed procedure's."""
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
+    if int(seeds) != seeds or seeds < 1:
+        raise ValueError(f"seeds must be a whole number >= 1, got {seeds!r}")
     trials: list[dict[str, Any]] = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
-        p = make_plant(plant, preset=preset)
-        c = make_controller(controller, p, seed=seed, **params)
-        result = run(p, c, tuning_task(p, p.dt), seed=seed)
-        trials.append({"params": params, "mae_mm": result.mae, "std_mm": result.std,
-                       "seconds": time.perf_counter() - start})
+        results = []
+        for k in range(int(seeds)):
+            p = make_plant(plant, preset=preset)
+            c = make_controller(controller, p, seed=seed + k, **params)
+            results.append(run(p, c, tuning_task(p, p.dt), seed=seed + k))
+        trial = {"params": params, "mae_mm": float(np.mean([r.mae for r in results])),
+                 "std_mm": float(np.mean([r.std for r in results])), "seconds": time.perf_counter() - start}
+        if seeds > 1:
+            by_seed = [r.mae for r in results]
+            trial["mae_mm_by_seed"], trial["mae_sd_mm"] = by_seed, float(np.std(by_seed, ddof=1))
+        trials.append(trial)
         if progress:
             progress(trials[-1])
     best = min(trials, key=lambda t: t["mae_mm"])["params"]
-    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials)
+    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials, int(seeds))

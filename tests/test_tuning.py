@@ -1,0 +1,60 @@
+"""The tuning procedure (softctl.tuning): its trials are the closed-loop runs it says it makes,
+from one seed or from several."""
+
+import numpy as np
+import pytest
+
+from softctl.cli import main
+from softctl.experiment import make_controller, make_plant
+from softctl.runner import run
+from softctl.tuning import tune, tuning_task
+
+
+def direct(name, params, seed):
+    """One candidate's run, made here as the procedure describes it."""
+    plant = make_plant("finger")
+    controller = make_controller(name, plant, seed=seed, **params)
+    return run(plant, controller, tuning_task(plant, plant.dt), seed=seed).mae
+
+
+def test_each_trial_is_its_candidates_run_and_the_lowest_wins():
+    result = tune("jacobian", plant="finger", budget=3)
+    assert len(result.trials) == 3 and result.margin() is None
+    for trial in result.trials:
+        assert trial["mae_mm"] == direct("jacobian", trial["params"], 0)
+        assert "mae_mm_by_seed" not in trial
+    assert result.best == min(result.trials, key=lambda t: t["mae_mm"])["params"]
+    assert "seeds" not in result.to_dict()
+
+
+def test_several_seeds_rank_the_candidates_by_their_mean():
+    """AdapJ: its initial matrices come from the seeded babbling (the finger's Jacobian
+    baseline scores the same from every seed)."""
+    one = tune("adapj", plant="finger", budget=3)
+    several = tune("adapj", plant="finger", budget=3, seeds=3)
+    assert [t["params"] for t in several.trials] == [t["params"] for t in one.trials]
+    for trial, single in zip(several.trials, one.trials):
+        by_seed = trial["mae_mm_by_seed"]
+        assert by_seed == [direct("adapj", trial["params"], k) for k in range(3)]
+        assert by_seed[0] == single["mae_mm"]
+        assert trial["mae_mm"] == pytest.approx(np.mean(by_seed), rel=1e-15)
+        assert trial["mae_sd_mm"] == pytest.approx(np.std(by_seed, ddof=1), rel=1e-12)
+        assert len(set(by_seed)) == 3                  # the seeds do differ
+    ranked = sorted(several.trials, key=lambda t: t["mae_mm"])
+    assert several.best == ranked[0]["params"]
+    gap, sd = several.margin()
+    assert gap == ranked[1]["mae_mm"] - ranked[0]["mae_mm"] >= 0 and sd == ranked[0]["mae_sd_mm"]
+    assert several.to_dict()["seeds"] == 3
+
+
+@pytest.mark.parametrize("seeds", [0, -1, 1.5])
+def test_a_seed_count_below_one_or_fractional_is_refused(seeds):
+    with pytest.raises(ValueError, match="seeds"):
+        tune("jacobian", plant="finger", budget=1, seeds=seeds)
+
+
+def test_the_cli_refuses_seeds_below_one_before_any_run(tmp_path, capsys):
+    assert main(["tune", "--controller", "jacobian", "--seeds", "0", "--out", str(tmp_path)]) == 2
+    captured = capsys.readouterr()
+    assert "--seeds must be at least 1" in captured.err and "tuning jacobian" not in captured.out
+    assert not any(tmp_path.iterdir())
