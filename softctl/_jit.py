@@ -109,7 +109,7 @@ def options(flags: dict) -> dict:
     under the SHA-256 of the compiler's path and version, the CPU, the flags and the generated
     source: a later process copies the object instead of compiling it (the calibration's step
     derivatives took 38 s of compiling per process on a 2-core machine, the manipulator's step
-    about 1.3 s)."""
+    1.9 s; copied, 0.1 s)."""
     where = folder()
     shell = {**flags, "verbose": False, "directory": where, "cleanup": False}
     try:
