@@ -104,8 +104,8 @@ def options(flags: dict) -> dict:
     (``compiler_flags``, ``linker_flags``), into :func:`folder` (CasADi's own clean-up off:
     the folder goes at exit, and CasADi would warn about files already gone).
 
-    The compiler is :func:`_compiler`'s. With the cache on, CasADi calls it through
-    :mod:`softctl._object_cache`, which keeps each object in ``c/objects/`` of the cache folder
+    The compiler is :func:`_compiler`'s. With the cache on (and a Python to run it with), CasADi
+    calls it through :mod:`softctl._object_cache`, which keeps each object in ``c/objects/`` of the cache folder
     under the SHA-256 of the compiler's path and version, the CPU, the flags and the generated
     source: a later process copies the object instead of compiling it (the calibration's step
     derivatives took 38 s of compiling per process on a 2-core machine, the manipulator's step
@@ -119,10 +119,11 @@ def options(flags: dict) -> dict:
     from softctl.cache import cache_dir
     root = cache_dir()
     if compiler is not None:
-        shell["linker"] = compiler
-        shell["compiler"] = compiler if root is None else " ".join(shlex.quote(part) for part in (
-            sys.executable, "-I", str(Path(__file__).with_name("_object_cache.py")),
-            str(root / "c" / "objects"), _salt(compiler), compiler))
+        shell["linker"] = shell["compiler"] = compiler
+        if root is not None and sys.executable:
+            front = [sys.executable, "-I", str(Path(__file__).with_name("_object_cache.py")),
+                     str(root / "c" / "objects"), _salt(compiler), compiler]
+            shell["compiler"] = " ".join(shlex.quote(part) for part in front)
     return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": "softctl_jit",
             "jit_temp_suffix": True, "jit_options": shell}
 
