@@ -308,9 +308,15 @@ def _cmd_reproduce(args) -> int:
     loud = not (args.json or args.quiet)
     say = print if loud else (lambda *a, **k: None)
     report = {}
+    ahead = None
+    if args.name == "all":                  # Table 4.2's network trains meanwhile (softctl.cache)
+        from .reproduce.table4_2 import train_ahead
+        ahead = train_ahead(presets.get(ON["table4.2"]))
     for name in names:
         out = args.out if len(names) == 1 else args.out / name
         options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
+        if name == "table4.2" and ahead is not None:
+            ahead.join()
         say(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
         import contextlib
         import io

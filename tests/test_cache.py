@@ -24,7 +24,7 @@ def _weights(controller):
 def test_a_trained_network_is_read_back_exactly_instead_of_trained_again(folder, monkeypatch):
     plant = PseudoRigidFinger()
     first = experiment.make_controller("rnn_100", plant)
-    entries = sorted(p.name for p in folder.iterdir())
+    entries = sorted(p.name for p in folder.iterdir() if p.name.startswith("rnn-"))   # not c/, xla/
     assert len(entries) == 2 and entries[0].endswith(".json") and entries[1].endswith(".npz")
     monkeypatch.setattr(experiment, "_TRAINED", {})
     from softctl.controllers import RNN
@@ -67,3 +67,23 @@ def test_the_cli_flag_turns_the_cache_off(folder, tmp_path, monkeypatch):
     monkeypatch.setenv("SOFTCTL_NO_CACHE", "0")      # so that the flag's setting is undone after
     assert main(["run", "--controller", "rnn_100", "--out", str(tmp_path / "run"), "-q", "--no-cache"]) == 0
     assert not list(folder.glob("rnn-*"))
+
+
+def test_table_4_2s_network_trained_ahead_in_another_process_is_read_back_by_the_table(folder, monkeypatch):
+    """`reproduce all` trains Table 4.2's network in a spawned process meanwhile
+    (table4_2.train_ahead); the table then reads it from the cache instead of training (that the
+    entry read back is the network trained: the test above). Two epochs: the protocol's data, a
+    shortened training."""
+    from softctl.controllers import RNN
+    from softctl.reproduce.table4_2 import initial_rnn, train_ahead
+    short = {"max_epochs": 2}
+    process = train_ahead(rnn_options=short)
+    process.join(timeout=300)
+    assert process.exitcode == 0
+    assert len([p for p in folder.iterdir() if p.name.startswith("rnn-")]) == 2
+    with monkeypatch.context() as m:
+        m.setattr(RNN, "fit", classmethod(lambda *a, **k: pytest.fail("trained again")))
+        read = initial_rnn(rnn_options=short)
+    assert read.report.epochs == 2
+    monkeypatch.setenv("SOFTCTL_NO_CACHE", "1")
+    assert train_ahead(rnn_options=short) is None                # nothing to pass it on through

@@ -92,6 +92,38 @@ def _run_one(name: str, task_name: str, scenario: str, trial: int, rnn_export: d
             "summary": result.summary()}
 
 
+def initial_rnn(preset: str | None = None, rnn_options=None):
+    """The RNN every RNN and IFC run of the table starts from: fitted on 5000 babbling samples
+    of Robot 1 at 10 Hz (seed 0), read from softctl's cache of trained networks when it is there."""
+    robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
+    return make_controller("rnn", robot1, seed=0, **(rnn_options or {}))
+
+
+def train_ahead(preset: str | None = None, rnn_options=None):
+    """Start :func:`initial_rnn`'s training in a second process (spawned), so that the network
+    is in softctl's cache when the table needs it: ``softctl reproduce all`` starts it before
+    Table 4.1 and waits for it before this table, and the training then overlaps the other
+    reproductions instead of running alone on one core. Returns the process, or None with the
+    cache off (the network would not be passed on). Its failure costs nothing: the table then
+    trains the network itself, as it would have."""
+    import multiprocessing
+
+    from softctl.cache import cache_dir
+    if cache_dir() is None:
+        return None
+    process = multiprocessing.get_context("spawn").Process(target=_train_quietly, args=(preset, rnn_options),
+                                                           daemon=True)
+    process.start()
+    return process
+
+
+def _train_quietly(preset, rnn_options):
+    import contextlib
+    import os
+    with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):
+        initial_rnn(preset, rnn_options)
+
+
 def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, trials=TRIALS,
                        scenarios=None, rnn_options=None, preset: str | None = None) -> dict:
     """Run the 120 runs; write ``table4.2.json``, ``table4.2.md`` and ``fig4.3.png``.
@@ -107,8 +139,7 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
     if progress:
         print("  initialising on Robot 1 at 10 Hz (RNN: 5000 samples)", flush=True)
     robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
-    rnn = make_controller("rnn", robot1, seed=0, **(rnn_options or {}))
-    export = rnn.export()
+    export = initial_rnn(preset, rnn_options).export()
     jobs = [(name, task, scenario, trial, export, preset)
             for task in TASKS for scenario in scenarios for name in CONTROLLERS for trial in trials]
     if progress:
