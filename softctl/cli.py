@@ -265,7 +265,7 @@ def _cmd_calibrate(args) -> int:
 def _cmd_tune(args) -> int:
     import json
 
-    from .tuning import BUDGET, SEARCH_SPACES, tune
+    from .tuning import BUDGET, SEARCH_SPACES, check_seeds, tune
 
     def show(trial):
         params = ", ".join(f"{k}={v}" for k, v in trial["params"].items())
@@ -274,8 +274,7 @@ def _cmd_tune(args) -> int:
 
     from .experiment import reading
 
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    check_seeds(args.seeds)                 # before the first header line
     names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
     which = reading(make_plant(args.plant, preset=args.preset))
     out = args.out / which.replace(":", "_")

@@ -95,6 +95,13 @@ def tuning_task(plant, dt: float):
     return tasks.tuning(dt=dt) if plant.state_dim == 1 else tasks.tuning_2d(dt=dt)
 
 
+def check_seeds(seeds) -> int:
+    """``seeds`` as an int, or a ValueError unless it is a whole number >= 1."""
+    if int(seeds) != seeds or seeds < 1:
+        raise ValueError(f"seeds must be a whole number >= 1, got {seeds!r}")
+    return int(seeds)
+
+
 def tune(controller: str, *, plant: str = "finger", preset: str | None = None, budget: int = BUDGET,
          seed: int = 0, seeds: int = 1, progress=None) -> TuningResult:
     """Run the procedure of this module's docstring for one controller on one plant reading
@@ -110,23 +117,22 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
-    if int(seeds) != seeds or seeds < 1:
-        raise ValueError(f"seeds must be a whole number >= 1, got {seeds!r}")
+    seeds = check_seeds(seeds)
     trials: list[dict[str, Any]] = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
         results = []
-        for k in range(int(seeds)):
+        for k in range(seeds):
             p = make_plant(plant, preset=preset)
             c = make_controller(controller, p, seed=seed + k, **params)
             results.append(run(p, c, tuning_task(p, p.dt), seed=seed + k))
-        trial = {"params": params, "mae_mm": float(np.mean([r.mae for r in results])),
+        by_seed = [r.mae for r in results]
+        trial = {"params": params, "mae_mm": float(np.mean(by_seed)),
                  "std_mm": float(np.mean([r.std for r in results])), "seconds": time.perf_counter() - start}
         if seeds > 1:
-            by_seed = [r.mae for r in results]
             trial["mae_mm_by_seed"], trial["mae_sd_mm"] = by_seed, float(np.std(by_seed, ddof=1))
         trials.append(trial)
         if progress:
             progress(trials[-1])
     best = min(trials, key=lambda t: t["mae_mm"])["params"]
-    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials, int(seeds))
+    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials, seeds)

@@ -56,5 +56,5 @@ def test_a_seed_count_below_one_or_fractional_is_refused(seeds):
 def test_the_cli_refuses_seeds_below_one_before_any_run(tmp_path, capsys):
     assert main(["tune", "--controller", "jacobian", "--seeds", "0", "--out", str(tmp_path)]) == 2
     captured = capsys.readouterr()
-    assert "--seeds must be at least 1" in captured.err and "tuning jacobian" not in captured.out
+    assert "seeds must be a whole number >= 1" in captured.err and "tuning jacobian" not in captured.out
     assert not any(tmp_path.iterdir())
