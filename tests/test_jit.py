@@ -68,7 +68,7 @@ def test_a_compiled_library_is_kept_and_loaded_by_the_next_process_and_rebuilt_i
     cache = tmp_path / "cache"
     _, first = _compile_in_a_new_process(cache)
     assert first == pytest.approx(math.sin(3.0) * 3.0, rel=0, abs=1e-15)
-    kept = sorted((cache / "c").iterdir())
+    kept = _libraries(cache)
     assert [p.name[:4] for p in kept] == ["g_c-"] and kept[0].suffix == ".so"
     code = ("from softctl import _jit; import casadi as ca; x = ca.SX.sym('x');"
             "g = _jit.jit(ca.Function('g', [x], [ca.sin(x) * x]), ({'compiler_flags': ['-O1']},), 'g');"
@@ -78,10 +78,66 @@ def test_a_compiled_library_is_kept_and_loaded_by_the_next_process_and_rebuilt_i
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.split() == ["g_c", repr(first), "0"], out.stderr
     _compile_in_a_new_process(cache, "-O2")
-    assert len(list((cache / "c").iterdir())) == 2
+    assert len(_libraries(cache)) == 2
     kept[0].write_bytes(b"not a library")
     _, again = _compile_in_a_new_process(cache)
     assert again == first and kept[0].stat().st_size > 1000
+
+
+def _libraries(cache):
+    """The libraries kept in a cache folder's c/ (not the lock files beside them)."""
+    return sorted(p for p in (cache / "c").iterdir() if p.suffix == ".so" and not p.name.startswith("."))
+
+
+_BUILD_ONCE = r"""
+import pathlib, sys, time
+from softctl import _jit
+log = pathlib.Path(sys.argv[1])
+def build(where, stem):
+    with open(log, "a") as f:
+        f.write("built\n")
+    time.sleep(1.0)                       # long enough for the other process to arrive
+    path = where / (stem + ".so")
+    path.write_text("library")
+    return path
+print(_jit.kept_library("shared", ["a key no other test uses"], build, lambda p: p.read_text()))
+"""
+
+
+def test_processes_that_need_one_library_at_once_build_it_once(tmp_path):
+    """Two processes ask for the same library together: one builds it, the other waits for it
+    and loads what was kept (softctl._jit.kept_library's lock)."""
+    env = {**os.environ, "SOFTCTL_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("SOFTCTL_NO_CACHE", None)
+    log = tmp_path / "builds.log"
+    both = [subprocess.Popen([sys.executable, "-c", _BUILD_ONCE, str(log)], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = [p.communicate(timeout=120) for p in both]
+    assert [p.returncode for p in both] == [0, 0], outputs
+    assert [out.strip() for out, _ in outputs] == ["library", "library"]
+    assert log.read_text() == "built\n"
+    assert [p.name[:7] for p in _libraries(tmp_path / "cache")] == ["shared-"]
+
+
+def test_the_helpers_of_a_compiled_library_are_not_exported():
+    """CasADi's generated helpers (casadi_dot, ...) are hidden in the libraries softctl compiles,
+    so that the compiler inlines them (softctl._jit._HIDDEN; the RNN's step is twice as fast so);
+    what casadi.external looks up stays exported."""
+    import shutil
+
+    if shutil.which("nm") is None:
+        pytest.skip("no nm here")
+    x = ca.MX.sym("x", 8)
+    f = _jit.jit(ca.Function("dots", [x], [ca.vertcat(ca.dot(x[:4], x[4:]), ca.dot(x, x))]),
+                 ({"compiler_flags": ["-O2"]},), "a test function")
+    assert f.name() == "dots_c"
+    from softctl.cache import cache_dir
+    library = next(p for p in (cache_dir() / "c").glob("dots_c-*.so"))
+    symbols = subprocess.run(["nm", "-D", "--defined-only", str(library)], capture_output=True,
+                             text=True, check=True).stdout.split()
+    assert "dots_c" in symbols and "dots_c_n_in" in symbols
+    assert not [name for name in symbols if name.endswith("_dot")], symbols
+    assert np.asarray(f(np.arange(8.0))).ravel().tolist() == [0 * 4 + 1 * 5 + 2 * 6 + 3 * 7, 140.0]
 
 
 def test_the_folders_of_ended_processes_are_removed_and_of_running_ones_kept(tmp_path):

@@ -15,7 +15,7 @@ tiny network): the trained forward pass is rebuilt as a CasADi function of
 (sequence, weights) (:func:`_lstm_function` says how), and a control step
 around it (the history moved up, the inputs scaled, the output clipped:
 :func:`_lstm_step`) is built once per architecture and process, compiled to C,
-and evaluated through CasADi's buffer interface (15 us a step in 1-D). Tests
+and evaluated through CasADi's buffer interface (12.5 us a step in 1-D). Tests
 check it against the PyTorch module and against eq. 2.5 on a history kept by
 hand.
 
@@ -60,11 +60,19 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
     local variable, which the compiler vectorizes. CasADi's own dense product accumulates
     into memory that may alias its operands and runs at a third of that speed, after
     transposing every matrix on every call. The sigmoid is written ``(1 + tanh(z / 2)) / 2``
-    (the same function) so that each gate costs one vectorized ``tanh``. Measured here
-    (2-core VM, 1-D finger network, median of 20 000 calls): 37 us with dense products and
-    ``1 / (1 + exp(-z))``, 29 us with the row dots, 16.5 us with them and ``-ffast-math``
-    (:data:`_JIT_FLAGS`). The first step of each layer starts from ``h = c = 0``, so its
-    recurrent product is left out.
+    (the same function) so that each gate costs one vectorized ``tanh``. The first step of
+    each layer starts from ``h = c = 0``, so its recurrent product is left out.
+
+    One step of one layer is a function of its own (:func:`_lstm_cell`), called at each of
+    the ``L`` steps: the generated C has one copy of each cell, not ``L``, so the compiler
+    can inline and unroll the ``dot`` calls in it (``softctl._jit._HIDDEN``) in 2.3 s instead
+    of 9.4 s, for the same speed.
+
+    Measured (2-core VMs, 1-D finger network, median of 20 000 calls of the control step):
+    37 us with dense products and ``1 / (1 + exp(-z))``, 29 us with the row dots, 16.5 us
+    with them and ``-ffast-math`` (:data:`_JIT_FLAGS`); on another machine 21.7 us so, and
+    12.4 us with the ``dot`` calls inlined, which leaves about 60 % of the time in the
+    products and 40 % in ``tanh`` (perf).
     """
     L = SEQUENCE_LENGTH
     x = ca.MX.sym("x", L * input_size)
@@ -73,33 +81,49 @@ def _lstm_function(input_size, output_size, hidden, layers) -> ca.Function:
         n_in = input_size if layer == 0 else hidden
         shapes += [(4 * hidden, n_in), (4 * hidden, hidden), (4 * hidden,), (4 * hidden,)]
     shapes += [(output_size, hidden), (output_size,)]
-    n_params = sum(int(np.prod(sh)) for sh in shapes)
-    w = ca.MX.sym("w", n_params)
-    mats, k = [], 0
+    w = ca.MX.sym("w", sum(int(np.prod(sh)) for sh in shapes))
+    blocks, k = [], 0                       # each weight's slice of w, in torch's order
     for sh in shapes:
-        if len(sh) == 2:        # a matrix, as its rows (row-major in torch: contiguous)
-            mats.append([w[k + r * sh[1]: k + (r + 1) * sh[1]] for r in range(sh[0])])
-        else:
-            mats.append(w[k: k + sh[0]])
+        blocks.append(w[k: k + int(np.prod(sh))])
         k += int(np.prod(sh))
-    product = lambda rows, v: ca.vertcat(*[ca.dot(row, v) for row in rows])
-    sig = lambda z: 0.5 * ca.tanh(0.5 * z) + 0.5
     inputs = [x[i * input_size:(i + 1) * input_size] for i in range(L)]
+    zeros = ca.MX.zeros(hidden)
     for layer in range(layers):
-        W_ih, W_hh, b_ih, b_hh = mats[4 * layer: 4 * layer + 4]
+        W_ih, W_hh, b_ih, b_hh = blocks[4 * layer: 4 * layer + 4]
         bias = b_ih + b_hh
-        h = c = None
-        outputs = []
-        for xt in inputs:
-            g = product(W_ih, xt) + bias if h is None else product(W_ih, xt) + product(W_hh, h) + bias
-            i, f = sig(g[:hidden]), sig(g[hidden: 2 * hidden])
-            gg, o = ca.tanh(g[2 * hidden: 3 * hidden]), sig(g[3 * hidden:])
-            c = i * gg if c is None else f * c + i * gg
-            h = o * ca.tanh(c)
+        n_in = input_size if layer == 0 else hidden
+        first, later = _lstm_cell(n_in, hidden, True), _lstm_cell(n_in, hidden, False)
+        h, c = first(W_ih, W_hh, bias, inputs[0], zeros, zeros)
+        outputs = [h]
+        for xt in inputs[1:]:
+            h, c = later(W_ih, W_hh, bias, xt, h, c)
             outputs.append(h)
         inputs = outputs
-    W_out, b_out = mats[-2:]
-    return ca.Function("lstm", [x, w], [product(W_out, inputs[-1]) + b_out])
+    W_out, b_out = blocks[-2:]
+    return ca.Function("lstm", [x, w], [_product(W_out, output_size, hidden, inputs[-1]) + b_out])
+
+
+def _product(flat, rows: int, cols: int, v):
+    """``W v`` for the (rows, cols) matrix ``W`` stored row-major in ``flat``: one ``dot`` a row."""
+    return ca.vertcat(*[ca.dot(flat[r * cols: (r + 1) * cols], v) for r in range(rows)])
+
+
+def _lstm_cell(n_in: int, hidden: int, first: bool) -> ca.Function:
+    """One step of one LSTM layer, torch's equations:
+    ``(W_ih, W_hh, bias, x (n_in,), h (hidden,), c (hidden,)) -> (h', c')``, the weights
+    flat and row-major, ``bias = b_ih + b_hh``; ``first``: the step from ``h = c = 0``, whose
+    recurrent terms are left out (``h`` and ``c`` are then not read)."""
+    W_ih, W_hh = ca.MX.sym("W_ih", 4 * hidden * n_in), ca.MX.sym("W_hh", 4 * hidden * hidden)
+    bias, x = ca.MX.sym("bias", 4 * hidden), ca.MX.sym("x", n_in)
+    h, c = ca.MX.sym("h", hidden), ca.MX.sym("c", hidden)
+    sig = lambda z: 0.5 * ca.tanh(0.5 * z) + 0.5
+    g = _product(W_ih, 4 * hidden, n_in, x) + bias if first else \
+        _product(W_ih, 4 * hidden, n_in, x) + _product(W_hh, 4 * hidden, hidden, h) + bias
+    i, f = sig(g[:hidden]), sig(g[hidden: 2 * hidden])
+    gg, o = ca.tanh(g[2 * hidden: 3 * hidden]), sig(g[3 * hidden:])
+    c_next = i * gg if first else f * c + i * gg
+    return ca.Function(f"lstm_cell_{n_in}_{hidden}{'_first' if first else ''}",
+                       [W_ih, W_hh, bias, x, h, c], [o * ca.tanh(c_next), c_next])
 
 
 _FUNCTIONS: dict = {}
@@ -125,26 +149,32 @@ def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
     ``scale = [s_mid, s_half, a_mid, a_half]`` (:class:`_Scaler`'s); the network runs on
     that sequence; its output, clipped to [-1, 1] (the bounds in its scale), becomes the
     newest action of ``X'`` and, unscaled, ``a``. Built once per architecture and process
-    (about 2 s of C compilation): the forward pass inlined and the whole JIT-compiled to C
-    (:func:`softctl._jit.jit` with :data:`_JIT_FLAGS`; 15 us a call in 1-D here), unless
+    (about 2.3 s of C compilation on a 2-core machine; kept in the cache): the forward pass
+    inlined and the whole JIT-compiled to C (:func:`softctl._jit.jit` with :data:`_JIT_FLAGS`;
+    12.5 us a call in 1-D here), unless
     ``compiled`` is False or no compiler works, then CasADi's virtual machine (with a
     warning). Both compute the same function (``tests/test_baselines.py`` checks them to
     1e-12)."""
     key = ("step", ds, da, hidden, layers, compiled)
     if key not in _FUNCTIONS:
-        forward = _lstm(ds + da, da, hidden, layers)
-        L, n = SEQUENCE_LENGTH, ds + da
-        X, w = ca.MX.sym("X", L * n), ca.MX.sym("w", forward.sparsity_in(1))
-        s, target, scale = ca.MX.sym("s", ds), ca.MX.sym("target", ds), ca.MX.sym("scale", 2 * n)
-        s_mid, s_half, a_mid, a_half = scale[:ds], scale[ds: 2 * ds], scale[2 * ds: 2 * ds + da], scale[2 * ds + da:]
-        M = ca.reshape(X, n, L)                           # column j: step j
-        states = ca.horzcat(M[:ds, 1: L - 1], (s - s_mid) / s_half, (target - s_mid) / s_half)
-        y = forward.call([ca.vec(ca.vertcat(states, M[ds:, :])), w], True, False)[0]   # inlined
-        y = ca.fmin(ca.fmax(y, -1.0), 1.0)
-        new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
-        step = ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
+        step = _lstm_step_function(ds, da, hidden, layers)
         _FUNCTIONS[key] = jit(step, _JIT_FLAGS, "the RNN's control step") if compiled else step
     return _FUNCTIONS[key]
+
+
+def _lstm_step_function(ds, da, hidden, layers) -> ca.Function:
+    """:func:`_lstm_step`'s function in CasADi's virtual machine, built anew."""
+    forward = _lstm(ds + da, da, hidden, layers)
+    L, n = SEQUENCE_LENGTH, ds + da
+    X, w = ca.MX.sym("X", L * n), ca.MX.sym("w", forward.sparsity_in(1))
+    s, target, scale = ca.MX.sym("s", ds), ca.MX.sym("target", ds), ca.MX.sym("scale", 2 * n)
+    s_mid, s_half, a_mid, a_half = scale[:ds], scale[ds: 2 * ds], scale[2 * ds: 2 * ds + da], scale[2 * ds + da:]
+    M = ca.reshape(X, n, L)                           # column j: step j
+    states = ca.horzcat(M[:ds, 1: L - 1], (s - s_mid) / s_half, (target - s_mid) / s_half)
+    y = forward.call([ca.vec(ca.vertcat(states, M[ds:, :])), w], True, False)[0]   # inlined
+    y = ca.fmin(ca.fmax(y, -1.0), 1.0)
+    new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
+    return ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
 
 
 # C compiler flags, tried in order. ``-ffast-math`` lets the compiler reorder the dot
