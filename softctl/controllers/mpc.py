@@ -23,8 +23,6 @@ protocol); without one, ``sd_{t+1}`` is held over the horizon. A failed solve ho
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
@@ -103,6 +101,13 @@ class IterativeMPC:
                                 "trust_radius": trust_radius}
         OnlineLinearRegression(self._W0, **self._update_options)   # validate now
         self.qp = self._build_qp(backend, compiled_qp)
+        # act writes the QP's parameters in place, into views of its buffer, in _build_qp's
+        # order [vec(W), s, s_prev, a_prev, vec(sd)]: no concatenation and no copy in solve
+        theta, p = self.qp.theta, 2 * ds + 2 * da
+        edges = np.cumsum([0, p * ds, ds, ds, da])
+        self._theta_W = theta[: edges[1]].reshape((p, ds), order="F")
+        self._theta_s, self._theta_s_prev, self._theta_a_prev = (theta[lo:hi] for lo, hi in zip(edges[1:], edges[2:]))
+        self._theta_sd = theta[edges[-1]:].reshape(self.horizon, ds)      # row k: sd_{t+1+k}
         self.fit_time_ms = 0.0
         self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
@@ -181,18 +186,22 @@ class IterativeMPC:
         self.gate.reset(s0)
         self.qp.reset()          # no warm start carried over from the last run
 
-    def _references(self, sd_next: np.ndarray) -> np.ndarray:
-        """sd_{t+1} .. sd_{t+N}, (ds, N): the reference function's, its first row ``sd_next``."""
-        N = self.horizon
+    def _write_references(self, sd_next: np.ndarray) -> None:
+        """sd_{t+1} .. sd_{t+N} into the QP's parameters, (N, ds): the reference function's, its
+        first row ``sd_next``. Their finiteness is checked after a solve that failed
+        (:meth:`_check_references`): non-finite targets make non-finite QP data, which the QP
+        refuses before solving."""
+        sd = self._theta_sd
         if self._reference is None:
-            return np.repeat(sd_next[:, None], N, axis=1)
-        rows = np.array(self._reference(self._t, N), dtype=float).reshape(N, self.state_dim)
-        # a sum finite when every entry is (0.4 us; np.isfinite's all() 1 us), short of an
-        # overflow, which the exact test then sorts out
-        if not math.isfinite(rows.sum()) and not np.isfinite(rows).all():
+            sd[...] = sd_next
+            return
+        rows = np.asarray(self._reference(self._t, self.horizon), dtype=float)
+        sd[...] = rows if rows.shape == sd.shape else rows.reshape(sd.shape)
+        sd[0] = sd_next                 # the target act was given is the one it is asked to reach
+
+    def _check_references(self) -> None:
+        if not np.isfinite(self._theta_sd).all():
             raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
-        rows[0] = sd_next               # the target act was given is the one it is asked to reach
-        return rows.T
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
@@ -207,13 +216,20 @@ class IterativeMPC:
                 self._model.update(phi, s)
             # after a missing measurement, s_{t-1} is unknown: take s_t for it
             self._s_prev, self._s = (self._s if self._pending or self._t == 0 else s), s
-            # the model's own weights (Fortran order: ravel is a view; .weights would copy twice)
-            theta = np.concatenate([self._model._W.ravel(order="F"), s, self._s_prev,
-                                    self._a_prev, self._references(sd_next).ravel(order="F")])
-            self.last_solution = self.qp.solve(theta)
-            # a failed solve holds a_{t-1} (the documented safe action)
-            a = self.last_solution.x[: self.action_dim].clip(*self.action_bounds) \
-                if self.last_solution.ok else self._a_prev.copy()
+            self._theta_W[...] = self._model._W          # the model's own weights (.weights copies)
+            self._theta_s[:] = s
+            self._theta_s_prev[:] = self._s_prev
+            self._theta_a_prev[:] = self._a_prev
+            self._write_references(sd_next)
+            solution = self.last_solution = self.qp.solve(self.qp.theta)
+            if solution.ok:
+                low, high = self.action_bounds
+                # within the bounds to OSQP's tolerance: clipped onto them (np.clip: 1.5 us here)
+                a = np.array([low if v < low else high if v > high else v
+                              for v in solution.x[: self.action_dim].tolist()])
+            else:
+                self._check_references()
+                a = self._a_prev.copy()          # the documented safe action
             self._pending = True
         self._a_prev2, self._a_prev = self._a_prev, a
         self._t += 1
