@@ -51,7 +51,16 @@ from .._jit import compile_library, count_compile_seconds, folder, kept_library
 __all__ = ["CompiledOSQP", "compiled_osqp"]
 
 _GLUE = Path(__file__).with_name("_osqp_step.c")
-_FLAGS = {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]}   # IEEE arithmetic: the check's NaN tests
+# IEEE arithmetic (no -ffast-math: the check's NaN tests), and no contraction into FMAs, which
+# -march=native would allow: the solver's numbers are then the Python wheel's to the bit
+# (tests/test_qp_compiled.py). OSQP's vector loops run over n and m; vectorized (-O3 with the
+# CPU's vector instructions) they cost more in set-up than they save on the smallest problems
+# and save 16 % on larger ones: measured on a 2-core VM, the solver's own clock per step was
+# 5.9 -> 6.6 us for the 1-D Jacobian's QP (n = 1), 10.9 -> 10.6 for 1-D MPC (n = 5) and
+# 29.3 -> 24.6 for 2-D MPC (n = 10).
+_FLAGS = {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]}
+_FLAGS_VECTORIZED = {"compiler_flags": ["-O3", "-march=native", "-ffp-contract=off"], "linker_flags": ["-lm"]}
+VECTORIZE_FROM = 4                # variables
 _COPIES = itertools.count()
 _BUILT: dict[str, Path] = {}      # the key's texts -> the library this process built or loaded
 
@@ -65,7 +74,8 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
     import osqp
     P_col, P_row = (np.asarray(v, dtype=np.int64) for v in P_sparsity.get_ccs())
     A_col, A_row = (np.asarray(v, dtype=np.int64) for v in A_sparsity.get_ccs())
-    key = [osqp.__version__, _GLUE.read_text(), json.dumps(settings, sort_keys=True), json.dumps(_FLAGS),
+    flags = _FLAGS_VECTORIZED if n >= VECTORIZE_FROM else _FLAGS
+    key = [osqp.__version__, _GLUE.read_text(), json.dumps(settings, sort_keys=True), json.dumps(flags),
            f"{n} {m}", *(a.tobytes().hex() for a in (P_col, P_row, A_col, A_row))]
 
     def build(where: Path, stem: str) -> Path:
@@ -88,7 +98,7 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
         glue = source / _GLUE.name
         shutil.copyfile(_GLUE, glue)
         sources = [*sorted((source / "src").glob("*.c")), source / "sq_workspace.c", glue]
-        return compile_library(sources, where / (stem + ".so"), _FLAGS,
+        return compile_library(sources, where / (stem + ".so"), flags,
                                include=(source, source / "inc" / "public", source / "inc" / "private"))
 
     memo = "\0".join(key)

@@ -82,6 +82,19 @@ def test_the_compiled_solves_are_the_python_paths(reset_every):
     assert "solved" in statuses
 
 
+def test_a_problem_large_enough_to_be_built_vectorized_solves_as_the_python_path():
+    """From VECTORIZE_FROM variables the generated solver is compiled with the CPU's vector
+    instructions (solvers._osqp_compiled): still the wheel's numbers to the bit."""
+    from softctl.solvers._osqp_compiled import VECTORIZE_FROM
+
+    ds, da = 4, 8
+    assert da >= VECTORIZE_FROM
+    rng = np.random.default_rng(5)
+    statuses = assert_same_solves(lambda compiled: tracking_qp(compiled, ds, da, rate=0.5),
+                                  thetas_tracking(rng, 120, ds, da), reset_every=9)
+    assert "solved" in statuses and "non-finite data" in statuses
+
+
 def test_two_compiled_solvers_of_one_problem_keep_their_own_state():
     """The generated solver's workspace is static C data: each solver loads its own copy."""
     rng = np.random.default_rng(1)
