@@ -63,6 +63,40 @@ def test_controller_contract(name, finger_data, small_rnn):
     assert np.allclose(first, again, atol=1e-6)
 
 
+def test_the_gates_one_pass_read_is_read_inputs_then_the_gate():
+    """JumpGate.read, the controllers' input path, against read_inputs followed by the gate on a
+    second gate, over random sequences of measurements: finite, NaN, infinite, huge, missing,
+    out of reach, scalars and lists; the same results, the same errors and the same counts."""
+    from softctl.controllers._common import JumpGate, read_inputs
+    rng = np.random.default_rng(9)
+    values = [0.0, 0.4, -0.7, 3.0, 50.0, 1e300, 1.7e308, np.nan, np.inf]
+    for ds in (1, 2, 3):
+        one, two = JumpGate(1.0, 5.0), JumpGate(1.0, 5.0)
+        one.reset(np.zeros(ds))
+        two.reset(np.zeros(ds))
+        for _ in range(1500):
+            s = None if rng.random() < 0.1 else rng.choice(values, ds, p=[.3, .2, .2, .1, .05, .05, .04, .03, .03])
+            sd = rng.choice(values[:5], ds) if rng.random() < 0.97 else np.full(ds, np.nan)
+            if s is not None and ds == 1 and rng.random() < 0.2:
+                s = float(s[0])                     # a scalar, as_vector's other case
+            elif s is not None and rng.random() < 0.1:
+                s = list(s)
+            try:
+                expected = read_inputs(s, sd, ds)
+            except ValueError as error:
+                with pytest.raises(ValueError, match=str(error)[:20]):
+                    one.read(s, sd, ds)
+                continue
+            expected = (two(expected[0]), expected[1])
+            got = one.read(s, sd, ds)
+            assert (got[0] is None) == (expected[0] is None)
+            if got[0] is not None:
+                assert np.array_equal(got[0], expected[0])
+            assert np.array_equal(got[1], expected[1])
+            assert (one.n_rejected, one._steps, one._last) == (two.n_rejected, two._steps, two._last)
+        assert one.n_rejected > 20
+
+
 def test_a_measurement_is_missing_exactly_when_an_entry_is_not_finite():
     """The shared input check, over random vectors with NaN, infinite and huge finite entries
     (whose squares or sums overflow): ``s`` is missing iff one of its entries is not finite, and

@@ -105,11 +105,29 @@ class JumpGate:
     def reset(self, s0: np.ndarray) -> None:
         self._last, self._steps = s0.tolist(), 1
 
+    def read(self, s, sd_next, ds: int):
+        """:func:`read_inputs` then the gate, ``(s or None, sd_next)``: the two in one pass over
+        the measurement's floats in the common case (finite, within reach; 0.3 us less than
+        calling both), the same result and errors in every case."""
+        sd_next = as_vector(sd_next, ds, "sd_next")
+        if s is not None:
+            s = as_vector(s, ds, "s")
+            values = s.tolist()
+            if math.isfinite(sum(values) + sum(sd_next.tolist())):      # as read_inputs tests
+                return self._accept(s, values), sd_next
+        s, sd_next = read_inputs(s, sd_next, ds)
+        return self(s), sd_next
+
     def __call__(self, s):
         if s is None:
             self._steps += 1
             return None
-        values = s.tolist()      # the distance in Python floats: 0.3 us, numpy's 0.7 at these sizes
+        return self._accept(s, s.tolist())
+
+    def _accept(self, s, values: list):
+        """``s`` if it lies within reach of the last accepted measurement, else None (counted);
+        ``values`` is ``s.tolist()`` (the distance in Python floats: 0.3 us, numpy's 0.7 at
+        these sizes)."""
         if self.max_jump is not None and self._last is not None:
             squared = 0.0
             for x, y in zip(values, self._last):

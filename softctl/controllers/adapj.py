@@ -38,7 +38,6 @@ from ._common import (
     finite_rows,
     fit_clock,
     fitted,
-    read_inputs,
     read_start,
     row_blocks,
 )
@@ -338,8 +337,7 @@ class AdapJ:
         First learns from ``s_t`` (the response to ``a_{t-1}``), then applies eq. 2.9.
         """
         ds, phi, k = self.state_dim, self._phi, self._actions_at
-        s, sd_next = read_inputs(s, sd_next, ds)
-        s = self.gate(s)
+        s, sd_next = self.gate.read(s, sd_next, ds)     # read_inputs, then the outlier gate
         measured = s is not None
         if measured and self._pending and self.learn:
             fused = self._fused

@@ -41,7 +41,7 @@ import numpy as np
 from softctl._buffers import bind
 from softctl.solvers import ParametricQP, QPSolution
 
-from ._common import JUMP_FACTOR, JumpGate, check_bounds, fit_clock, fitted, read_inputs, read_start
+from ._common import JUMP_FACTOR, JumpGate, check_bounds, fit_clock, fitted, read_start
 from .defaults import JACOBIAN_DEFAULTS
 
 __all__ = ["Jacobian"]
@@ -214,8 +214,7 @@ class Jacobian:
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
-        s, sd_next = read_inputs(s, sd_next, self.state_dim)
-        s = self.gate(s)
+        s, sd_next = self.gate.read(s, sd_next, self.state_dim)     # read_inputs, then the outlier gate
         if s is None:
             a = self._a_prev.copy()
             self._pending = False

@@ -34,7 +34,6 @@ from ._common import (
     finite_rows,
     fit_clock,
     fitted,
-    read_inputs,
     read_start,
     row_blocks,
 )
@@ -205,8 +204,7 @@ class IterativeMPC:
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
-        s, sd_next = read_inputs(s, sd_next, self.state_dim)
-        s = self.gate(s)
+        s, sd_next = self.gate.read(s, sd_next, self.state_dim)     # read_inputs, then the outlier gate
         if s is None:
             a = self._a_prev.copy()
             self._pending = False

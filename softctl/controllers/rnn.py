@@ -33,7 +33,7 @@ import numpy as np
 from .._buffers import bind
 from .._jit import jit
 from .._optional import require
-from ._common import JumpGate, check_bounds, fit_clock, fitted, plausible_moves, read_inputs, read_start
+from ._common import JumpGate, check_bounds, fit_clock, fitted, plausible_moves, read_start
 from .defaults import IFC_DEFAULTS, RNN_DEFAULTS
 from .rnn_training import (
     SEQUENCE_LENGTH,
@@ -340,8 +340,7 @@ class RNN:
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
-        s, sd_next = read_inputs(s, sd_next, self.state_dim)
-        return self.act_on(self.gate(s), sd_next)
+        return self.act_on(*self.gate.read(s, sd_next, self.state_dim))     # read_inputs, then the gate
 
     def act_on(self, s, target) -> np.ndarray:
         """One step on a measurement already read and passed by the gate (``None``: hold)."""
@@ -440,8 +439,8 @@ class IFC:
         self._sd: list[float] | None = None    # the target of the last step, sd_t
 
     def act(self, s, sd_next) -> np.ndarray:
-        s, sd_next = read_inputs(s, sd_next, self.state_dim)
-        s = self.gate(s)      # an implausible s must not reach the integral either
+        # read_inputs, then the gate: an implausible s must not reach the integral either
+        s, sd_next = self.gate.read(s, sd_next, self.state_dim)
         if s is None:
             return self.rnn.act_on(None, sd_next)
         target = sd_next.tolist()
