@@ -32,8 +32,9 @@ A sample with a non-finite ``phi`` or ``y``, or one whose step is not finite
 and ``W`` (and ``P``, and the window) are left exactly as they were.
 
 The LM step over a full window is one compiled CasADi function (``compiled=True``, the
-default; :func:`softctl._jit.jit`, with its fallback): the residuals, the normal equations
-and their solve in one call, where numpy takes one call for each. A window whose normal
+default; :func:`softctl._jit.jit`, with its fallback): the residuals, the normal equations,
+their solve, the step's length, the trust region and the new weights in one call, where numpy
+takes one call for each. A window whose normal
 equations it cannot solve to a finite step, or a sample that may overflow them, goes to the
 numpy path, which decides as it always has.
 """
@@ -200,7 +201,8 @@ class OnlineLinearRegression:
         """The LM / NLMS step over the window with the new sample in it. The sample enters the
         window only if the step is finite: a huge (finite) sample that overflows the normal
         equations is skipped and leaves no trace."""
-        energy = sum(v * v for v in phi.tolist()) + sum(v * v for v in y.tolist())  # floats: no warnings
+        norm = math.hypot(*phi.tolist(), *y.tolist())      # Python floats: no warnings; 0.6 us
+        energy = norm * norm                                # inf where it overflows, as a sum would
         if not math.isfinite(energy):
             return self._skip()
         i = self.n_updates % self.window
@@ -208,8 +210,16 @@ class OnlineLinearRegression:
         self._Phi[i] = phi
         self._Y[i] = y
         filled = min(self._filled + 1, self.window)
+        if self._lm_step is not None and filled == self.window and energy < 1e100:
+            taken = self._lm_step(self._W, self.step_size, self.trust_radius)
+            if taken is not None:                  # else numpy's path decides, below
+                self._W, length, clipped = taken
+                self._filled = filled
+                self.n_clipped += clipped
+                self.n_updates += 1
+                return self.trust_radius if clipped else length
         if energy < 1e100:
-            step = self._window_proposal(filled, self._lm_step)
+            step = self._window_proposal(filled)
         else:                      # a sample that may overflow the normal equations: numpy's
             with np.errstate(over="ignore", invalid="ignore"):
                 step = self._window_proposal(filled)
@@ -226,13 +236,9 @@ class OnlineLinearRegression:
         self.n_updates += 1
         return length
 
-    def _window_proposal(self, filled: int, compiled: _LMWindowStep | None = None):
-        """The rule's step over the first ``filled`` window rows, or None if it cannot be solved;
-        by ``compiled`` (LM's) where it can take it: a full window it solves to a finite step."""
-        if compiled is not None and filled == self.window:
-            step = compiled(self._W, self.step_size)
-            if step is not None:
-                return step
+    def _window_proposal(self, filled: int):
+        """The rule's step over the first ``filled`` window rows, in numpy, or None if it cannot
+        be solved."""
         Phi, Y = (self._Phi, self._Y) if filled == self.window else (self._Phi[:filled], self._Y[:filled])
         R = Y - Phi @ self._W
         if self.rule == "nlms":
@@ -264,21 +270,28 @@ class OnlineLinearRegression:
 
 @functools.lru_cache(maxsize=None)
 def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
-    """LM's step over a full window of ``w`` samples, ``rho (Phi^T Phi + lambda I)^-1 Phi^T
-    (Y - Phi W)``, compiled once per process per shape. Inputs: ``Phi^T`` (p, w) and ``Y^T``
-    (m, w) (the ring buffers' C-order memory as CasADi reads it), ``W`` (p, m), and
-    ``[lambda, rho]``; output the step (p, m). At MPC's 2-D size (w 50, p 8, m 2) numpy took
-    about 7 us over its five calls, this 2.9 us (compiled in 0.15 s; as one unrolled SX
-    expression with its own Cholesky, 3.0 us compiled in 1.2 s). The solve is CasADi's LDL^T
-    factorisation (``ldl``, which generates C): a singular ``H`` gives a step that is not
-    finite, which numpy's path then takes. None where it cannot be compiled: CasADi's virtual
-    machine would be slower than numpy."""
+    """LM's step over a full window of ``w`` samples, ``dW = rho (Phi^T Phi + lambda I)^-1
+    Phi^T (Y - Phi W)``, in the trust region (eq. 2.11), compiled once per process per shape.
+    Inputs: ``Phi^T`` (p, w) and ``Y^T`` (m, w) (the ring buffers' C-order memory as CasADi
+    reads it), ``W`` (p, m), and ``[lambda, rho, trust_radius]``; outputs ``W + c dW`` (p, m),
+    ``c = min(1, trust_radius / |dW|_F)``, and ``[|dW|_F, clipped]`` (``clipped`` 1 where
+    ``c < 1``). At MPC's 2-D size (w 50, p 8, m 2) numpy took about 7 us over its five calls
+    for the step alone, this 2.9 us (compiled in 0.15 s; as one unrolled SX expression with
+    its own Cholesky, 3.0 us compiled in 1.2 s); the length, the clipping and the new weights
+    in it save 3 us of numpy calls more. The solve is CasADi's LDL^T factorisation (``ldl``,
+    which generates C): a singular ``H`` gives a length that is not finite, and numpy's path
+    then takes the sample. None where it cannot be compiled: CasADi's virtual machine would
+    be slower than numpy."""
     PhiT, YT = ca.MX.sym("PhiT", p, w), ca.MX.sym("YT", m, w)
-    W, par = ca.MX.sym("W", p, m), ca.MX.sym("par", 2)
+    W, par = ca.MX.sym("W", p, m), ca.MX.sym("par", 3)
     R = YT.T - PhiT.T @ W
     H = PhiT @ PhiT.T + par[0] * ca.MX.eye(p)
     step = par[1] * ca.solve(H, PhiT @ R, "ldl")
-    f = ca.Function("lm_window", [PhiT, YT, W, par], [step])
+    length = ca.sqrt(ca.sumsqr(step))
+    clipped = length > par[2]
+    # numpy's path: step *= radius / length, then W += step (the same operations, in that order)
+    W_new = W + ca.if_else(clipped, step * (par[2] / length), step)
+    f = ca.Function("lm_window", [PhiT, YT, W, par], [W_new, ca.vertcat(length, clipped)])
     # plain -O2: IEEE arithmetic, so that a failed solve shows as NaN or infinity
     compiled = jit(f, ({"compiler_flags": ["-O2"]},), "the LM window step", stacklevel=6,
                    instead="stays in numpy (slower)")
@@ -288,7 +301,8 @@ def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
 class _LMWindowStep:
     """:func:`_lm_window_function` bound to a regression's ring buffers ``Phi`` (w, p) and
     ``Y`` (w, m), C order (their own memory, read at each call), and to buffers of its own for
-    ``W`` (copied in: the regression may replace its array), ``[lambda, rho]`` and the step."""
+    ``W`` (copied in: the regression may replace its array), ``[lambda, rho, trust_radius]``,
+    the new weights (two arrays, written in turn) and ``[length, clipped]``."""
 
     @classmethod
     def make(cls, Phi: np.ndarray, Y: np.ndarray, damping: float) -> _LMWindowStep | None:
@@ -300,15 +314,23 @@ class _LMWindowStep:
     def __init__(self, Phi: np.ndarray, Y: np.ndarray, damping: float, f: ca.Function):
         p, m = Phi.shape[1], Y.shape[1]
         self.W = np.zeros((p, m), order="F")
-        self.step = np.zeros((p, m), order="F")
-        self.par = np.array([damping, 1.0])
-        self._buffer, self._evaluate = bind(f, (Phi, Y, self.W, self.par), (self.step,))
+        self.par = np.array([damping, 1.0, np.inf])
+        self.info = np.zeros(2)
+        self.new = [np.zeros((p, m), order="F") for _ in (0, 1)]
+        self._bound = [bind(f, (Phi, Y, self.W, self.par), (new, self.info)) for new in self.new]
+        self._k = 0
 
-    def __call__(self, W: np.ndarray, step_size: float) -> np.ndarray | None:
-        """The step from the window now and weights ``W`` (this object's array, until the next
-        call), or None where it is not finite."""
+    def __call__(self, W: np.ndarray, step_size: float, trust_radius: float):
+        """``(W_new, length, clipped)`` of the step from the window now and weights ``W``
+        (``W_new`` is this object's array, valid until the call after next; ``length`` the
+        step's before the trust region), or None where the length is not finite."""
         self.W[...] = W
-        self.par[1] = step_size
-        self._evaluate()
-        step = self.step
-        return step if math.isfinite(sum(step.ravel(order="F").tolist())) else None
+        par = self.par
+        par[1], par[2] = step_size, trust_radius
+        k = self._k
+        self._bound[k][1]()
+        length, clipped = self.info.tolist()
+        if not math.isfinite(length):
+            return None
+        self._k = 1 - k
+        return self.new[k], length, clipped > 0
