@@ -14,6 +14,13 @@ tuning procedure's choice on the pneumatic plant's tuning task
 The runs go to worker processes (joblib, both cores by default). Plants,
 controllers and solvers are built inside each worker; only the trained RNN's
 weights travel, as numbers (:meth:`softctl.controllers.RNN.export`).
+
+How far the RNN's and IFC's rows hold from one build to another: their closed loops on the
+perturbed manipulator amplify the last bits of the network's arithmetic. The compiled step
+(C with ``-march=native -ffast-math``, so it depends on the compiler and the CPU) summing its
+dot products in another order, 1e-14 of the finger's MAE, moved a trial here by up to 4.5 %
+(2 % at the median) and a row's mean by up to 2.1 %, more than the trials of a row differ
+from one another (1.3 % of the mean at the median). AdapJ's and MPC's rows did not move.
 """
 
 from __future__ import annotations
