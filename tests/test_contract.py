@@ -63,6 +63,21 @@ def test_controller_contract(name, finger_data, small_rnn):
     assert np.allclose(first, again, atol=1e-6)
 
 
+def test_the_controllers_clip_is_numpys():
+    """controllers._common.clipped against ndarray.clip, bit for bit, over random vectors with
+    NaN, infinite, signed-zero and boundary entries."""
+    from softctl.controllers._common import clipped
+    rng = np.random.default_rng(11)
+    values = np.array([0.0, -0.0, 0.3, -1.0, 1.0, 1.5, -7.0, np.nan, np.inf, -np.inf])
+    for _ in range(500):
+        x = rng.choice(values, int(rng.integers(1, 5))) * rng.choice([1.0, 0.5])
+        low, high = sorted(rng.uniform(-2, 2, 2))
+        got, expected = clipped(x, low, high), x.clip(low, high)
+        assert got.dtype == expected.dtype and got.shape == expected.shape
+        assert np.array_equal(got, expected, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(expected))
+
+
 def test_the_gates_one_pass_read_is_read_inputs_then_the_gate():
     """JumpGate.read, the controllers' input path, against read_inputs followed by the gate on a
     second gate, over random sequences of measurements: finite, NaN, infinite, huge, missing,

@@ -41,7 +41,7 @@ import numpy as np
 from softctl._buffers import bind
 from softctl.solvers import ParametricQP, QPSolution
 
-from ._common import JUMP_FACTOR, JumpGate, check_bounds, fit_clock, fitted, read_start
+from ._common import JUMP_FACTOR, JumpGate, check_bounds, clipped, fit_clock, fitted, read_start
 from .defaults import JACOBIAN_DEFAULTS
 
 __all__ = ["Jacobian"]
@@ -209,8 +209,7 @@ class Jacobian:
         """Eq. 2.2, projected onto the rate limit and the bounds."""
         step = np.linalg.lstsq(self._J, sd_next - s, rcond=None)[0] if self.state_dim != self.action_dim \
             else np.linalg.solve(self._J, sd_next - s)
-        step = step.clip(-self.rate_limit, self.rate_limit)
-        return (self._a_prev + step).clip(*self.action_bounds)
+        return clipped(self._a_prev + clipped(step, -self.rate_limit, self.rate_limit), *self.action_bounds)
 
     def act(self, s, sd_next) -> np.ndarray:
         """``a_t`` for ``s_t`` and ``sd_{t+1}`` (mm); holds ``a_{t-1}`` if ``s_t`` is missing."""
@@ -229,7 +228,7 @@ class Jacobian:
             if self.qp is not None:
                 self.last_solution = self.qp.solve(theta)
             if self.qp is not None and self.last_solution is not None and self.last_solution.ok:
-                a = self.last_solution.x.clip(*self.action_bounds)    # the method: ~5x np.clip's speed
+                a = clipped(self.last_solution.x, *self.action_bounds)
             else:
                 try:
                     a = self._inverse_action(s, sd_next)

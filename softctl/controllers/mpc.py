@@ -31,6 +31,7 @@ from softctl.solvers import OnlineLinearRegression, ParametricQP, QPSolution
 from ._common import (
     JumpGate,
     check_bounds,
+    clipped,
     finite_rows,
     fit_clock,
     fitted,
@@ -220,11 +221,8 @@ class IterativeMPC:
             self._theta_a_prev[:] = self._a_prev
             self._write_references(sd_next)
             solution = self.last_solution = self.qp.solve(self.qp.theta)
-            if solution.ok:
-                low, high = self.action_bounds
-                # within the bounds to OSQP's tolerance: clipped onto them (np.clip: 1.5 us here)
-                a = np.array([low if v < low else high if v > high else v
-                              for v in solution.x[: self.action_dim].tolist()])
+            if solution.ok:            # within the bounds to OSQP's tolerance: onto them
+                a = clipped(solution.x[: self.action_dim], *self.action_bounds)
             else:
                 self._check_references()
                 a = self._a_prev.copy()          # the documented safe action
