@@ -102,11 +102,14 @@ def finger_seconds(method: str, repeats: int = 3) -> float:
     return best
 
 
-def _command_seconds(*argv: str) -> float:
-    """Wall time of a softctl command in a subprocess (its own output discarded)."""
+def _command_seconds(*argv: str, cache: str) -> float:
+    """Wall time of a softctl command in a subprocess (its own output discarded), with softctl's
+    cache on, in the folder ``cache``."""
     exe = shutil.which("softctl") or os.path.join(os.path.dirname(sys.executable), "softctl")
+    env = {k: v for k, v in os.environ.items() if k != "SOFTCTL_NO_CACHE"}
+    env["SOFTCTL_CACHE_DIR"] = cache
     start = time.perf_counter()
-    subprocess.run([exe, *argv], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run([exe, *argv], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     return time.perf_counter() - start
 
 
@@ -204,12 +207,14 @@ def main(argv=None) -> None:
     print(f"{'cvodes':>7} {cvodes:8.3f}   reference      (radau is {cvodes / radau:.1f}x faster)")
     if args.long:
         print()
-        print("Whole commands (s, wall clock, in a subprocess)")
+        print("Whole commands (s, wall clock, in a subprocess), each from an empty cache folder of"
+              " its own, as after a fresh install (nothing compiled or trained before)")
         with tempfile.TemporaryDirectory() as out:
-            seconds = _command_seconds("reproduce", "all", "--out", os.path.join(out, "r"), "-q")
+            seconds = _command_seconds("reproduce", "all", "--out", os.path.join(out, "r"), "-q",
+                                       cache=os.path.join(out, "cache-r"))
             print(f"{'reproduce all':>22} {seconds:8.1f} {'<=90':>7}  {'yes' if seconds <= 90 else 'no'}")
             seconds = _command_seconds("tune", "--plant", "pneumatic", "--controller", "all",
-                                       "--out", os.path.join(out, "t"))
+                                       "--out", os.path.join(out, "t"), cache=os.path.join(out, "cache-t"))
             print(f"{'tune pneumatic all':>22} {seconds:8.1f} {'<=300':>7}  {'yes' if seconds <= 300 else 'no'}")
 
 
