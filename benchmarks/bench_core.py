@@ -76,16 +76,21 @@ class _Floor:
         return self.M @ s
 
 
-def floor_time(steps: int = 10000) -> float:
+def floor_time(steps: int = 10000, repeats: int = 5) -> float:
+    """The floor's per-call time (s): the median of ``repeats`` medians of ``steps`` calls (one
+    median alone once read 2.49 us where the others read 1.48-1.51)."""
     floor = _Floor()
     s, sd = np.ones((101, 4)), np.ones((101, 4))
     clock = time.perf_counter_ns
-    times = np.empty(steps)
-    for i in range(steps):
-        start = clock()
-        floor.act(s[i % 100], sd[i % 100 + 1])
-        times[i] = clock() - start
-    return float(np.median(times)) * 1e-9
+    medians = []
+    for _ in range(repeats):
+        times = np.empty(steps)
+        for i in range(steps):
+            start = clock()
+            floor.act(s[i % 100], sd[i % 100 + 1])
+            times[i] = clock() - start
+        medians.append(float(np.median(times)))
+    return float(np.median(medians)) * 1e-9
 
 
 def finger_seconds(method: str, repeats: int = 3) -> float:
@@ -172,7 +177,7 @@ def main(argv=None) -> None:
         "ifc, 1-D": (make_controller("ifc", finger, data=data), recorded),
     }
     floor = floor_time() * 1e6
-    print(f"Per step: act + online update (us, median of 10 000); Python floor {floor:.2f} us "
+    print(f"Per step: act + online update (us, median of 10 000); Python floor {floor:.2f} us (median of 5 medians) "
           "(an empty method call + a (2, 4) @ (4,) mat-vec, same harness)")
     print(f"{'row':>22} {'median':>8} {'p99':>8} {'goal':>7} {'x floor':>8} {'x adapj':>8}  met")
     base = None
