@@ -131,7 +131,9 @@ _FUNCTIONS: dict = {}
 
 def _lstm(input_size, output_size, hidden, layers) -> ca.Function:
     """The forward pass for one architecture (:func:`_lstm_function`), built once per process,
-    in CasADi's virtual machine (~90 us a call): :meth:`RNN.predict`'s. The control step
+    in CasADi's virtual machine (about 1.1 ms a call from numpy arrays, 0.2 ms of it the
+    evaluation and the rest converting the 13 089 weights): :meth:`RNN.predict`'s, for tests
+    and cross-checks. The control step
     (:func:`_lstm_step`) is the compiled one."""
     key = (input_size, output_size, hidden, layers)
     if key not in _FUNCTIONS:
