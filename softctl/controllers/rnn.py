@@ -327,7 +327,8 @@ class RNN:
     def predict(self, X: np.ndarray) -> np.ndarray:
         """The controller's own (CasADi) forward pass for raw sequences X (N, 5, ds + da);
         the controller's history is left as it was."""
-        out = [np.asarray(self._function(self._scale.sequence(seq).ravel(), self._weights)).ravel()
+        weights = ca.DM(self._weights)          # converted once, not for each sequence (0.9 ms)
+        out = [np.asarray(self._function(self._scale.sequence(seq).ravel(), weights)).ravel()
                for seq in np.asarray(X, dtype=float)]
         return self._scale.unscale_action(np.array(out))
 
