@@ -210,14 +210,23 @@ class OnlineLinearRegression:
         self._Phi[i] = phi
         self._Y[i] = y
         filled = min(self._filled + 1, self.window)
+        taken = None
         if self._lm_step is not None and filled == self.window and energy < 1e100:
             taken = self._lm_step(self._W, self.step_size, self.trust_radius)
-            if taken is not None:                  # else numpy's path decides, below
-                self._W, length, clipped = taken
-                self._filled = filled
-                self.n_clipped += clipped
-                self.n_updates += 1
-                return self.trust_radius if clipped else length
+        if taken is None:                          # numpy's path decides
+            taken = self._numpy_window_step(filled, energy)
+        if taken is None:
+            self._Phi[i], self._Y[i] = old_phi, old_y
+            return self._skip()
+        self._W, length, clipped = taken
+        self._filled = filled
+        self.n_clipped += clipped
+        self.n_updates += 1
+        return self.trust_radius if clipped else length
+
+    def _numpy_window_step(self, filled: int, energy: float):
+        """``(W_new, length, clipped)`` as :class:`_LMWindowStep` gives it, in numpy (``W`` moved
+        in place), or None where the step is not finite."""
         if energy < 1e100:
             step = self._window_proposal(filled)
         else:                      # a sample that may overflow the normal equations: numpy's
@@ -225,16 +234,12 @@ class OnlineLinearRegression:
                 step = self._window_proposal(filled)
         length = math.nan if step is None else math.sqrt(np.vdot(step, step))   # |step|_F; 0.8 us
         if not math.isfinite(length):
-            self._Phi[i], self._Y[i] = old_phi, old_y
-            return self._skip()
-        self._filled = filled
-        if length > self.trust_radius:
+            return None
+        clipped = length > self.trust_radius
+        if clipped:
             step *= self.trust_radius / length
-            length = self.trust_radius
-            self.n_clipped += 1
         self._W += step
-        self.n_updates += 1
-        return length
+        return self._W, length, clipped
 
     def _window_proposal(self, filled: int):
         """The rule's step over the first ``filled`` window rows, in numpy, or None if it cannot

@@ -51,18 +51,10 @@ def read_inputs(s, sd_next, ds: int):
 
     A measurement that is ``None`` or not finite comes back as ``None`` (the
     controller then holds its last action and learns nothing); a wrong shape,
-    or a non-finite target, raises ``ValueError``.
+    or a non-finite target, raises ``ValueError``. (:meth:`JumpGate.read`, the controllers'
+    path, with a gate that has no limits.)
     """
-    sd_next = as_vector(sd_next, ds, "sd_next")
-    if s is not None:
-        s = as_vector(s, ds, "s")
-        # the common case, one test for both: a sum of Python floats (0.4 us; s @ s takes 0.6)
-        # is finite if every entry is, short of an overflow, which the test below sorts out
-        if math.isfinite(sum(s.tolist()) + sum(sd_next.tolist())):
-            return s, sd_next
-    if not np.isfinite(sd_next).all():
-        raise ValueError(f"sd_next must be finite, got {sd_next}")
-    return (s if s is not None and np.isfinite(s).all() else None), sd_next
+    return JumpGate().read(s, sd_next, ds)
 
 
 def read_start(s0, ds: int) -> np.ndarray:
@@ -106,17 +98,22 @@ class JumpGate:
         self._last, self._steps = s0.tolist(), 1
 
     def read(self, s, sd_next, ds: int):
-        """:func:`read_inputs` then the gate, ``(s or None, sd_next)``: the two in one pass over
-        the measurement's floats in the common case (finite, within reach; 0.3 us less than
-        calling both), the same result and errors in every case."""
+        """:func:`read_inputs` then the gate, ``(s or None, sd_next)``, in one pass over the
+        measurement's floats (0.3 us less than the two calls)."""
         sd_next = as_vector(sd_next, ds, "sd_next")
         if s is not None:
             s = as_vector(s, ds, "s")
             values = s.tolist()
-            if math.isfinite(sum(values) + sum(sd_next.tolist())):      # as read_inputs tests
+            # the common case, one test for both: a sum of Python floats (0.4 us; s @ s takes
+            # 0.6) is finite if every entry is, short of an overflow, which the tests below sort out
+            if math.isfinite(sum(values) + sum(sd_next.tolist())):
                 return self._accept(s, values), sd_next
-        s, sd_next = read_inputs(s, sd_next, ds)
-        return self(s), sd_next
+        if not np.isfinite(sd_next).all():
+            raise ValueError(f"sd_next must be finite, got {sd_next}")
+        if s is None or not np.isfinite(s).all():
+            self._steps += 1
+            return None, sd_next
+        return self._accept(s, values), sd_next
 
     def __call__(self, s):
         if s is None:

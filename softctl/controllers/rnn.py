@@ -159,24 +159,19 @@ def _lstm_step(ds, da, hidden, layers, compiled: bool = True) -> ca.Function:
     1e-12)."""
     key = ("step", ds, da, hidden, layers, compiled)
     if key not in _FUNCTIONS:
-        step = _lstm_step_function(ds, da, hidden, layers)
+        forward = _lstm(ds + da, da, hidden, layers)
+        L, n = SEQUENCE_LENGTH, ds + da
+        X, w = ca.MX.sym("X", L * n), ca.MX.sym("w", forward.sparsity_in(1))
+        s, target, scale = ca.MX.sym("s", ds), ca.MX.sym("target", ds), ca.MX.sym("scale", 2 * n)
+        s_mid, s_half, a_mid, a_half = scale[:ds], scale[ds: 2 * ds], scale[2 * ds: 2 * ds + da], scale[2 * ds + da:]
+        M = ca.reshape(X, n, L)                           # column j: step j
+        states = ca.horzcat(M[:ds, 1: L - 1], (s - s_mid) / s_half, (target - s_mid) / s_half)
+        y = forward.call([ca.vec(ca.vertcat(states, M[ds:, :])), w], True, False)[0]   # inlined
+        y = ca.fmin(ca.fmax(y, -1.0), 1.0)
+        new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
+        step = ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
         _FUNCTIONS[key] = jit(step, _JIT_FLAGS, "the RNN's control step") if compiled else step
     return _FUNCTIONS[key]
-
-
-def _lstm_step_function(ds, da, hidden, layers) -> ca.Function:
-    """:func:`_lstm_step`'s function in CasADi's virtual machine, built anew."""
-    forward = _lstm(ds + da, da, hidden, layers)
-    L, n = SEQUENCE_LENGTH, ds + da
-    X, w = ca.MX.sym("X", L * n), ca.MX.sym("w", forward.sparsity_in(1))
-    s, target, scale = ca.MX.sym("s", ds), ca.MX.sym("target", ds), ca.MX.sym("scale", 2 * n)
-    s_mid, s_half, a_mid, a_half = scale[:ds], scale[ds: 2 * ds], scale[2 * ds: 2 * ds + da], scale[2 * ds + da:]
-    M = ca.reshape(X, n, L)                           # column j: step j
-    states = ca.horzcat(M[:ds, 1: L - 1], (s - s_mid) / s_half, (target - s_mid) / s_half)
-    y = forward.call([ca.vec(ca.vertcat(states, M[ds:, :])), w], True, False)[0]   # inlined
-    y = ca.fmin(ca.fmax(y, -1.0), 1.0)
-    new = ca.vertcat(states, ca.horzcat(M[ds:, 1:], y))
-    return ca.Function("lstm_step", [X, s, target, w, scale], [ca.vec(new), y * a_half + a_mid])
 
 
 # C compiler flags, tried in order. ``-ffast-math`` lets the compiler reorder the dot
