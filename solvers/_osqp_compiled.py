@@ -6,12 +6,22 @@ time and ``x``) and checks the answer in a CasADi function: about 10 us of a 19 
 at the Jacobian controller's size, on the 2-core machine this was written on, is calls and
 conversions. Here OSQP's own code generation (``osqp.OSQP.codegen``, embedded mode 2: vectors
 and matrices can be updated) writes the solver for the problem's sparsity, and
-``_osqp_step.c`` beside this module does the rest of a solve in C: the bounds to OSQP's
-infinity, the vectors, the matrices when their bytes changed, the solve, and the check of
-``x`` against the constraints (the same numbers as ``ParametricQP``'s ``qp_check``). Python
-makes one ``ctypes`` call and reads one buffer.
+``_osqp_step.c`` beside this module does the rest of a solve in C: the problem's data at
+``theta`` (its CasADi data function, generated as C: :func:`data_library`), the test of the
+common case that ``ParametricQP._refusal`` makes first (every number finite and within
+``max_magnitude``, no lower bound above its upper), the bounds to OSQP's infinity, the vectors,
+the matrices when their bytes changed, the solve, and the check of ``x`` against the
+constraints (the same numbers as ``ParametricQP``'s ``qp_check``). Python makes one ``ctypes``
+call and reads one buffer; where the data is not the common case, or the solve not a success,
+``ParametricQP``'s Python takes over from the data C evaluated. Measured on a 2-core VM, that
+made the Jacobian's whole step 16.1 -> 14.2 us and 2-D MPC's 51 -> 47 us (the Python around the
+C call: data function, refusal test, reading the answer).
 
-- **Built once per sparsity and settings**: the solver is generated from placeholder values
+- **Two libraries.** The data function is one of its own (:func:`data_library`, ~0.1-0.3 s to
+  build), one per problem's expressions: a controller's weights and gains are constants in
+  them. The solver is built once per sparsity and settings (~2 s), and serves every problem of
+  that sparsity: C calls the data function by its address.
+- **The solver built once per sparsity and settings**: it is generated from placeholder values
   (P's diagonal 1, A's entries 1, bounds +-1), which only fix OSQP's structures; every solve
   sends the real data; the first solve of a loaded library sends all of it and starts cold
   (``x = y = 0``, ``rho`` as set up), as a new setup of the Python path does. The library is kept in softctl's
@@ -42,13 +52,14 @@ import shutil
 import time
 import weakref
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+import casadi as ca
 import numpy as np
 
-from .._jit import compile_library, count_compile_seconds, folder, kept_library
+from .._jit import _HIDDEN, compile_library, count_compile_seconds, folder, kept_library
 
-__all__ = ["CompiledOSQP", "compiled_osqp"]
+__all__ = ["Buffers", "CompiledOSQP", "DataFunction", "compiled_osqp", "data_library"]
 
 _GLUE = Path(__file__).with_name("_osqp_step.c")
 # IEEE arithmetic (no -ffast-math: the check's NaN tests), and no contraction into FMAs, which
@@ -58,19 +69,34 @@ _GLUE = Path(__file__).with_name("_osqp_step.c")
 # and save 16 % on larger ones: measured on a 2-core VM, the solver's own clock per step was
 # 5.9 -> 6.6 us for the 1-D Jacobian's QP (n = 1), 10.9 -> 10.6 for 1-D MPC (n = 5) and
 # 29.3 -> 24.6 for 2-D MPC (n = 10).
-_FLAGS = {"compiler_flags": ["-O2"], "linker_flags": ["-lm"]}
-_FLAGS_VECTORIZED = {"compiler_flags": ["-O3", "-march=native", "-ffp-contract=off"], "linker_flags": ["-lm"]}
+# Hidden visibility (softctl._jit._HIDDEN) lets the compiler inline the data function's helpers and
+# OSQP's own small functions; what Python calls is marked exported in _osqp_step.c.
+_FLAGS = {"compiler_flags": ["-O2", *_HIDDEN], "linker_flags": ["-lm"]}
+_FLAGS_VECTORIZED = {"compiler_flags": ["-O3", "-march=native", "-ffp-contract=off", *_HIDDEN],
+                     "linker_flags": ["-lm"]}
 VECTORIZE_FROM = 4                # variables
 _COPIES = itertools.count()
 _BUILT: dict[str, Path] = {}      # the key's texts -> the library this process built or loaded
 
 
-def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, settings: dict,
-                  values: np.ndarray) -> CompiledOSQP:
+class Buffers(NamedTuple):
+    """What a :class:`CompiledOSQP` reads and writes of its ParametricQP: the data ``values``
+    (Px, Hx, q, Ax, l, u), ``theta`` (read), ``stats`` (the data function's three summary numbers)
+    and ``max_magnitude``, the largest |value| of the common case."""
+
+    values: np.ndarray
+    theta: np.ndarray
+    stats: np.ndarray
+    max_magnitude: float
+
+
+def compiled_osqp(data: ca.Function, P_sparsity, A_sparsity, n: int, m: int, offsets: dict,
+                  settings: dict, buffers: Buffers) -> CompiledOSQP:
     """A :class:`CompiledOSQP` for a problem of ``n`` variables, ``m`` constraints, P (upper
-    triangle) and A of the given CasADi sparsities, OSQP ``settings``, reading its data from
-    ``values`` (ParametricQP's buffer: Px, Hx, q, Ax, l, u at ``offsets``). Raises where the
-    library cannot be built or loaded."""
+    triangle) and A of the given CasADi sparsities, OSQP ``settings``, and the data function
+    ``data`` (theta -> the values Px, Hx, q, Ax, l, u at ``offsets``, and their three summary
+    numbers: ParametricQP's ``qp_data``), bound to ``buffers``. Raises where the library cannot
+    be built or loaded."""
     import osqp
     P_col, P_row = (np.asarray(v, dtype=np.int64) for v in P_sparsity.get_ccs())
     A_col, A_row = (np.asarray(v, dtype=np.int64) for v in A_sparsity.get_ccs())
@@ -108,7 +134,55 @@ def compiled_osqp(P_sparsity, A_sparsity, n: int, m: int, offsets: dict, setting
             _BUILT[memo] = kept_library("osqp_step", key, build, _check_loads)
         finally:                        # a fit's compiling is reported apart (compile_ms)
             count_compile_seconds(time.perf_counter() - start)
-    return CompiledOSQP(_BUILT[memo], values, n)
+    return CompiledOSQP(_BUILT[memo], buffers, n, data_library(data))
+
+
+_DATA_FLAGS = {"compiler_flags": ["-O2", *_HIDDEN], "linker_flags": []}   # IEEE: NaN tests
+_DATA: dict[str, DataFunction] = {}       # the function's serialisation -> its library, loaded
+
+
+class DataFunction(NamedTuple):
+    """A CasADi function's generated C, loaded: the library (held), the function's address,
+    and its work sizes (``sz_arg``, ``sz_res``, ``sz_iw``, ``sz_w``)."""
+
+    library: Any
+    address: int
+    sizes: tuple[int, int, int, int]
+
+
+def data_library(data: ca.Function) -> DataFunction:
+    """``data`` as C (CasADi's ``CodeGenerator``, plain -O2 with hidden helpers), a library
+    kept in softctl's cache (:func:`softctl._jit.kept_library`) under its serialisation, loaded
+    once per process: the same arithmetic as ``ParametricQP``'s JIT-compiled data function."""
+    text = data.serialize()
+    if text not in _DATA:
+        start = time.perf_counter()
+
+        def build(where: Path, stem: str) -> Path:
+            generator = ca.CodeGenerator(stem + ".c", {"with_header": False, "casadi_int": "long long int"})
+            theta = ca.SX.sym("theta", data.sparsity_in(0))
+            generator.add(ca.Function("softctl_data", [theta], data.call([theta])))
+            generator.generate(str(where) + os.sep)
+            return compile_library([where / (stem + ".c")], where / (stem + ".so"), _DATA_FLAGS)
+
+        try:
+            library = kept_library("qp_data", [ca.__version__, json.dumps(_DATA_FLAGS), text], build,
+                                   lambda path: ctypes.CDLL(str(path)))
+        finally:                        # reported apart from a fit's time, as the solver's build
+            count_compile_seconds(time.perf_counter() - start)
+        address = ctypes.cast(library.softctl_data, ctypes.c_void_p).value or 0     # (no symbol is at 0)
+        _DATA[text] = DataFunction(library, address, (data.sz_arg(), data.sz_res(), data.sz_iw(), data.sz_w()))
+    return _DATA[text]
+
+
+def _data_arrays(data: DataFunction, buffers: Buffers) -> tuple[np.ndarray, ...]:
+    """The data function's argument and result pointers (theta; values, stats; the rest NULL) and
+    its integer and real work arrays, for C."""
+    sz_arg, sz_res, sz_iw, sz_w = data.sizes
+    arg, res = np.zeros(max(sz_arg, 1), dtype=np.uintp), np.zeros(max(sz_res, 2), dtype=np.uintp)
+    arg[0] = buffers.theta.ctypes.data
+    res[0], res[1] = buffers.values.ctypes.data, buffers.stats.ctypes.data
+    return arg, res, np.zeros(max(sz_iw, 1), dtype=np.int64), np.zeros(max(sz_w, 1))
 
 
 def _copy(path: Path) -> Path:
@@ -120,27 +194,35 @@ def _copy(path: Path) -> Path:
 
 def _check_loads(path: Path) -> Path:
     """``path``, once a copy of it loaded (raises OSError where it does not)."""
-    CompiledOSQP(path, np.zeros(1), 0).close()
+    CompiledOSQP(path, Buffers(np.zeros(1), np.zeros(1), np.zeros(3), 1.0), 0, None).close()
     return path
 
 
 class CompiledOSQP:
-    """A problem's library, loaded from a copy of its own, bound to the data buffer ``values``.
+    """A problem's library, loaded from a copy of its own, bound to its ParametricQP's
+    :class:`Buffers`.
 
-    ``solve()`` returns 0 after a solve, whatever its status, and nonzero where OSQP refused
-    an update (``error``); then ``x``, ``status_val``, ``run_time`` (s), ``iterations``,
-    ``x_max`` and ``smallest`` (the constraint check: ``|x|_inf`` and the smallest margin) are
-    the last solve's, in :attr:`out` in that order. :meth:`reset` unloads the copy and loads it
+    ``solve()`` solves the data in ``values``: it returns 0 after a solve, whatever its status,
+    and nonzero where OSQP refused an update (``error``); then ``x``, ``status_val``,
+    ``run_time`` (s), ``iterations``, ``x_max`` and ``smallest`` (the constraint check:
+    ``|x|_inf`` and the smallest margin) are the last solve's, in :attr:`out` in that order.
+    ``solve_theta()`` first evaluates the data at ``theta`` into ``values`` and ``stats``, and
+    returns 2 without solving where they are not the common case (ParametricQP's
+    ``_refusal`` decides then); otherwise it solves as ``solve()``, and ``out``'s last entry,
+    ``fast``, is 1 where the solve is a success (a solved status, ``x`` finite and within the
+    constraints' tolerance), else 0. :meth:`reset` unloads the copy and loads it
     again: its solver is then as generated (a new setup's state, to the bit), and the next
     solve sends all the data and starts cold."""
 
-    def __init__(self, library: Path, values: np.ndarray, n: int):
+    def __init__(self, library: Path, buffers: Buffers, n: int, data: DataFunction | None):
         self._library = library
         self._path = _copy(library)
         self._owner = os.getpid()               # the process that made the copy removes it
         self.n = n
-        self.out = np.zeros(n + 6)
-        self._values = values                   # held: C reads it
+        self.out = np.zeros(n + 7)
+        self._buffers = buffers                 # held: C reads and writes them
+        self._data = data
+        self._data_arrays = None if data is None else _data_arrays(data, buffers)   # held, as well
         self._names: dict[int, str] = {}
         self._lib: Any = None
         self._closer: weakref.finalize | None = None
@@ -149,8 +231,13 @@ class CompiledOSQP:
     def _load(self) -> None:
         lib = self._lib = ctypes.CDLL(str(self._path))
         lib.softctl_status.restype = ctypes.c_char_p
-        lib.softctl_bind(self._values.ctypes.data_as(ctypes.c_void_p), self.out.ctypes.data_as(ctypes.c_void_p))
-        self.solve = lib.softctl_solve
+        values, _, stats, limit = self._buffers
+        pointer = ctypes.c_void_p
+        arrays = [None] * 4 if self._data_arrays is None else [pointer(a.ctypes.data) for a in self._data_arrays]
+        lib.softctl_bind(pointer(values.ctypes.data), pointer(self.out.ctypes.data), pointer(stats.ctypes.data),
+                         ctypes.c_double(limit), pointer(None if self._data is None else self._data.address),
+                         *arrays)
+        self.solve, self.solve_theta = lib.softctl_solve, lib.softctl_solve_theta
         if self._closer is not None:          # the old handle is closed already
             self._closer.detach()
         self._closer = weakref.finalize(self, _unload, lib, self._path, self._owner)

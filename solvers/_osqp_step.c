@@ -1,31 +1,59 @@
-/* One OSQP solve of a softctl.solvers.ParametricQP, in one call from Python: the data vectors
- * and (when they changed) the matrices sent to OSQP's generated solver, the solve, and the check
- * of its answer against the constraints. Compiled by softctl.solvers._osqp_compiled with the
- * solver OSQP generated for the problem (osqp.OSQP.codegen, embedded mode 2) and
- * softctl_problem.h, which that module writes: the sizes, offsets and A's sparsity. */
+/* One OSQP solve of a softctl.solvers.ParametricQP, in one call from Python: the problem's data
+ * evaluated at theta (its CasADi data function, generated as C: softctl_data), the test of the
+ * common case (every number finite and within max_magnitude, no lower bound above its upper),
+ * the data vectors and (when they changed) the matrices sent to OSQP's generated solver, the
+ * solve, and the check of its answer against the constraints. Compiled by
+ * softctl.solvers._osqp_compiled with the solver OSQP generated for the problem
+ * (osqp.OSQP.codegen, embedded mode 2) and softctl_problem.h, which that module writes: the
+ * sizes, offsets and A's sparsity. The data function is a library of its own (one per problem's
+ * expressions, where this one serves every problem of its sparsity), bound by its address.
+ * Compiled with hidden visibility (OSQP's small functions inlined): what Python calls is marked
+ * SQ_EXPORT. */
 #include <math.h>
 #include <string.h>
 #include <time.h>
 #include "osqp.h"
 #include "softctl_problem.h"   /* SQ_SOLVER, SQ_N, SQ_M, SQ_NP, SQ_NA, SQ_OFF_*, SQ_RHO, sq_A_p, sq_A_i */
 
-extern OSQPSolver SQ_SOLVER;
+#define SQ_EXPORT __attribute__((visibility("default")))
 
-static const double *values;   /* ParametricQP's data buffer: Px, Hx, q, Ax, l, u */
-static double *out;            /* x (n), then status_val, run_time, iterations, x_max, smallest, error */
+extern OSQPSolver SQ_SOLVER;
+/* CasADi's generated data function, theta -> (values, [max |value|, sum of values, max(l - u)]),
+ * with its arguments, results and work arrays (their sizes CasADi's, allocated by Python) */
+typedef int (*data_function)(const double **arg, double **res, long long int *iw, double *w, int mem);
+
+static double *values;         /* ParametricQP's data buffer: Px, Hx, q, Ax, l, u */
+static double *out;            /* x (n), then status_val, run_time, iterations, x_max, smallest, error,
+                                  fast (1: solved, x finite and within the constraints) */
+static double *stats;          /* the data function's second output (3) */
+static double limit;           /* ParametricQP.max_magnitude */
+static data_function data;     /* NULL: only softctl_solve */
+static const double **data_arg;   /* theta, ...: ParametricQP's theta buffer first */
+static double **data_res;      /* values, stats, ... */
+static long long int *data_iw;
+static double *data_w;
 static double last_P[SQ_NP > 0 ? SQ_NP : 1], last_A[SQ_NA > 0 ? SQ_NA : 1];
 static double l_osqp[SQ_M > 0 ? SQ_M : 1], u_osqp[SQ_M > 0 ? SQ_M : 1];
 static int fresh = 1;          /* the next solve starts cold: x = y = 0, rho as set up, matrices sent */
 
-void softctl_bind(const double *values_buffer, double *out_buffer) {
+SQ_EXPORT void softctl_bind(double *values_buffer, double *out_buffer, double *stats_buffer,
+                            double max_magnitude, data_function function, const double **arg,
+                            double **res, long long int *iw, double *w) {
     values = values_buffer;
     out = out_buffer;
+    stats = stats_buffer;
+    limit = max_magnitude;
+    data = function;
+    data_arg = arg;
+    data_res = res;
+    data_iw = iw;
+    data_w = w;
     fresh = 1;
 }
 
-void softctl_reset(void) { fresh = 1; }
+SQ_EXPORT void softctl_reset(void) { fresh = 1; }
 
-const char *softctl_status(void) { return SQ_SOLVER.info->status; }
+SQ_EXPORT const char *softctl_status(void) { return SQ_SOLVER.info->status; }
 
 /* The check of softctl.solvers.qp (its _check): |x|_inf, inf if an entry is not finite, and the
  * smallest of (A x) - l and u - (A x), NaN if one is NaN (comparisons: NaN <= inf is false). */
@@ -51,7 +79,7 @@ static void check(const double *x, const double *Ax, const double *l, const doub
 }
 
 /* 0: solved or not (out's status_val says); otherwise OSQP refused an update (out's error). */
-int softctl_solve(void) {
+SQ_EXPORT int softctl_solve(void) {
     const double *Px = values + SQ_OFF_PX, *q = values + SQ_OFF_Q, *Ax = values + SQ_OFF_AX;
     const double *l = values + SQ_OFF_L, *u = values + SQ_OFF_U;
     OSQPInt error;
@@ -90,5 +118,23 @@ int softctl_solve(void) {
     out[SQ_N + 1] = (double)(end.tv_sec - start.tv_sec) + 1e-9 * (double)(end.tv_nsec - start.tv_nsec);
     out[SQ_N + 2] = (double)SQ_SOLVER.info->iter;
     check(out, Ax, l, u);
+    return 0;
+}
+
+/* The data at theta, then, in the common case, softctl_solve: 2 where the data is not the common
+ * case (nothing solved: ParametricQP's Python decides, from the data in its buffer), else
+ * softctl_solve's answer, with out's fast set where ParametricQP.solve would call the solve a
+ * success: a solved status, x finite, no constraint violated beyond 1e-6 (1 + |x|_inf) (the
+ * same comparisons, in the same order, as its _violation). */
+SQ_EXPORT int softctl_solve_theta(void) {
+    if (data == NULL || data(data_arg, data_res, data_iw, data_w, 0)) return 2;
+    if (!(stats[0] <= limit && isfinite(stats[1])) || stats[2] > 0) return 2;
+    if (softctl_solve()) return 1;
+    {
+        int status = (int)out[SQ_N];
+        double x_max = out[SQ_N + 3], excess = -out[SQ_N + 4] - 1e-6 * (1.0 + x_max);
+        out[SQ_N + 6] = (status == OSQP_SOLVED || status == OSQP_SOLVED_INACCURATE)
+                        && x_max < INFINITY && !(excess > 0) ? 1.0 : 0.0;
+    }
     return 0;
 }

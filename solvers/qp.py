@@ -55,6 +55,7 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -105,12 +106,12 @@ class ParametricQP:
         is infinite on its open side (``lower < -max_magnitude``,
         ``upper > max_magnitude``) and infeasible on the other.
     compiled : bool
-        With the OSQP backend: solve in C generated for this problem by OSQP's own code
-        generation, one call a solve (:mod:`softctl.solvers._osqp_compiled`; built at
-        construction, ~2 s, then kept in softctl's cache folder for every problem of the same
-        sparsity and settings). The same numbers as the Python path (a test: bit for bit) in about
-        half its time around OSQP's own; where it cannot be built, the Python path with a
-        warning. The controllers' QPs use it; off by default, because each new sparsity costs a
+        With the OSQP backend: evaluate the data and solve in C, one call a solve: the data
+        function generated as C by CasADi, the solver by OSQP's own code generation
+        (:mod:`softctl.solvers._osqp_compiled`; built at construction, ~2 s for the solver, then
+        kept in softctl's cache folder for every problem of the same sparsity and settings). The
+        same numbers as the Python path (a test: bit for bit) in about half its time around
+        OSQP's own; where it cannot be built, the Python path with a warning. The controllers' QPs use it; off by default, because each new sparsity costs a
         build.
     """
 
@@ -153,7 +154,6 @@ class ParametricQP:
         gap = ca.mmax(l - u) if m else ca.SX(-1.0)
         self._data_vm = ca.Function("qp_data", [theta], [values, ca.vertcat(ca.mmax(ca.fabs(values)),
                                                                             ca.sum1(values), gap)])
-        self._data = _compiled(self._data_vm)
         ends = np.cumsum([P.nnz(), H.nnz(), self.n, A.nnz(), m, m])
         self._slices = dict(zip(("Px", "Hx", "q", "Ax", "l", "u"),
                                 (slice(a, b) for a, b in zip([0, *ends[:-1]], ends))))
@@ -173,13 +173,10 @@ class ParametricQP:
         self._check_x, self._check_stats = np.zeros(self.n), np.zeros(2)
         self._check_buffer, self._check_evaluate = bind(self._check, (self._check_x, self._theta),
                                                         (self._check_stats,))
-        # Evaluated through CasADi's buffer interface: arrays bound once, no
-        # per-call conversion (0.1 us instead of ~15 us a call).
         self._values_out = np.zeros(int(ends[-1]))
         self._stats = np.zeros(3)
         # the views of each part into that buffer, made once (the buffer is never reallocated)
         self._views = {k: self._values_out[sl] for k, sl in self._slices.items()}
-        self._buffer, self._evaluate = bind(self._data, (self._theta,), (self._values_out, self._stats))
         self.settings = dict(settings or {})
         self.n_theta = int(theta.numel())
         self._solver = None
@@ -190,8 +187,13 @@ class ParametricQP:
         self.n_solves = 0
         self.n_failures = 0
         getattr(self, f"_check_settings_{backend}")()
-        self._compiled_osqp = self._compile_osqp() if compiled and backend == "osqp" else None
+        self._compiled_osqp: Any = self._compile_osqp() if compiled and backend == "osqp" else None
         self._last_out: list = []
+        # The data function, for the solves C does not evaluate it for (and data()), through
+        # CasADi's buffer interface: arrays bound once, no per-call conversion (0.1 us instead of
+        # ~15 us a call); compiled where it is long, unless the compiled solve evaluates it.
+        self._data = self._data_vm if self._compiled_osqp is not None else _compiled(self._data_vm)
+        self._buffer, self._evaluate = bind(self._data, (self._theta,), (self._values_out, self._stats))
 
     # -- settings, checked once ------------------------------------------------------------
     def _check_settings_osqp(self) -> None:
@@ -229,11 +231,12 @@ class ParametricQP:
         """OSQP's generated C for this problem (:mod:`softctl.solvers._osqp_compiled`), its solves
         then made by :meth:`_solve_osqp_compiled`; None, with a warning, where it cannot be
         built (the Python path, :meth:`_solve_osqp`, solves then)."""
-        from ._osqp_compiled import compiled_osqp
+        from ._osqp_compiled import Buffers, compiled_osqp
         try:
             offsets = {k.lower(): self._slices[k].start for k in ("Px", "q", "Ax", "l", "u")}
-            solver = compiled_osqp(self._P_sparsity, self._A_sparsity, self.n, self.m, offsets,
-                                   _osqp_settings(self.settings), self._values_out)
+            solver = compiled_osqp(self._data_vm, self._P_sparsity, self._A_sparsity, self.n, self.m,
+                                   offsets, _osqp_settings(self.settings),
+                                   Buffers(self._values_out, self._theta, self._stats, self.max_magnitude))
         except Exception as exc:      # no compiler, OSQP's code generation or the build failed
             error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             warnings.warn(f"the QP is solved through OSQP's Python interface (slower): compiling "
@@ -272,23 +275,36 @@ class ParametricQP:
     def _values(self, theta) -> dict:
         """Views into one internal buffer, valid until the next call."""
         if theta is not self._theta:
-            theta = np.asarray(theta, dtype=float)
-            if theta.shape != (self.n_theta,) and theta.shape != (self.n_theta, 1):
-                raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
-            self._theta[:] = theta.ravel()
+            self._set_theta(theta)
         self._evaluate()
         return self._views
+
+    def _set_theta(self, theta) -> None:
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.n_theta,) and theta.shape != (self.n_theta, 1):
+            raise ValueError(f"theta must have shape ({self.n_theta},), got {theta.shape}")
+        self._theta[:] = theta.ravel()
 
     # -- solving ---------------------------------------------------------------------------
     def solve(self, theta, fallback=None) -> QPSolution:
         """Solve at ``theta``; on any failure return ``fallback`` (default zeros) with ``ok=False``."""
         start = time.perf_counter()
-        d = self._values(theta)          # a wrong theta is the caller's error: it raises
+        if theta is not self._theta:
+            self._set_theta(theta)       # a wrong theta is the caller's error: it raises
         self.n_solves += 1
         try:
-            x, ok, status, solver_time = None, False, self._refusal(d), 0.0
+            if self._compiled_osqp is not None:  # the data, its test and the solve, in one C call
+                code = self._compiled_osqp.solve_theta()     # (looked up: a reset reloads it)
+                if code == 0 and self._compiled_osqp.out[self.n + 6]:    # a success, checked in C
+                    return self._compiled_success(start)
+                answer = None if code == 2 else self._compiled_answer(code)
+            else:
+                self._evaluate()
+                answer = None
+            # answer: the compiled solve's, where C found the data the common case and solved it
+            x, ok, status, solver_time = None, False, None if answer else self._refusal(self._views), 0.0
             if status is None:
-                x, ok, status, solver_time = self._backend_solve(d)
+                x, ok, status, solver_time = answer or self._backend_solve(self._views)
                 if ok:
                     x_max, violation = self._measure(x)
                     if not x_max < np.inf:                       # NaN or inf
@@ -301,6 +317,14 @@ class ParametricQP:
             self.n_failures += 1
             x = np.zeros(self.n) if fallback is None else np.array(fallback, dtype=float)
         return QPSolution(np.asarray(x), ok, status, solver_time, time.perf_counter() - start)
+
+    def _compiled_success(self, start: float) -> QPSolution:
+        """The solution of a compiled solve that C found a success (the common case: the numbers
+        the general path would give, without its Python)."""
+        solver = self._compiled_osqp
+        out = self._last_out = solver.out.tolist()
+        return QPSolution(solver.out[:self.n].copy(), True, solver.status(int(out[self.n])), out[self.n + 1],
+                          time.perf_counter() - start)
 
     def _refusal(self, d: dict) -> str | None:
         """Why the data at hand cannot be solved (non-finite, badly scaled, infeasible bounds),
@@ -379,15 +403,19 @@ class ParametricQP:
     def _solve_osqp_compiled(self, d):
         """:meth:`_solve_osqp`'s solve in OSQP's generated C (one call; the same warm starts,
         resets and statuses), which also checks ``x`` (:meth:`_measured_in_c`)."""
+        return self._compiled_answer(self._compiled_osqp.solve())
+
+    def _compiled_answer(self, code: int):
+        """What the compiled solve that returned ``code`` gives (:meth:`_solve_osqp`'s tuple)."""
         solver, n = self._compiled_osqp, self.n
-        if solver.solve():    # OSQP kept its old data; the next solve starts afresh
+        if code:              # OSQP kept its old data; the next solve starts afresh
             return None, False, f"update refused by OSQP (error {int(solver.out[n + 5])})", 0.0
         out = self._last_out = solver.out.tolist()
         status = int(out[n])
-        ok = status in _OSQP_SOLVED
+        ok, name = status in _OSQP_SOLVED, solver.status(status)    # read before a reset
         if not ok and status not in _OSQP_INFEASIBLE:
             solver.reset()    # out of iterations or worse: its iterates may be anything
-        return solver.out[:n].copy(), ok, solver.status(status), out[n + 1]
+        return solver.out[:n].copy(), ok, name, out[n + 1]
 
     def _solve_cvxpy(self, d):
         cp = require("cvxpy")
@@ -445,7 +473,8 @@ class ParametricQP:
                 float(stats.get("t_wall_total", 0.0)))
 
 
-# A data function this long is compiled to C (plain -O2: IEEE arithmetic, which the refusal
+# Through OSQP's Python interface (and the other backends), a data function this long is
+# compiled to C (plain -O2: IEEE arithmetic, which the refusal
 # test's NaN and infinity rely on), once per process for each problem (the key is the
 # function's serialisation): MPC's 2-D horizon-5 QP has 2200 instructions, 3.8 us in CasADi's
 # virtual machine and 1.1 us compiled (0.3 s to compile); below this length the virtual
@@ -465,7 +494,8 @@ def _compiled(f: ca.Function) -> ca.Function:
     return _COMPILED[key]
 
 
-_OSQP_SOLVED = _OSQP_INFEASIBLE = None     # status values, read from osqp.SolverStatus
+_OSQP_SOLVED: Any = None                   # status values, read from osqp.SolverStatus
+_OSQP_INFEASIBLE: Any = None
 _OSQP_INF = 1e30                           # osqp.constant("OSQP_INFTY"), checked by _osqp_fast_solver
 
 

@@ -79,30 +79,41 @@ def test_backends_agree_on_the_mpc_qp():
     assert_agree(solve_all(make, thetas))
 
 
-def test_a_long_data_function_is_compiled_and_gives_the_virtual_machines_numbers():
-    """MPC's 2-D QP (over JIT_MIN_INSTRUCTIONS): its data compiled to C, once for two equal
-    problems, equal to CasADi's virtual machine to 1e-12 on random parameters, NaN, infinite
-    and huge ones among them (the refusal test's figures included); it solves the finite ones."""
+def assert_the_virtual_machines(a, b):
+    """``b`` equals ``a`` to 1e-12 of its largest finite entry, with the same NaN and infinities."""
+    a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    finite = np.isfinite(a)
+    assert np.array_equal(a[~finite & ~np.isnan(a)], b[~finite & ~np.isnan(b)])
+    assert np.abs(a[finite] - b[finite]).max(initial=0.0) <= 1e-12 * max(1.0, np.abs(a[finite]).max(initial=0.0))
+
+
+@pytest.mark.parametrize("compiled_qp", [False, True])
+def test_a_long_data_function_is_compiled_and_gives_the_virtual_machines_numbers(compiled_qp):
+    """MPC's 2-D QP (over JIT_MIN_INSTRUCTIONS): its data compiled to C, equal to CasADi's virtual
+    machine to 1e-12 on random parameters, NaN, infinite and huge ones among them (the refusal
+    test's figures included); it solves the finite ones. Through OSQP's Python interface the data
+    function is JIT-compiled, once for two equal problems; in the compiled solve, its C is in
+    the solve's library, and what the solve evaluated is compared."""
     from softctl.solvers.qp import JIT_MIN_INSTRUCTIONS
     ds = da = 2
     Th = [0.5 * np.eye(ds), 0.1 * np.eye(ds), 20.0 * np.eye(ds, da), 5.0 * np.eye(ds, da)]
-    qp, twin = (IterativeMPC(*Th, horizon=5, r_weight=1.0).qp for _ in range(2))
+    qp, twin = (IterativeMPC(*Th, horizon=5, r_weight=1.0, compiled_qp=compiled_qp).qp for _ in range(2))
     assert qp._data_vm.n_instructions() >= JIT_MIN_INSTRUCTIONS
-    assert qp._data.name().endswith("_c") and twin._data is qp._data
+    assert (qp._compiled_osqp is not None) is compiled_qp
+    if not compiled_qp:
+        assert qp._data.name().endswith("_c") and twin._data is qp._data
     rng = np.random.default_rng(6)
     for k in range(200):
         theta = rng.normal(0, 10, qp.n_theta)
         theta[:16] = rng.normal(0, 0.3, 16)          # the model, vec(W) (8, 2): a stable one
         if k % 4 == 1:
             theta[rng.integers(qp.n_theta)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
-        for a, b in zip(qp._data_vm(theta), qp._data(theta)):
-            a, b = np.asarray(a), np.asarray(b)
-            assert np.array_equal(np.isnan(a), np.isnan(b))
-            finite = np.isfinite(a)
-            assert np.array_equal(a[~finite & ~np.isnan(a)], b[~finite & ~np.isnan(b)])
-            assert np.abs(a[finite] - b[finite]).max(initial=0.0) <= 1e-12 * max(1.0, np.abs(a[finite]).max(initial=0.0))
-        if k % 4 != 1:
-            assert qp.solve(theta).ok, k
+        solution = qp.solve(theta)
+        evaluated = (qp._values_out, qp._stats) if compiled_qp else qp._data(theta)
+        for a, b in zip(qp._data_vm(theta), evaluated):
+            assert_the_virtual_machines(a, b)
+        assert solution.ok is (k % 4 != 1), k
 
 
 def test_jacobian_qp_with_loose_bounds_is_eq_2_2():

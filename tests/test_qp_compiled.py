@@ -62,7 +62,8 @@ def assert_same_solves(make, thetas, reset_every=None):
             compiled.reset()
         p, c = python.solve(theta), compiled.solve(theta)
         assert (p.ok, p.status) == (c.ok, c.status), k
-        if p.status != "non-finite data":     # the iterations: a warm start where a cold one is due shows
+        if p.status != "non-finite data" and python._solver is not None:   # (None: reset after a failure)
+            # the iterations: a warm start where a cold one is due shows
             assert python._solver.info.iter == compiled._last_out[compiled.n + 2], k
         assert np.array_equal(c.x, p.x), (k, c.x - p.x)
         assert c.solver_time > 0 or not c.ok
@@ -93,6 +94,39 @@ def test_a_problem_large_enough_to_be_built_vectorized_solves_as_the_python_path
     statuses = assert_same_solves(lambda compiled: tracking_qp(compiled, ds, da, rate=0.5),
                                   thetas_tracking(rng, 120, ds, da), reset_every=9)
     assert "solved" in statuses and "non-finite data" in statuses
+
+
+def test_solves_that_violate_a_constraint_fail_as_the_python_paths_do():
+    """Loose tolerances: OSQP calls solved what lies outside a bound by more than ParametricQP's
+    tolerance. The compiled solve's test in C (its fast path) must fail those as the Python
+    path's does, with the same statuses."""
+    rng = np.random.default_rng(7)
+    loose = {"eps_abs": 1e-2, "eps_rel": 1e-2}
+    statuses = assert_same_solves(lambda compiled: tracking_qp(compiled, settings=loose),
+                                  thetas_tracking(rng, 150), reset_every=11)
+    assert any("violated" in s for s in statuses), statuses
+    assert "solved" in statuses
+
+
+def test_problems_of_one_sparsity_share_the_solver_and_not_the_data():
+    """Two problems that differ only in constants of their expressions (a weight): one solver
+    library (built per sparsity), a data function each; each solves as its Python path."""
+    def weighted(compiled, weight):
+        a, th = ca.SX.sym("a", 2), ca.SX.sym("th", 2)
+        return ParametricQP(a, th, ca.sumsqr(a - th) + weight * a[0] ** 2, a, [-1.0, -1.0], [1.0, 1.0],
+                            compiled=compiled)
+
+    light, heavy = weighted(True, 0.1), weighted(True, 10.0)
+    assert light._compiled_osqp._library == heavy._compiled_osqp._library
+    assert light._compiled_osqp._data.address != heavy._compiled_osqp._data.address
+    thetas = np.random.default_rng(8).uniform(-2, 2, (30, 2))
+    for qp, weight in ((light, 0.1), (heavy, 10.0)):
+        python = weighted(False, weight)
+        for theta in thetas:
+            c, p = qp.solve(theta), python.solve(theta)
+            assert c.ok and p.ok and np.array_equal(c.x, p.x)
+    # the weight shows: the first coordinate pulled towards 0 more by the heavier one
+    assert abs(heavy.solve([0.5, 0.5]).x[0]) < abs(light.solve([0.5, 0.5]).x[0])
 
 
 def test_two_compiled_solvers_of_one_problem_keep_their_own_state():

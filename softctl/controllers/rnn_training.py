@@ -192,11 +192,13 @@ def _jax_programs():
         while f"lstm.weight_ih_l{layer}" in p:
             w_ih, w_hh = p[f"lstm.weight_ih_l{layer}"], p[f"lstm.weight_hh_l{layer}"]
             inputs = seq @ w_ih.T + (p[f"lstm.bias_ih_l{layer}"] + p[f"lstm.bias_hh_l{layer}"])
-            h = jnp.zeros((x.shape[0], w_hh.shape[1]), x.dtype)
-            c, outputs = h, []
+            h = c = None                # zero at the first step: its h @ w_hh.T and f * c left out
+            outputs = []
             for t in range(x.shape[1]):
-                i, f, g, o = jnp.split(inputs[:, t] + h @ w_hh.T, 4, axis=1)    # PyTorch's order
-                c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+                gates = inputs[:, t] if h is None else inputs[:, t] + h @ w_hh.T
+                i, f, g, o = jnp.split(gates, 4, axis=1)    # PyTorch's order
+                c = jax.nn.sigmoid(i) * jnp.tanh(g) if c is None else \
+                    jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
                 h = jax.nn.sigmoid(o) * jnp.tanh(c)
                 outputs.append(h)
             seq, layer = jnp.stack(outputs, axis=1), layer + 1
