@@ -17,9 +17,10 @@ call and reads one buffer; where the data is not the common case, or the solve n
 made the Jacobian's whole step 16.1 -> 14.2 us and 2-D MPC's 51 -> 47 us (the Python around the
 C call: data function, refusal test, reading the answer).
 
-- **Two libraries.** The data function is one of its own (:func:`data_library`, ~0.1-0.3 s to
-  build), one per problem's expressions: a controller's weights and gains are constants in
-  them. The solver is built once per sparsity and settings (~2 s), and serves every problem of
+- **Two libraries.** The data function is one of its own (:func:`data_library`; 0.08, 0.14 and
+  0.40 s to build here for the Jacobian's, 1-D MPC's and 2-D MPC's, of 54, 456 and 2220
+  instructions), one per problem's expressions: a controller's weights and gains are constants
+  in them. The solver is built once per sparsity and settings (~2 s), and serves every problem of
   that sparsity: C calls the data function by its address.
 - **The solver built once per sparsity and settings**: it is generated from placeholder values
   (P's diagonal 1, A's entries 1, bounds +-1), which only fix OSQP's structures; every solve
