@@ -4,7 +4,8 @@
     python benchmarks/bench_core.py --long     # also `softctl reproduce all` and `softctl tune`
 
 Per-step rows: the median wall time of ``act`` (with each controller's online
-update) over a recorded trajectory, each controller built the CLI's way
+update) over a recorded trajectory (the median of three rounds' medians, the rounds
+taken in turn over the floor and the rows), each controller built the CLI's way
 (``softctl.experiment.make_controller``, the tuned options of the reading), 1-D
 on the finger's sine-steps task and 2-D on the pneumatic manipulator's spiral.
 Each QP controller's "python" row is the same controller with its QP solved
@@ -129,6 +130,8 @@ def _solver_us(controller, run, steps: int = 2000) -> float:
     return float(np.median(times)) * 1e6
 
 
+ROUNDS = 3          # per-step rounds over every row (main)
+
 # (row, goal in the row's unit)
 GOALS_US = {"adapj lm, 1-D": 5, "adapj nlms, 1-D": 5, "adapj rls, 1-D": 8, "adapj lm, 2-D": 5,
             "adapj nlms, 2-D": 5, "jacobian qp, 1-D": 15, "mpc, 1-D": 40, "mpc, 2-D": 50,
@@ -176,19 +179,32 @@ def main(argv=None) -> None:
         "rnn, 1-D": (rnn, recorded),
         "ifc, 1-D": (make_controller("ifc", finger, data=data), recorded),
     }
-    floor = floor_time() * 1e6
-    print(f"Per step: act + online update (us, median of 10 000); Python floor {floor:.2f} us (median of 5 medians) "
+    # ROUNDS rounds over the floor and every row, each figure the median of its rounds' medians: a
+    # disturbance of a few seconds (this machine's: one row read 83 us in a run where the rounds
+    # around it read 47-50) moves one round of a row, not its figure
+    times: dict[str, list[np.ndarray]] = {name: [] for name in rows}
+    floors = []
+    for _ in range(ROUNDS):
+        floors.append(floor_time() * 1e6)
+        for name, (controller, run) in rows.items():
+            times[name].append(act_times(controller, run.s, run.sd) * 1e6)
+    floor = float(np.median(floors))
+    print(f"Per step: act + online update (us, the median of {ROUNDS} rounds' medians of 10 000 calls, the rounds "
+          f"taken in turn over the rows); Python floor {floor:.2f} us (rounds: "
+          f"{' '.join(f'{f:.2f}' for f in floors)}; each the median of 5 medians) "
           "(an empty method call + a (2, 4) @ (4,) mat-vec, same harness)")
-    print(f"{'row':>22} {'median':>8} {'p99':>8} {'goal':>7} {'x floor':>8} {'x adapj':>8}  met")
+    print(f"{'row':>22} {'median':>8} {'p99':>8} {'goal':>7} {'x floor':>8} {'x adapj':>8}  met  rounds")
     base = None
     for name, (controller, run) in rows.items():
-        t = act_times(controller, run.s, run.sd) * 1e6
-        median = float(np.median(t))
+        medians = [float(np.median(t)) for t in times[name]]
+        t = np.concatenate(times[name])
+        median = float(np.median(medians))
         base = base or median
         goal = GOALS_US.get(name)
         met = "-" if goal is None else ("yes" if median <= goal else "no")
         print(f"{name:>22} {median:8.2f} {np.percentile(t, 99):8.2f} "
-              f"{(f'<={goal}' if goal else '-'):>7} {median / floor:8.1f} {median / base:8.1f}  {met}")
+              f"{(f'<={goal}' if goal else '-'):>7} {median / floor:8.1f} {median / base:8.1f}  {met:<3}  "
+              + " ".join(f"{m:.2f}" for m in medians))
         if getattr(controller, "qp", None) is not None:
             print(f"{'':>22} of which the QP solver's own clock: {_solver_us(controller, run):.2f} us")
     print()
