@@ -221,6 +221,7 @@ class CompiledOSQP:
         self._owner = os.getpid()               # the process that made the copy removes it
         self.n = n
         self.out = np.zeros(n + 7)
+        self.x = self.out[:n]                   # the last solve's x, a view of out
         self._buffers = buffers                 # held: C reads and writes them
         self._data = data
         self._data_arrays = None if data is None else _data_arrays(data, buffers)   # held, as well

@@ -293,10 +293,14 @@ class ParametricQP:
             self._set_theta(theta)       # a wrong theta is the caller's error: it raises
         self.n_solves += 1
         try:
-            if self._compiled_osqp is not None:  # the data, its test and the solve, in one C call
-                code = self._compiled_osqp.solve_theta()     # (looked up: a reset reloads it)
-                if code == 0 and self._compiled_osqp.out[self.n + 6]:    # a success, checked in C
-                    return self._compiled_success(start)
+            solver = self._compiled_osqp
+            if solver is not None:               # the data, its test and the solve, in one C call
+                code = solver.solve_theta()      # (looked up: a reset reloads it)
+                out = self._last_out = solver.out.tolist()
+                n = self.n
+                if code == 0 and out[n + 6]:     # a success, checked in C: x, its status, its time
+                    return QPSolution(solver.x.copy(), True, solver.status(int(out[n])), out[n + 1],
+                                      time.perf_counter() - start)
                 answer = None if code == 2 else self._compiled_answer(code)
             else:
                 self._evaluate()
@@ -317,14 +321,6 @@ class ParametricQP:
             self.n_failures += 1
             x = np.zeros(self.n) if fallback is None else np.array(fallback, dtype=float)
         return QPSolution(np.asarray(x), ok, status, solver_time, time.perf_counter() - start)
-
-    def _compiled_success(self, start: float) -> QPSolution:
-        """The solution of a compiled solve that C found a success (the common case: the numbers
-        the general path would give, without its Python)."""
-        solver = self._compiled_osqp
-        out = self._last_out = solver.out.tolist()
-        return QPSolution(solver.out[:self.n].copy(), True, solver.status(int(out[self.n])), out[self.n + 1],
-                          time.perf_counter() - start)
 
     def _refusal(self, d: dict) -> str | None:
         """Why the data at hand cannot be solved (non-finite, badly scaled, infeasible bounds),
@@ -415,7 +411,7 @@ class ParametricQP:
         ok, name = status in _OSQP_SOLVED, solver.status(status)    # read before a reset
         if not ok and status not in _OSQP_INFEASIBLE:
             solver.reset()    # out of iterations or worse: its iterates may be anything
-        return solver.out[:n].copy(), ok, name, out[n + 1]
+        return solver.x.copy(), ok, name, out[n + 1]
 
     def _solve_cvxpy(self, d):
         cp = require("cvxpy")
