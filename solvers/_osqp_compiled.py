@@ -14,8 +14,8 @@ the matrices when their bytes changed, the solve, and the check of ``x`` against
 constraints (the same numbers as ``ParametricQP``'s ``qp_check``). Python makes one ``ctypes``
 call and reads one buffer; where the data is not the common case, or the solve not a success,
 ``ParametricQP``'s Python takes over from the data C evaluated. Measured on a 2-core VM, that
-made the Jacobian's whole step 16.1 -> 14.2 us and 2-D MPC's 51 -> 47 us (the Python around the
-C call: data function, refusal test, reading the answer).
+made the Jacobian's whole step 16.0 -> 13.5 us and 2-D MPC's 49.7 -> 45.3 us (the Python around
+the C call: data function, refusal test, reading the answer).
 
 - **Two libraries.** The data function is one of its own (:func:`data_library`; 0.08, 0.14 and
   0.40 s to build here for the Jacobian's, 1-D MPC's and 2-D MPC's, of 54, 456 and 2220
