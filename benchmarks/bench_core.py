@@ -190,7 +190,7 @@ def main(argv=None) -> None:
             times[name].append(act_times(controller, run.s, run.sd) * 1e6)
     floor = float(np.median(floors))
     print(f"Per step: act + online update (us, the median of {ROUNDS} rounds' medians of 10 000 calls, the rounds "
-          f"taken in turn over the rows); Python floor {floor:.2f} us (rounds: "
+          f"taken in turn over the floor and the rows); Python floor {floor:.2f} us (rounds: "
           f"{' '.join(f'{f:.2f}' for f in floors)}; each the median of 5 medians) "
           "(an empty method call + a (2, 4) @ (4,) mat-vec, same harness)")
     print(f"{'row':>22} {'median':>8} {'p99':>8} {'goal':>7} {'x floor':>8} {'x adapj':>8}  met  rounds")
