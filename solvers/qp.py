@@ -111,8 +111,8 @@ class ParametricQP:
         (:mod:`softctl.solvers._osqp_compiled`; built at construction, ~2 s for the solver, then
         kept in softctl's cache folder for every problem of the same sparsity and settings). The
         same numbers as the Python path (a test: bit for bit) in about half its time around
-        OSQP's own; where it cannot be built, the Python path with a warning. The controllers' QPs use it; off by default, because each new sparsity costs a
-        build.
+        OSQP's own; where it cannot be built, the Python path with a warning. The controllers'
+        QPs use it; off by default, because each new sparsity costs a build.
     """
 
     def __init__(self, x, theta, cost, constraints=None, lower=None, upper=None, *,
@@ -301,7 +301,7 @@ class ParametricQP:
                 if code == 0 and out[n + 6]:     # a success, checked in C: x, its status, its time
                     return QPSolution(solver.x.copy(), True, solver.status(int(out[n])), out[n + 1],
                                       time.perf_counter() - start)
-                answer = None if code == 2 else self._compiled_answer(code)
+                answer = None if code == 2 else self._compiled_answer(code, out)
             else:
                 self._evaluate()
                 answer = None
@@ -399,14 +399,16 @@ class ParametricQP:
     def _solve_osqp_compiled(self, d):
         """:meth:`_solve_osqp`'s solve in OSQP's generated C (one call; the same warm starts,
         resets and statuses), which also checks ``x`` (:meth:`_measured_in_c`)."""
-        return self._compiled_answer(self._compiled_osqp.solve())
+        code = self._compiled_osqp.solve()
+        out = self._last_out = self._compiled_osqp.out.tolist()
+        return self._compiled_answer(code, out)
 
-    def _compiled_answer(self, code: int):
-        """What the compiled solve that returned ``code`` gives (:meth:`_solve_osqp`'s tuple)."""
+    def _compiled_answer(self, code: int, out: list):
+        """What the compiled solve that returned ``code`` gives (:meth:`_solve_osqp`'s tuple), from
+        ``out``, its output as a list."""
         solver, n = self._compiled_osqp, self.n
         if code:              # OSQP kept its old data; the next solve starts afresh
-            return None, False, f"update refused by OSQP (error {int(solver.out[n + 5])})", 0.0
-        out = self._last_out = solver.out.tolist()
+            return None, False, f"update refused by OSQP (error {int(out[n + 5])})", 0.0
         status = int(out[n])
         ok, name = status in _OSQP_SOLVED, solver.status(status)    # read before a reset
         if not ok and status not in _OSQP_INFEASIBLE:
