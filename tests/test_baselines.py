@@ -236,12 +236,13 @@ def test_rnn_training_is_reproducible_by_seed(finger_data):
     assert not np.array_equal(a._weights, c._weights)
 
 
-@pytest.mark.parametrize("ds, da, layers", [(1, 1, 2), (2, 2, 1)])
-def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, layers):
+@pytest.mark.parametrize("ds, da, layers, schedule", [(1, 1, 2, "constant"), (2, 2, 1, "constant"),
+                                                     (1, 1, 2, "cosine")])
+def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, layers, schedule):
     """In float64 the two trainers (softctl.controllers.rnn_training) give the same weights,
     losses and stopping epoch to 1e-12: the same start, split and batch order, a last batch
     that is not full, and early stopping within the run (patience 2 at a learning rate that
-    overshoots)."""
+    overshoots); with the learning rate constant and annealed (``schedule``)."""
     from softctl.controllers.rnn_training import train_network
     rng = np.random.default_rng(ds)
     s = np.tanh(finger_data.s[:201] / 20.0) if ds == 1 else rng.uniform(-1, 1, (201, ds))
@@ -251,7 +252,7 @@ def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, l
     for trainer in ("torch", "jax"):
         model, report = train_network(X, Y, ds + da, da, hidden=6, layers=layers, learning_rate=0.05,
                                       batch_size=32, max_epochs=40, patience=2, validation_fraction=0.2,
-                                      seed=5, trainer=trainer, dtype="float64")
+                                      seed=5, trainer=trainer, dtype="float64", schedule=schedule)
         runs[trainer] = ({k: v.detach().numpy() for k, v in model.state_dict().items()}, report)
     (torch_w, torch_r), (jax_w, jax_r) = runs["torch"], runs["jax"]
     assert jax_r.trainer == "jax" and torch_r.trainer == "torch"
@@ -264,6 +265,34 @@ def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, l
         assert w.dtype == jax_w[name].dtype == np.float64
         assert np.abs(w - start[name]).max() > 1e-3, f"{name} did not train"
         assert np.abs(w - jax_w[name]).max() < 1e-12, name
+
+
+def test_a_cosine_schedule_anneals_adams_rate_epoch_by_epoch(finger_data, monkeypatch):
+    """``schedule="cosine"``: each epoch runs at ``learning_rate_at``'s rate, from the full rate
+    down to near 0 at ``max_epochs`` (the rates the trainer was given, recorded); it trains
+    other weights than the constant rate; an unknown schedule is refused before training."""
+    from softctl.controllers import rnn_training
+    X, Y = sequences(np.tanh(finger_data.s[:121] / 20.0), finger_data.a[:120])
+    given = []
+    monkeypatch.setattr(rnn_training._JaxEpochs, "set_learning_rate",
+                        lambda self, lr, real=rnn_training._JaxEpochs.set_learning_rate: (given.append(lr),
+                                                                                          real(self, lr)))
+    options = dict(hidden=4, layers=1, learning_rate=0.02, batch_size=16, max_epochs=6, patience=100,
+                   validation_fraction=0.2, seed=3, trainer="jax")
+    cosine, report = rnn_training.train_network(X, Y, 2, 1, schedule="cosine", **options)
+    assert report.epochs == 6
+    expected = [0.02 * (1 + np.cos(np.pi * k / 6)) / 2 for k in range(6)]
+    assert np.allclose(given, expected, rtol=1e-15) and given[0] == 0.02 and 0 < given[-1] < 0.002
+    assert np.all(np.diff(given) < 0)
+    constant, _ = rnn_training.train_network(X, Y, 2, 1, **options)
+    assert len(given) == 6                       # the constant rate is never set anew
+    w_cos, w_const = (np.concatenate([v.detach().numpy().ravel() for v in m.state_dict().values()])
+                      for m in (cosine, constant))
+    assert np.abs(w_cos - w_const).max() > 1e-4
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        rnn_training.train_network(X, Y, 2, 1, schedule="step", **options)
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        rnn_training.learning_rate_at("linear", 1e-3, 1, 10)
 
 
 def _network_start(ds, da, layers):

@@ -236,9 +236,11 @@ class RNN:
             layers: int = D.layers, learning_rate: float = D.learning_rate,
             batch_size: int = D.batch_size, max_epochs: int = D.max_epochs, patience: int = D.patience,
             validation_fraction: float = D.validation_fraction, seed: int = 0, action_bounds=(-1.0, 1.0),
-            trainer: str = D.trainer) -> RNN:
+            trainer: str = D.trainer, schedule: str = D.schedule) -> RNN:
         """Train on the first ``n_samples`` of ``dataset`` (:func:`softctl.controllers.rnn_training.train_network`);
-        ``trainer`` is ``"jax"`` or ``"torch"`` (the same recipe: :mod:`~softctl.controllers.rnn_training`).
+        ``trainer`` is ``"jax"`` or ``"torch"`` (the same recipe: :mod:`~softctl.controllers.rnn_training`);
+        ``schedule`` is Adam's learning rate over the epochs
+        (:func:`~softctl.controllers.rnn_training.learning_rate_at`).
         ``fit_time_ms`` is the training time, ``compile_ms`` the compiling (XLA's epoch and the
         control step's C; once per process and shape: :func:`softctl.controllers._common.fitted`)."""
         if len(dataset) < n_samples:
@@ -257,7 +259,8 @@ class RNN:
         model, report = train_network(scale.sequence(X), scale.action(Y), ds + da, da, hidden=hidden,
                                       layers=layers, learning_rate=learning_rate, batch_size=batch_size,
                                       max_epochs=max_epochs, patience=patience,
-                                      validation_fraction=validation_fraction, seed=seed, trainer=trainer)
+                                      validation_fraction=validation_fraction, seed=seed, trainer=trainer,
+                                      schedule=schedule)
         max_jump, max_offset = plausible_moves(data.s)
         controller = cls(model, s_low, s_high, action_bounds=action_bounds,
                          max_jump=max_jump, max_offset=max_offset)

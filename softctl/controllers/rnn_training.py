@@ -35,6 +35,7 @@ import contextlib
 import copy
 import functools
 import importlib.util
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -45,11 +46,12 @@ import numpy as np
 from .._jit import count_compile_seconds
 from .._optional import require
 
-__all__ = ["SEQUENCE_LENGTH", "TRAINERS", "TrainingReport", "make_network", "prepare_trainer",
-           "resolve_trainer", "sequences", "train_network"]
+__all__ = ["SCHEDULES", "SEQUENCE_LENGTH", "TRAINERS", "TrainingReport", "learning_rate_at", "make_network",
+           "prepare_trainer", "resolve_trainer", "sequences", "train_network"]
 
 SEQUENCE_LENGTH = 5
 TRAINERS = ("jax", "torch")
+SCHEDULES = ("constant", "cosine")
 _ADAM = (0.9, 0.999, 1e-8)          # PyTorch's Adam defaults: beta1, beta2, eps
 
 
@@ -63,6 +65,25 @@ def _adam_options(torch) -> dict:
 
 def _torch():
     return require("torch")
+
+
+def learning_rate_at(schedule: str, learning_rate: float, epoch: int, max_epochs: int) -> float:
+    """Adam's learning rate in epoch ``epoch`` (1 .. ``max_epochs``) of a training by ``schedule``:
+
+    - ``"constant"``: ``learning_rate`` throughout (the tuned recipe's);
+    - ``"cosine"``: annealed from ``learning_rate`` towards 0 over ``max_epochs``,
+      ``learning_rate * (1 + cos(pi * (epoch - 1) / max_epochs)) / 2`` (PyTorch's
+      ``CosineAnnealingLR`` with ``T_max = max_epochs``, ``eta_min = 0``, stepped once an epoch,
+      in closed form). Early stopping (``patience``) still applies.
+
+    >>> [round(learning_rate_at("cosine", 1e-2, e, 4), 6) for e in (1, 2, 3, 4)]
+    [0.01, 0.008536, 0.005, 0.001464]
+    """
+    if schedule == "constant":
+        return learning_rate
+    if schedule == "cosine":
+        return learning_rate * 0.5 * (1.0 + math.cos(math.pi * (epoch - 1) / max_epochs))
+    raise ValueError(f"schedule must be one of {SCHEDULES}, not {schedule!r}")
 
 
 def _jax_available() -> bool:
@@ -165,6 +186,10 @@ class _TorchEpochs:
             self.optimiser.step()
             total += loss.item() * len(idx)
         return total / len(perm)
+
+    def set_learning_rate(self, learning_rate: float) -> None:
+        for group in self.optimiser.param_groups:
+            group["lr"] = learning_rate
 
     def validation_loss(self, val) -> float:
         self.model.eval()
@@ -306,6 +331,10 @@ class _JaxEpochs:
                                                    mask.reshape(batches, -1), self.learning_rate)
         return float(np.asarray(losses, dtype=float).sum()) / n
 
+    def set_learning_rate(self, learning_rate: float) -> None:
+        with self._precision():
+            self.learning_rate = self._jnp.asarray(learning_rate, self._np_dtype)
+
     def validation_loss(self, val) -> float:
         with self._precision():
             if self._val is None:
@@ -323,16 +352,19 @@ class _JaxEpochs:
 def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: int, *, hidden: int,
                   layers: int, learning_rate: float, batch_size: int, max_epochs: int, patience: int,
                   validation_fraction: float, seed: int, trainer: str | None = None,
-                  dtype: str = "float32"):
+                  dtype: str = "float32", schedule: str = "constant"):
     """Train a fresh network (:func:`make_network`, seeded) on scaled sequences ``X``
     (N, 5, input_size) and actions ``Y`` (N, output_size) with ``trainer`` (module docstring;
     :func:`resolve_trainer`); return it with its best validation loss's weights (float32),
     and a :class:`TrainingReport`. ``dtype="float64"`` trains in double precision (the tests'
-    cross-check of the trainers)."""
+    cross-check of the trainers). ``schedule`` sets Adam's learning rate epoch by epoch
+    (:func:`learning_rate_at`)."""
     torch = _torch()
     trainer = resolve_trainer(trainer)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be 'float32' or 'float64', not {dtype!r}")
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, not {schedule!r}")
     model = make_network(input_size, output_size, hidden, layers, seed)
     gen = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(X), generator=gen)
@@ -344,6 +376,8 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     best, best_weights, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
     train_loss = np.nan
     for epoch in range(1, max_epochs + 1):
+        if schedule != "constant":
+            run.set_learning_rate(learning_rate_at(schedule, learning_rate, epoch, max_epochs))
         perm = train[torch.randperm(len(train), generator=gen)]
         train_loss = run.epoch(perm, batch_size)
         val_loss = run.validation_loss(val)
