@@ -85,8 +85,8 @@ class RNNDefaults:
     trainer: str = _default("jax", "softctl (issue 16): the recipe's epochs compiled by XLA, ~5x PyTorch "
                                    "eager's speed on the CPU; 'torch' runs the same recipe in PyTorch")
     schedule: str = _default("constant", "softctl: Adam at the tuned constant rate; 'cosine' anneals it over "
-                                         "max_epochs (at 1e-2 over 40 epochs: a quarter of the training time, "
-                                         "Table 4.1's MAE 8 % higher; benchmarks/study_rnn_schedule.py)")
+                                         "max_epochs (issue 16; its time against its MAE: "
+                                         "benchmarks/study_rnn_schedule.py)")
 
 
 @dataclass(frozen=True)
