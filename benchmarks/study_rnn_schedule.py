@@ -13,7 +13,7 @@ babbling, the network's start and split: ``make_controller``'s seed) and prints 
 mean over them, to show whether a difference is larger than the seeds' spread.
 
 Measured here (``--seeds 4``): annealed from 1e-2 over 40 epochs, the training takes 2.3 s
-against 8.3 s, and Table 4.1's MAE is higher at every seed (mean 0.185 against 0.175 mm). Over
+against 8.3 s, and Table 4.1's MAE is higher at 3 of 4 seeds (mean 0.185 against 0.175 mm). Over
 80 epochs it takes 4.9 s, and its mean over the four seeds is lower (0.168 mm, the tuning
 task's too), but not at seed 0, Table 4.1's and the tuning procedure's (0.177 against 0.168
 mm), which is why the constant rate stays the default: the procedure, not this study, decides.
