@@ -5,6 +5,8 @@ The network is ``LSTM(ds + da, hidden, num_layers=layers)`` then ``Linear(hidden
 on the last step's output (eq. 2.5), a PyTorch module (:func:`make_network`, the paper's
 library); it is trained on sequences rescaled to [-1, 1] with MSE loss, Adam, mini-batches,
 and early stopping on a seeded validation split, deterministic on the CPU for a given seed.
+Adam's rate is constant in the tuned recipe; ``schedule="cosine"`` anneals it over the epochs
+(:func:`learning_rate_at`; its training time against its MAE: ``benchmarks/study_rnn_schedule.py``).
 
 **Two trainers run that one recipe** (:func:`train_network`'s ``trainer``), from the same
 initial weights (PyTorch's, seeded), the same validation split and the same batch order
