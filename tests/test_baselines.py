@@ -273,10 +273,13 @@ def test_a_cosine_schedule_anneals_adams_rate_epoch_by_epoch(finger_data, monkey
     other weights than the constant rate; an unknown schedule is refused before training."""
     from softctl.controllers import rnn_training
     X, Y = sequences(np.tanh(finger_data.s[:121] / 20.0), finger_data.a[:120])
-    given = []
-    monkeypatch.setattr(rnn_training._JaxEpochs, "set_learning_rate",
-                        lambda self, lr, real=rnn_training._JaxEpochs.set_learning_rate: (given.append(lr),
-                                                                                          real(self, lr)))
+    given, real = [], rnn_training._JaxEpochs.set_learning_rate
+
+    def recorded(self, learning_rate):
+        given.append(learning_rate)
+        real(self, learning_rate)
+
+    monkeypatch.setattr(rnn_training._JaxEpochs, "set_learning_rate", recorded)
     options = dict(hidden=4, layers=1, learning_rate=0.02, batch_size=16, max_epochs=6, patience=100,
                    validation_fraction=0.2, seed=3, trainer="jax")
     cosine, report = rnn_training.train_network(X, Y, 2, 1, schedule="cosine", **options)

@@ -81,11 +81,15 @@ def learning_rate_at(schedule: str, learning_rate: float, epoch: int, max_epochs
     >>> [round(learning_rate_at("cosine", 1e-2, e, 4), 6) for e in (1, 2, 3, 4)]
     [0.01, 0.008536, 0.005, 0.001464]
     """
-    if schedule == "constant":
-        return learning_rate
+    _check_schedule(schedule)
     if schedule == "cosine":
         return learning_rate * 0.5 * (1.0 + math.cos(math.pi * (epoch - 1) / max_epochs))
-    raise ValueError(f"schedule must be one of {SCHEDULES}, not {schedule!r}")
+    return learning_rate
+
+
+def _check_schedule(schedule: str) -> None:
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, not {schedule!r}")
 
 
 def _jax_available() -> bool:
@@ -365,8 +369,7 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     trainer = resolve_trainer(trainer)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be 'float32' or 'float64', not {dtype!r}")
-    if schedule not in SCHEDULES:
-        raise ValueError(f"schedule must be one of {SCHEDULES}, not {schedule!r}")
+    _check_schedule(schedule)               # before training, not at its first epoch
     model = make_network(input_size, output_size, hidden, layers, seed)
     gen = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(X), generator=gen)
