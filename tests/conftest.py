@@ -8,13 +8,70 @@ import numpy as np
 import pytest
 
 # softctl's cache (softctl.cache: trained networks, compiled code): one of the test session's own,
-# never the user's (subprocesses inherit it), removed when the session ends
-_CACHE = os.environ["SOFTCTL_CACHE_DIR"] = tempfile.mkdtemp(prefix="softctl-test-cache-")
+# never the user's (subprocesses inherit it), removed when the session ends. Under pytest-xdist
+# the controller makes it and its workers share it (its writes are atomic and its builds locked:
+# softctl/_jit.py), so a library or a network one worker builds, the other reads.
+_WORKER = "PYTEST_XDIST_WORKER" in os.environ
+_CACHE = os.environ.get("SOFTCTL_TEST_SESSION_CACHE") if _WORKER else None
+_OWN_CACHE = _CACHE is None     # the controller's, or a worker's without its controller's folder
+if _CACHE is None:
+    _CACHE = os.environ["SOFTCTL_TEST_SESSION_CACHE"] = tempfile.mkdtemp(prefix="softctl-test-cache-")
+os.environ["SOFTCTL_CACHE_DIR"] = _CACHE
 os.environ.pop("SOFTCTL_NO_CACHE", None)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(_CACHE, ignore_errors=True)
+    if _OWN_CACHE:
+        shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+# The suite on several processes (pytest-xdist, `-n auto` in pyproject.toml). A test marked
+# `realtime` passes by the wall clock: live rig runs against the emulator, RigPlant's loop, the
+# simulated firmware. They are about half of the suite's time, mostly waiting (the rate test
+# alone, idle: 194 s of CPU in 239 s, 0.8 of a core), and they are what other work beside them
+# disturbs: at the same priority, the rate test's measurement age p99 went from 1.5-2.4 ms
+# (alone) to 3-4.5 ms and its 5 %-drop case failed its bound.
+# So when a session has both kinds, each process takes one group: one runs the realtime tests,
+# one after another, as any process runs; the others split the rest between them, item by item,
+# and go to SCHED_IDLE before their first test, so that they take only what the live runs leave.
+# On 2 cores, 3 processes: the realtime one and two others (measured: 6.6 min in all, against
+# 11.9 in one process; holding the others to one core, which the realtime one then had to
+# itself, took 9.7 min and left the rate test's age p99 as it was). `-n 0`: one process.
+def pytest_xdist_auto_num_workers(config):
+    cores = min(len(os.sched_getaffinity(0)), 4)
+    return cores + 1 if cores >= 2 else 0
+
+
+_BESIDE_REALTIME = False        # this process is one of several, and one of them runs realtime tests
+
+
+@pytest.hookimpl(trylast=True)  # after -k and -m have deselected
+def pytest_collection_modifyitems(config, items):
+    global _BESIDE_REALTIME
+    others = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) - 1
+    realtime = [item.get_closest_marker("realtime") is not None for item in items]
+    _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
+    if _BESIDE_REALTIME:        # one group a process (--dist loadgroup): the realtime one is left as it is
+        rest = (item for item, live in zip(items, realtime) if not live)
+        for item, live in zip(items, realtime):
+            if live:
+                item.add_marker(pytest.mark.xdist_group("realtime"))
+        for k, item in enumerate(rest):
+            item.add_marker(pytest.mark.xdist_group(f"other-{k % others}"))
+
+
+_STEPPED_ASIDE = False
+
+
+def pytest_runtest_setup(item):
+    global _STEPPED_ASIDE
+    if _BESIDE_REALTIME and not _STEPPED_ASIDE and item.get_closest_marker("realtime") is None:
+        _STEPPED_ASIDE = True
+        for thread in os.listdir("/proc/self/task"):    # Linux's policy is a thread's: numpy's
+            try:                                         # BLAS threads exist already
+                os.sched_setscheduler(int(thread), os.SCHED_IDLE, os.sched_param(0))
+            except OSError:                              # a thread that has ended meanwhile
+                pass
 
 
 class ArxPlant:

@@ -14,6 +14,8 @@ import pytest
 from softctl.hil import protocol as p
 from softctl.hil.valves import ValveBoard
 
+pytestmark = pytest.mark.realtime     # simavr runs the firmware on the wall clock
+
 FIRMWARE = Path(__file__).resolve().parents[1] / "hil" / "firmware"
 
 

@@ -21,6 +21,8 @@ from softctl.hil.log import read_log
 from softctl.hil.valves import ValveBoard, ValveBoardError
 from softctl.models import PneumaticManipulator
 
+pytestmark = pytest.mark.realtime     # live runs against the emulator, on the wall clock
+
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

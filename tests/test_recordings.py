@@ -39,15 +39,20 @@ def test_csv_and_npz_round_trips_are_exact(tmp_path):
     np.testing.assert_array_equal(again.a, data.a)
 
 
+@pytest.mark.realtime                   # RigPlant's loop, at 200 Hz
 def test_a_dataset_written_through_the_rig_log_reads_back_exactly(tmp_path):
     from test_hil import FakeTracker, FakeValves
 
     from softctl.hil.rig import RigPlant
 
     data = simulated(60)
+    # A replay of recorded positions at 200 Hz: not a plausibility test (max_speed), nor a timing
+    # test (max_lateness): a step a busy machine made late would be a "late" dropout, NaN in the
+    # log (as it should: tests/test_hil.py's late-action test), and 6 of 30 such replays had one
+    # with two processes at SCHED_IDLE beside them, none alone.
     rig = RigPlant(FakeValves(), FakeTracker([list(p) for p in data.s]), dt=0.005, settle=0.0,
                    origin=(0.0, 0.0), log=tmp_path / "log.jsonl", max_dropouts=10,
-                   max_speed=None)   # a replay of recorded positions at 200 Hz: not a plausibility test
+                   max_speed=None, max_lateness=1e6)
     rig.phase = "babble"
     assert np.array_equal(rig.reset(), data.s[0])
     for a in data.a:
@@ -171,6 +176,7 @@ def test_a_fitted_controller_runs_elsewhere_with_the_same_result(tmp_path):
     assert set(report["identification"]) == {"run", "babbling"} and "closed_loop" in report
 
 
+@pytest.mark.realtime                   # a live run against the emulator
 def test_hil_run_then_analyze_then_fit_from_its_log(tmp_path):
     from test_hil import FAST, Emulator, hil_run
     emu = Emulator("--time-scale", FAST, "--tracker-origin", "263,-49")
