@@ -38,7 +38,8 @@ def pytest_sessionfinish(session, exitstatus):
 # 11.9 in one process; holding the others to one core, which the realtime one then had to
 # itself, took 9.7 min and left the rate test's age p99 as it was). `-n 0`: one process.
 def pytest_xdist_auto_num_workers(config):
-    cores = min(len(os.sched_getaffinity(0)), 4)
+    usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+    cores = min(len(usable), 4)
     return cores + 1 if cores >= 2 else 0
 
 
@@ -67,6 +68,9 @@ def pytest_runtest_setup(item):
     global _STEPPED_ASIDE
     if _BESIDE_REALTIME and not _STEPPED_ASIDE and item.get_closest_marker("realtime") is None:
         _STEPPED_ASIDE = True
+        if not (hasattr(os, "SCHED_IDLE") and os.path.isdir("/proc/self/task")):
+            os.nice(19)                                  # not Linux: a process's nice, the nearest
+            return
         for thread in os.listdir("/proc/self/task"):    # Linux's policy is a thread's: numpy's
             try:                                         # BLAS threads exist already
                 os.sched_setscheduler(int(thread), os.SCHED_IDLE, os.sched_param(0))
