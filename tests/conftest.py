@@ -29,14 +29,14 @@ def pytest_sessionfinish(session, exitstatus):
 # `realtime` passes by the wall clock: live rig runs against the emulator, RigPlant's loop, the
 # simulated firmware. They are about half of the suite's time, mostly waiting (the rate test
 # alone, idle: 194 s of CPU in 239 s, 0.8 of a core), and they are what other work beside them
-# disturbs: at the same priority, the rate test's measurement age p99 went from 1.5-2.4 ms
-# (alone) to 3-4.5 ms and its 5 %-drop case failed its bound.
+# disturbs: at the same priority, the rate test's measurement age p99 went from 1.4-2.9 ms
+# (alone) to 3.0-7.5 ms and its 5 %-drop case failed its bound.
 # So when a session has both kinds, each process takes one group: one runs the realtime tests,
 # one after another, as any process runs; the others split the rest between them, item by item,
 # and go to SCHED_IDLE before their first test, so that they take only what the live runs leave.
-# On 2 cores, 3 processes: the realtime one and two others (measured: 6.6 min in all, against
-# 11.9 in one process; holding the others to one core, which the realtime one then had to
-# itself, took 9.7 min and left the rate test's age p99 as it was). `-n 0`: one process.
+# On 2 cores, 3 processes: the realtime one and two others (measured: 6.6-7.5 min in all,
+# against 11.9 in one process; holding the others to one core, which the realtime one then had
+# to itself, took 9.7 min and left the rate test's age p99 as it was). `-n 0`: one process.
 def pytest_xdist_auto_num_workers(config):
     usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
     cores = min(len(usable), 4)
