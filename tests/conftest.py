@@ -1,5 +1,6 @@
 """Shared test helpers."""
 
+import itertools
 import os
 import shutil
 import tempfile
@@ -53,12 +54,9 @@ def pytest_collection_modifyitems(config, items):
     realtime = [item.get_closest_marker("realtime") is not None for item in items]
     _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
     if _BESIDE_REALTIME:        # one group a process (--dist loadgroup): the realtime one is left as it is
-        rest = (item for item, live in zip(items, realtime) if not live)
+        rest = itertools.cycle(f"other-{k}" for k in range(others))
         for item, live in zip(items, realtime):
-            if live:
-                item.add_marker(pytest.mark.xdist_group("realtime"))
-        for k, item in enumerate(rest):
-            item.add_marker(pytest.mark.xdist_group(f"other-{k % others}"))
+            item.add_marker(pytest.mark.xdist_group("realtime" if live else next(rest)))
 
 
 _STEPPED_ASIDE = False

@@ -17,7 +17,7 @@ from softctl.hil import protocol as p
 from softctl.hil.tracker import FrameOrder, UdpTracker, open_tracker, pack_datagram
 
 # UDP on loopback read until 50 ms of quiet (_drain), the emulated board over TCP: a stalled
-# reader would miss frames, so these run with the live runs, not at nice 10 (tests/conftest.py)
+# reader would miss frames, so these run with the live runs, not at SCHED_IDLE (tests/conftest.py)
 pytestmark = pytest.mark.realtime
 
 
