@@ -37,7 +37,7 @@ from . import tasks
 from .experiment import make_controller, make_plant, reading
 from .runner import run
 
-__all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "tune"]
+__all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "candidates", "trial_run", "tune"]
 
 BUDGET = 18
 
@@ -95,6 +95,17 @@ def tuning_task(plant, dt: float):
     return tasks.tuning(dt=dt) if plant.state_dim == 1 else tasks.tuning_2d(dt=dt)
 
 
+def trial_run(controller: str, params: dict, *, plant: str = "finger", preset: str | None = None,
+              seed: int = 0):
+    """One candidate's run in the procedure (step 2 of this module's docstring): ``controller``
+    with ``params`` over its defaults, initialised on a fresh ``plant`` (in ``preset``) from
+    ``seed``, then run on the tuning task from ``seed``; returns the run's
+    :class:`softctl.runner.Result` and the controller (trained, for a study to run further)."""
+    p = make_plant(plant, preset=preset)
+    c = make_controller(controller, p, seed=seed, **params)
+    return run(p, c, tuning_task(p, p.dt), seed=seed), c
+
+
 def check_seeds(seeds) -> int:
     """``seeds`` as an int, or a ValueError unless it is a whole number >= 1."""
     if int(seeds) != seeds or seeds < 1:
@@ -121,11 +132,8 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
     trials: list[dict[str, Any]] = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
-        results = []
-        for k in range(seeds):
-            p = make_plant(plant, preset=preset)
-            c = make_controller(controller, p, seed=seed + k, **params)
-            results.append(run(p, c, tuning_task(p, p.dt), seed=seed + k))
+        results = [trial_run(controller, params, plant=plant, preset=preset, seed=seed + k)[0]
+                   for k in range(seeds)]
         by_seed = [r.mae for r in results]
         trial = {"params": params, "mae_mm": float(np.mean(by_seed)),
                  "std_mm": float(np.mean([r.std for r in results])), "seconds": time.perf_counter() - start}
