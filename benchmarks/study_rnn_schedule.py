@@ -25,7 +25,10 @@ and twice it), each point as the procedure runs a candidate (:func:`softctl.tuni
 the finger, seed 0, the tuning task), and prints the 54 ranked by the tuning task's MAE with
 their training time and Table 4.1's MAE beside; then which 18 the procedure's seeded draw
 would take from that grid (:func:`softctl.tuning.candidates`, budget 18) and that draw's
-winner. About 7 minutes.
+winner. About 5 minutes. Measured here: the tuned recipe ranks first (tuning 0.6614 mm, Table
+4.1 0.1678, 9.4 s), the best annealed point second (0.01, batch 64, over 80 epochs: 0.6637,
+0.1760, 4.4 s), the best within 3 s seventh (0.003, batch 32, over 40: 0.6683, 0.1808, 2.4 s);
+the draw of 18 keeps the tuned recipe, so the procedure's winner would not move.
 """
 
 from __future__ import annotations
@@ -88,7 +91,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0 .. K-1 (default 1: seed 0)")
     parser.add_argument("--grid", action="store_true",
-                        help="the search space x the rate's course, run as the tuning procedure runs it (~7 min)")
+                        help="the search space x the rate's course, run as the tuning procedure runs it (~5 min)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
