@@ -10,6 +10,8 @@ taken in turn over the floor and the rows), each controller built the CLI's way
 on the finger's sine-steps task and 2-D on the pneumatic manipulator's spiral.
 Each QP controller's "python" row is the same controller with its QP solved
 through OSQP's Python interface (``compiled_qp=False``) instead of OSQP's generated C.
+MPC's 2-D goal row is the issue's horizon-5 QP (the manipulator's tuned horizon was 5 when the
+goal was set); the tuned horizon's row (10 since the tuning was run again) is printed beside it.
 
 **The Python floor**, measured in the same run by the same harness: one empty
 method call plus one small numpy mat-vec (a (2, 4) @ (4,) product). Every
@@ -35,7 +37,7 @@ import time
 import numpy as np
 
 import softctl
-from softctl.experiment import make_controller
+from softctl.experiment import make_controller, tuned
 from softctl.models import PneumaticManipulator, PseudoRigidFinger
 from softctl.protocols import Previewing
 
@@ -174,8 +176,12 @@ def main(argv=None) -> None:
         "jacobian inverse, 1-D": (make_controller("jacobian", finger, form="inverse"), recorded),
         "mpc, 1-D": (make_controller("mpc", finger, data=data), recorded),
         "mpc 1-D, python": (make_controller("mpc", finger, data=data, compiled_qp=False), recorded),
-        "mpc, 2-D": (make_controller("mpc", rig, data=rig_data), rig_recorded),
-        "mpc 2-D, python": (make_controller("mpc", rig, data=rig_data, compiled_qp=False), rig_recorded),
+        # the goal's row is issue 16's horizon-5 QP; the manipulator's tuned horizon is 10 since the
+        # tuning was run again (docs/tuning/pneumatic), its row beside it
+        "mpc, 2-D": (make_controller("mpc", rig, data=rig_data, horizon=5), rig_recorded),
+        "mpc 2-D, python": (make_controller("mpc", rig, data=rig_data, horizon=5, compiled_qp=False), rig_recorded),
+        f"mpc 2-D, tuned h={tuned('pneumatic', 'mpc')['horizon']}": (make_controller("mpc", rig, data=rig_data),
+                                                                     rig_recorded),
         "rnn, 1-D": (rnn, recorded),
         "ifc, 1-D": (make_controller("ifc", finger, data=data), recorded),
     }

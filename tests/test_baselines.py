@@ -267,6 +267,24 @@ def test_the_jax_and_torch_trainers_run_the_same_training(finger_data, ds, da, l
         assert np.abs(w - jax_w[name]).max() < 1e-12, name
 
 
+def test_a_batch_larger_than_the_training_set_is_the_whole_set(finger_data):
+    """JAX's trainer pads only a last batch that is not full: a batch size past the training
+    set (RNN_100's tuned 128 on its 80 training sequences) is one batch of the set, as in
+    PyTorch, so every batch size from the set's size up trains the same network to the bit in
+    float32 (padded to 128, the masked rows' zero terms changed the sums' roundings)."""
+    from softctl.controllers.rnn_training import train_network
+    X, Y = sequences(np.tanh(finger_data.s[:101] / 20.0), finger_data.a[:100])   # 95: 76 train
+    weights = []
+    for batch_size in (76, 128):
+        model, report = train_network(X, Y, 2, 1, hidden=8, layers=2, learning_rate=1e-2,
+                                      batch_size=batch_size, max_epochs=12, patience=12,
+                                      validation_fraction=0.2, seed=3, trainer="jax")
+        assert report.epochs == 12
+        weights.append({k: v.detach().numpy() for k, v in model.state_dict().items()})
+    for name, w in weights[0].items():
+        assert np.array_equal(w, weights[1][name]), name
+
+
 def test_a_cosine_schedule_anneals_adams_rate_epoch_by_epoch(finger_data, monkeypatch):
     """``schedule="cosine"``: each epoch runs at ``learning_rate_at``'s rate, from the full rate
     down to near 0 at ``max_epochs`` (the rates the trainer was given, recorded); it trains

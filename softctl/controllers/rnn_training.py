@@ -300,8 +300,7 @@ class _JaxEpochs:
 
     def __init__(self, model, X, Y, learning_rate: float, dtype):
         import jax
-        import jax.numpy as jnp
-        self._jax, self._jnp = jax, jnp
+        self._jax = jax
         self.model, self.dtype = model, dtype
         self._programs = _jax_programs()
         np_dtype = np.float64 if str(dtype).endswith("float64") else np.float32
@@ -313,20 +312,27 @@ class _JaxEpochs:
         """JAX's 64-bit mode for a float64 run (off by default in JAX), else nothing."""
         return self._jax.enable_x64(True) if self._np_dtype is np.float64 else contextlib.nullcontext()
 
+    def _on_device(self, array, dtype=None):
+        """``array`` converted on the host, then put on the device as it is: ``jnp.asarray`` to
+        another dtype and ``jnp.zeros_like`` are eager XLA operations, each compiled at its first
+        use of a shape, which took ~0.2 s of a process's first training (not counted as compiling)."""
+        return self._jax.device_put(np.asarray(array, self._np_dtype if dtype is None else dtype))
+
     def _setup(self, model, X, Y, learning_rate) -> None:
-        jax, jnp, np_dtype = self._jax, self._jnp, self._np_dtype
-        self.X, self.Y = jnp.asarray(X, np_dtype), jnp.asarray(Y, np_dtype)
-        p = {k: jnp.asarray(v.detach().cpu().numpy(), np_dtype) for k, v in model.state_dict().items()}
-        zeros = jax.tree.map(jnp.zeros_like, p)
-        self.state = (p, zeros, zeros, jnp.zeros((), np_dtype))
-        self.learning_rate = jnp.asarray(learning_rate, np_dtype)
+        self.X, self.Y = self._on_device(X), self._on_device(Y)
+        host = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
+        p = {k: self._on_device(v) for k, v in host.items()}
+        zeros = {k: self._on_device(np.zeros(v.shape)) for k, v in host.items()}
+        self.state = (p, zeros, zeros, self._on_device(0.0))
+        self.learning_rate = self._on_device(learning_rate)
         self._val: Any = None               # the validation indices, on the device at first use
         self._shapes = (self.X.shape, self.Y.shape, tuple((k, v.shape) for k, v in p.items()),
-                        np.dtype(np_dtype).str)
+                        np.dtype(self._np_dtype).str)
 
     def epoch(self, perm, batch_size: int) -> float:
         perm = np.asarray(perm)
         n = len(perm)
+        batch_size = min(batch_size, n)     # one batch of the whole set is not padded past it
         batches = -(-n // batch_size)
         index = np.zeros(batches * batch_size, dtype=np.int32)       # the last batch padded
         index[:n] = perm
@@ -339,12 +345,12 @@ class _JaxEpochs:
 
     def set_learning_rate(self, learning_rate: float) -> None:
         with self._precision():
-            self.learning_rate = self._jnp.asarray(learning_rate, self._np_dtype)
+            self.learning_rate = self._on_device(learning_rate)
 
     def validation_loss(self, val) -> float:
         with self._precision():
             if self._val is None:
-                self._val = self._jnp.asarray(np.asarray(val), dtype=np.int32)
+                self._val = self._on_device(val, np.int32)
             return float(self._programs[1](self._shapes + (len(val),), self.state[0], self.X, self.Y, self._val))
 
     def weights(self):
