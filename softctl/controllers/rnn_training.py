@@ -180,8 +180,9 @@ class _TorchEpochs:
         self.optimiser = torch.optim.Adam(model.parameters(), lr=learning_rate, **_adam_options(torch))
         self.loss = torch.nn.MSELoss()
 
-    def epoch(self, perm, batch_size: int) -> float:
-        """One pass over the training sequences ``perm`` in order; the mean training loss."""
+    def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
+        """One pass over the training sequences ``perm`` in order; the mean training loss, and
+        the loss on the validation sequences ``val`` after it."""
         self.model.train()
         total = 0.0
         for i in range(0, len(perm), batch_size):
@@ -191,13 +192,13 @@ class _TorchEpochs:
             loss.backward()
             self.optimiser.step()
             total += loss.item() * len(idx)
-        return total / len(perm)
+        return total / len(perm), self._validation_loss(val)
 
     def set_learning_rate(self, learning_rate: float) -> None:
         for group in self.optimiser.param_groups:
             group["lr"] = learning_rate
 
-    def validation_loss(self, val) -> float:
+    def _validation_loss(self, val) -> float:
         self.model.eval()
         with self._torch.no_grad():
             return self.loss(self.model(self.X[val]), self.Y[val]).item()
@@ -211,8 +212,8 @@ class _TorchEpochs:
 
 @functools.lru_cache(maxsize=None)
 def _jax_programs():
-    """The jitted epoch and validation loss (built once; XLA compiles each per shape, and
-    keeps what it compiled in JAX's persistent cache: :func:`_use_compilation_cache`)."""
+    """The jitted epoch, its validation loss in the same program (built once; XLA compiles it
+    per shape, and keeps what it compiled in JAX's persistent cache: :func:`_use_compilation_cache`)."""
     import jax
     import jax.numpy as jnp
 
@@ -241,8 +242,12 @@ def _jax_programs():
 
     beta1, beta2, eps = _ADAM
 
+    def validation(p, X, Y, val):
+        r = forward(p, X[val]) - Y[val]
+        return jnp.mean(r * r)
+
     @jax.jit
-    def epoch(state, X, Y, index, mask, learning_rate):
+    def epoch(state, X, Y, index, mask, learning_rate, val):
         def step(state, batch):         # PyTorch's Adam (no weight decay), term for term
             p, m, v, t = state
             idx, w = batch
@@ -255,14 +260,10 @@ def _jax_programs():
             p = jax.tree.map(lambda p, m, v: p - step_size * m / (jnp.sqrt(v) / root_correction + eps),
                              p, m, v)
             return (p, m, v, t), loss * jnp.sum(w)
-        return jax.lax.scan(step, state, (index, mask))
+        state, losses = jax.lax.scan(step, state, (index, mask))
+        return state, losses, validation(state[0], X, Y, val)     # one call an epoch, not two
 
-    @jax.jit
-    def validation(p, X, Y, val):
-        r = forward(p, X[val]) - Y[val]
-        return jnp.mean(r * r)
-
-    return _Compiled(epoch), _Compiled(validation)
+    return _Compiled(epoch)
 
 
 def _use_compilation_cache(jax) -> None:
@@ -302,7 +303,7 @@ class _JaxEpochs:
         import jax
         self._jax = jax
         self.model, self.dtype = model, dtype
-        self._programs = _jax_programs()
+        self._epoch = _jax_programs()
         np_dtype = np.float64 if str(dtype).endswith("float64") else np.float32
         self._np_dtype = np_dtype
         with self._precision():
@@ -329,7 +330,7 @@ class _JaxEpochs:
         self._shapes = (self.X.shape, self.Y.shape, tuple((k, v.shape) for k, v in p.items()),
                         np.dtype(self._np_dtype).str)
 
-    def epoch(self, perm, batch_size: int) -> float:
+    def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
         perm = np.asarray(perm)
         n = len(perm)
         batch_size = min(batch_size, n)     # one batch of the whole set is not padded past it
@@ -339,19 +340,16 @@ class _JaxEpochs:
         mask = np.zeros(batches * batch_size, dtype=self._np_dtype)
         mask[:n] = 1.0
         with self._precision():
-            self.state, losses = self._programs[0](self._shapes + (batches, batch_size), self.state, self.X, self.Y, index.reshape(batches, -1),
-                                                   mask.reshape(batches, -1), self.learning_rate)
-        return float(np.asarray(losses, dtype=float).sum()) / n
+            if self._val is None:
+                self._val = self._on_device(val, np.int32)
+            self.state, losses, val_loss = self._epoch(self._shapes + (batches, batch_size, len(val)), self.state,
+                                                       self.X, self.Y, index.reshape(batches, -1),
+                                                       mask.reshape(batches, -1), self.learning_rate, self._val)
+        return float(np.asarray(losses, dtype=float).sum()) / n, float(val_loss)
 
     def set_learning_rate(self, learning_rate: float) -> None:
         with self._precision():
             self.learning_rate = self._on_device(learning_rate)
-
-    def validation_loss(self, val) -> float:
-        with self._precision():
-            if self._val is None:
-                self._val = self._on_device(val, np.int32)
-            return float(self._programs[1](self._shapes + (len(val),), self.state[0], self.X, self.Y, self._val))
 
     def weights(self):
         return self.state[0]                # immutable arrays: no copy needed
@@ -390,8 +388,7 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
         if schedule != "constant":
             run.set_learning_rate(learning_rate_at(schedule, learning_rate, epoch, max_epochs))
         perm = train[torch.randperm(len(train), generator=gen)]
-        train_loss = run.epoch(perm, batch_size)
-        val_loss = run.validation_loss(val)
+        train_loss, val_loss = run.epoch(perm, batch_size, val)
         if val_loss < best - 1e-7:
             best, best_weights, best_epoch, stale = val_loss, run.weights(), epoch, 0
         else:
