@@ -12,8 +12,10 @@ Adam's rate is constant in the tuned recipe; ``schedule="cosine"`` anneals it ov
 initial weights (PyTorch's, seeded), the same validation split and the same batch order
 (PyTorch's generator): only the arithmetic of an epoch differs.
 
-- ``"jax"`` (the default): each epoch's Adam steps are one XLA program (``jax.jit`` of a
-  ``lax.scan`` over the mini-batches), so no Python runs between steps. On the 2-core CPU
+- ``"jax"`` (the default): each epoch's Adam steps and its validation loss are one XLA program
+  (``jax.jit`` of a ``lax.scan`` over the mini-batches), so no Python runs between steps. Only a
+  last batch that is not full is padded (its masked rows add exact zeros); a batch size past
+  the training set is one batch of the set, as in PyTorch. On the 2-core CPU
   this was written on, a step of the tuned finger recipe (batch 32) took 0.25-0.33 ms,
   against 1.3 ms in PyTorch; the 5000-sample training, 32 s in PyTorch, took 6-9 s
   (``benchmarks/bench_core.py``). The program is compiled once per process and shape
