@@ -58,3 +58,26 @@ def test_the_cli_refuses_seeds_below_one_before_any_run(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "seeds must be a whole number >= 1" in captured.err and "tuning jacobian" not in captured.out
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("preset", ["default", "paper"])
+@pytest.mark.parametrize("name", ["adapj", "jacobian", "mpc"])
+def test_the_fingers_tuning_records_reproduce_their_winners_run(name, preset):
+    """The records under docs/tuning/ are what the code gives: each of the finger's readings'
+    AdapJ, Jacobian and MPC winners, run again as the procedure runs it, has its record's MAE to
+    1e-5 relative. A change in the last bits (a compiled step, another machine's BLAS) moved
+    these by 1e-14-1e-7 when the records were run again; a change of behaviour moves them by
+    more, and then the records and TUNED are to be run again (`softctl tune --controller all
+    --plant finger --preset P`). The manipulator's closed loops carry last-bit changes to
+    percents (README, "Tuning"), so its records are not checked so."""
+    import json
+    from pathlib import Path
+    reading = "finger" if preset == "default" else "finger_paper"
+    record = json.loads((Path(__file__).resolve().parent.parent / "docs" / "tuning" / reading
+                         / f"tuning_{name}.json").read_text())
+    winner = min(record["trials"], key=lambda t: t["mae_mm"])
+    params = {k: (tuple(v) if isinstance(v, list) else v) for k, v in winner["params"].items()}
+    plant = make_plant("finger", preset=preset)
+    controller = make_controller(name, plant, seed=0, **params)
+    mae = run(plant, controller, tuning_task(plant, plant.dt), seed=0).mae
+    assert mae == pytest.approx(winner["mae_mm"], rel=1e-5), (reading, name, params)
