@@ -66,7 +66,7 @@ def test_the_fingers_tuning_records_reproduce_their_winners_run(name, preset):
     """The records under docs/tuning/ are what the code gives: each of the finger's readings'
     AdapJ, Jacobian and MPC winners, run again as the procedure runs it, has its record's MAE to
     1e-5 relative. A change in the last bits (a compiled step, another machine's BLAS) moved
-    these by 1e-14-1e-7 when the records were run again; a change of behaviour moves them by
+    these by 1e-14 to 4e-7 when the records were run again; a change of behaviour moves them by
     more, and then the records and TUNED are to be run again (`softctl tune --controller all
     --plant finger --preset P`). The manipulator's closed loops carry last-bit changes to
     percents (README, "Tuning"), so its records are not checked so."""
