@@ -285,6 +285,43 @@ def test_a_batch_larger_than_the_training_set_is_the_whole_set(finger_data):
         assert np.array_equal(w, weights[1][name]), name
 
 
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+@pytest.mark.parametrize("patience, max_epochs", [(3, 40), (40, 13)])
+def test_short_epochs_run_several_to_a_call_as_one_at_a_time(finger_data, monkeypatch, schedule,
+                                                              patience, max_epochs):
+    """JAX's trainer runs epochs of fewer than _STEPS_PER_CALL steps several to a call: the same
+    training to the bit as one epoch a call, in float32, whether it stops early within a call
+    (patience 3 at a rate that overshoots) or runs to max_epochs (13: a last call of 5 padded to
+    8), with the rate constant or annealed."""
+    from softctl.controllers import rnn_training
+    X, Y = sequences(np.tanh(finger_data.s[:101] / 20.0), finger_data.a[:100])   # 76 train: one batch
+    several = []
+    real = rnn_training._JaxEpochs._run_several
+
+    def counted(self, planned, k, *args):
+        several.append(k)
+        return real(self, planned, k, *args)
+
+    monkeypatch.setattr(rnn_training._JaxEpochs, "_run_several", counted)
+    runs = []
+    for per_call in (rnn_training._STEPS_PER_CALL, 1):
+        monkeypatch.setattr(rnn_training, "_STEPS_PER_CALL", per_call)
+        model, report = rnn_training.train_network(
+            X, Y, 2, 1, hidden=8, layers=2, learning_rate=0.05, batch_size=128, max_epochs=max_epochs,
+            patience=patience, validation_fraction=0.2, seed=3, trainer="jax", schedule=schedule)
+        runs.append(({k: v.detach().numpy() for k, v in model.state_dict().items()}, report))
+        if per_call > 1:
+            assert several and set(several) == {8}
+            several.clear()
+    assert not several                                  # one at a time: no call ran several
+    (w_several, r_several), (w_one, r_one) = runs
+    assert r_one.epochs < max_epochs if patience == 3 else r_one.epochs == max_epochs
+    assert (r_several.epochs, r_several.best_epoch) == (r_one.epochs, r_one.best_epoch)
+    assert (r_several.train_loss, r_several.validation_loss) == (r_one.train_loss, r_one.validation_loss)
+    for name, w in w_one.items():
+        assert np.array_equal(w, w_several[name]), name
+
+
 def test_a_cosine_schedule_anneals_adams_rate_epoch_by_epoch(finger_data, monkeypatch):
     """``schedule="cosine"``: each epoch runs at ``learning_rate_at``'s rate, from the full rate
     down to near 0 at ``max_epochs`` (the rates the trainer was given, recorded); it trains

@@ -39,6 +39,7 @@ import contextlib
 import copy
 import functools
 import importlib.util
+import itertools
 import math
 import time
 import warnings
@@ -172,7 +173,20 @@ def sequences(s: np.ndarray, a: np.ndarray):
     return np.concatenate([S, A], axis=2), a[t]
 
 
-class _TorchEpochs:
+class _Epochs:
+    """What both trainers share: the epochs of a plan run one at a time (:meth:`epochs`)."""
+
+    def epochs(self, plan, batch_size: int, val):
+        """Run the epochs of ``plan``, an iterable of (training sequences in order, Adam's rate or
+        None to keep it) drawn as they are needed, and yield each one's mean training loss, its
+        validation loss and a function that gives its weights (to be called before the next)."""
+        for perm, learning_rate in plan:
+            if learning_rate is not None:
+                self.set_learning_rate(learning_rate)
+            yield (*self.epoch(perm, batch_size, val), self.weights)
+
+
+class _TorchEpochs(_Epochs):
     """Adam in PyTorch eager, one mini-batch at a time."""
 
     def __init__(self, model, X, Y, learning_rate: float, dtype):
@@ -248,24 +262,33 @@ def _jax_programs():
         r = forward(p, X[val]) - Y[val]
         return jnp.mean(r * r)
 
+    def step(learning_rate, X, Y, state, batch):     # PyTorch's Adam (no weight decay), term for term
+        p, m, v, t = state
+        idx, w = batch
+        loss, grad = jax.value_and_grad(batch_loss)(p, X[idx], Y[idx], w)
+        t = t + 1
+        m = jax.tree.map(lambda m, g: beta1 * m + (1 - beta1) * g, m, grad)
+        v = jax.tree.map(lambda v, g: beta2 * v + (1 - beta2) * g * g, v, grad)
+        step_size = learning_rate / (1 - beta1 ** t)
+        root_correction = jnp.sqrt(1 - beta2 ** t)
+        p = jax.tree.map(lambda p, m, v: p - step_size * m / (jnp.sqrt(v) / root_correction + eps),
+                         p, m, v)
+        return (p, m, v, t), loss * jnp.sum(w)
+
     @jax.jit
     def epoch(state, X, Y, index, mask, learning_rate, val):
-        def step(state, batch):         # PyTorch's Adam (no weight decay), term for term
-            p, m, v, t = state
-            idx, w = batch
-            loss, grad = jax.value_and_grad(batch_loss)(p, X[idx], Y[idx], w)
-            t = t + 1
-            m = jax.tree.map(lambda m, g: beta1 * m + (1 - beta1) * g, m, grad)
-            v = jax.tree.map(lambda v, g: beta2 * v + (1 - beta2) * g * g, v, grad)
-            step_size = learning_rate / (1 - beta1 ** t)
-            root_correction = jnp.sqrt(1 - beta2 ** t)
-            p = jax.tree.map(lambda p, m, v: p - step_size * m / (jnp.sqrt(v) / root_correction + eps),
-                             p, m, v)
-            return (p, m, v, t), loss * jnp.sum(w)
-        state, losses = jax.lax.scan(step, state, (index, mask))
+        state, losses = jax.lax.scan(functools.partial(step, learning_rate, X, Y), state, (index, mask))
         return state, losses, validation(state[0], X, Y, val)     # one call an epoch, not two
 
-    return _Compiled(epoch)
+    @jax.jit
+    def epochs(state, X, Y, index, mask, learning_rates, val):    # several epochs, and each one's weights
+        def one(state, planned):
+            index, mask, learning_rate = planned
+            state, losses = jax.lax.scan(functools.partial(step, learning_rate, X, Y), state, (index, mask))
+            return state, (losses, validation(state[0], X, Y, val), state[0])
+        return jax.lax.scan(one, state, (index, mask, learning_rates))
+
+    return _Compiled(epoch), _Compiled(epochs)
 
 
 def _use_compilation_cache(jax) -> None:
@@ -298,14 +321,20 @@ class _Compiled:
         return compiled(*args)
 
 
-class _JaxEpochs:
-    """Adam in JAX, each epoch one compiled program (:func:`_jax_programs`)."""
+# an epoch of fewer Adam steps than this shares its program's call with the next ones (a call costs
+# ~0.25 ms here, RNN_100's one-batch epoch ~1 ms): as many epochs as make about this many steps
+_STEPS_PER_CALL = 8
+
+
+class _JaxEpochs(_Epochs):
+    """Adam in JAX, each epoch one compiled program (:func:`_jax_programs`), or several short
+    epochs one program (:meth:`epochs`)."""
 
     def __init__(self, model, X, Y, learning_rate: float, dtype):
         import jax
         self._jax = jax
         self.model, self.dtype = model, dtype
-        self._epoch = _jax_programs()
+        self._epoch, self._several = _jax_programs()
         np_dtype = np.float64 if str(dtype).endswith("float64") else np.float32
         self._np_dtype = np_dtype
         with self._precision():
@@ -328,11 +357,13 @@ class _JaxEpochs:
         zeros = {k: self._on_device(np.zeros(v.shape)) for k, v in host.items()}
         self.state = (p, zeros, zeros, self._on_device(0.0))
         self.learning_rate = self._on_device(learning_rate)
+        self._rate = learning_rate          # the same, on the host
         self._val: Any = None               # the validation indices, on the device at first use
         self._shapes = (self.X.shape, self.Y.shape, tuple((k, v.shape) for k, v in p.items()),
                         np.dtype(self._np_dtype).str)
 
-    def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
+    def _batches(self, perm, batch_size: int):
+        """The epoch's mini-batches: indices and mask (1 real, 0 padding), each (batches, size)."""
         perm = np.asarray(perm)
         n = len(perm)
         batch_size = min(batch_size, n)     # one batch of the whole set is not padded past it
@@ -341,15 +372,58 @@ class _JaxEpochs:
         index[:n] = perm
         mask = np.zeros(batches * batch_size, dtype=self._np_dtype)
         mask[:n] = 1.0
+        return index.reshape(batches, -1), mask.reshape(batches, -1)
+
+    def _validation_indices(self, val):
+        if self._val is None:
+            self._val = self._on_device(val, np.int32)
+        return self._val
+
+    def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
+        index, mask = self._batches(perm, batch_size)
         with self._precision():
-            if self._val is None:
-                self._val = self._on_device(val, np.int32)
-            self.state, losses, val_loss = self._epoch(self._shapes + (batches, batch_size, len(val)), self.state,
-                                                       self.X, self.Y, index.reshape(batches, -1),
-                                                       mask.reshape(batches, -1), self.learning_rate, self._val)
-        return float(np.asarray(losses, dtype=float).sum()) / n, float(val_loss)
+            self.state, losses, val_loss = self._epoch(self._shapes + index.shape + (len(val),), self.state,
+                                                       self.X, self.Y, index, mask, self.learning_rate,
+                                                       self._validation_indices(val))
+        return float(np.asarray(losses, dtype=float).sum()) / len(perm), float(val_loss)
+
+    def epochs(self, plan, batch_size: int, val):
+        """:meth:`_Epochs.epochs`; epochs of fewer than ``_STEPS_PER_CALL`` steps run several to a
+        program's call (the same arithmetic as one at a time: a test). The epochs a call runs past
+        the stopping point are thrown away, as are the plan's entries drawn for them."""
+        plan = iter(plan)
+        for perm, learning_rate in plan:
+            k = max(1, _STEPS_PER_CALL // self._batches(perm, batch_size)[0].shape[0])
+            if k == 1:
+                if learning_rate is not None:
+                    self.set_learning_rate(learning_rate)
+                yield (*self.epoch(perm, batch_size, val), self.weights)
+            else:
+                yield from self._run_several([(perm, learning_rate), *itertools.islice(plan, k - 1)], k,
+                                             batch_size, val)
+
+    def _run_several(self, planned, k: int, batch_size: int, val):
+        real = len(planned)                 # the plan's last call may be short: padded, one program shape
+        planned = planned + planned[-1:] * (k - real)
+        rates = []
+        for _, learning_rate in planned:
+            self._rate = self._rate if learning_rate is None else learning_rate
+            rates.append(self._rate)
+        batches = [self._batches(perm, batch_size) for perm, _ in planned]
+        index, mask = np.stack([i for i, _ in batches]), np.stack([m for _, m in batches])
+        with self._precision():
+            self.state, (losses, val_losses, weights) = self._several(
+                self._shapes + index.shape + (len(val),), self.state, self.X, self.Y, index, mask,
+                self._on_device(rates), self._validation_indices(val))
+            self.learning_rate = self._on_device(self._rate)
+        losses, val_losses = np.asarray(losses, dtype=float), np.asarray(val_losses)
+        weights = {name: np.asarray(w) for name, w in weights.items()}       # views, no copies
+        for j in range(real):
+            yield (float(losses[j].sum()) / len(planned[j][0]), float(val_losses[j]),
+                   functools.partial(_epoch_weights, weights, j))
 
     def set_learning_rate(self, learning_rate: float) -> None:
+        self._rate = learning_rate
         with self._precision():
             self.learning_rate = self._on_device(learning_rate)
 
@@ -359,6 +433,11 @@ class _JaxEpochs:
     def finish(self, weights) -> None:
         torch = _torch()
         self.model.to(self.dtype).load_state_dict({k: torch.tensor(np.asarray(v)) for k, v in weights.items()})
+
+
+def _epoch_weights(weights: dict, j: int) -> dict:
+    """Epoch ``j``'s weights (copies) out of several epochs' stacked ones."""
+    return {name: w[j].copy() for name, w in weights.items()}
 
 
 def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: int, *, hidden: int,
@@ -386,13 +465,13 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     start = time.perf_counter()
     best, best_weights, best_epoch, stale, epoch = np.inf, None, 0, 0, 0
     train_loss = np.nan
-    for epoch in range(1, max_epochs + 1):
-        if schedule != "constant":
-            run.set_learning_rate(learning_rate_at(schedule, learning_rate, epoch, max_epochs))
-        perm = train[torch.randperm(len(train), generator=gen)]
-        train_loss, val_loss = run.epoch(perm, batch_size, val)
+    plan = ((train[torch.randperm(len(train), generator=gen)],          # drawn as the trainer needs them
+             None if schedule == "constant" else learning_rate_at(schedule, learning_rate, e, max_epochs))
+            for e in range(1, max_epochs + 1))
+    for epoch, (loss, val_loss, weights) in enumerate(run.epochs(plan, batch_size, val), 1):
+        train_loss = loss
         if val_loss < best - 1e-7:
-            best, best_weights, best_epoch, stale = val_loss, run.weights(), epoch, 0
+            best, best_weights, best_epoch, stale = val_loss, weights(), epoch, 0
         else:
             stale += 1
             if stale >= patience:
