@@ -13,7 +13,8 @@ initial weights (PyTorch's, seeded), the same validation split and the same batc
 (PyTorch's generator): only the arithmetic of an epoch differs.
 
 - ``"jax"`` (the default): each epoch's Adam steps and its validation loss are one XLA program
-  (``jax.jit`` of a ``lax.scan`` over the mini-batches), so no Python runs between steps. Only a
+  (``jax.jit`` of a ``lax.scan`` over the mini-batches), so no Python runs between steps; epochs
+  of fewer than ``_STEPS_PER_CALL`` steps (RNN_100's, of one batch) run several to a program. Only a
   last batch that is not full is padded (its masked rows add exact zeros); a batch size past
   the training set is one batch of the set, as in PyTorch. On the 2-core CPU
   this was written on, a step of the tuned finger recipe (batch 32) took 0.25-0.33 ms,
