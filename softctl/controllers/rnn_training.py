@@ -177,6 +177,17 @@ def sequences(s: np.ndarray, a: np.ndarray):
 class _Epochs:
     """What both trainers share: the epochs of a plan run one at a time (:meth:`epochs`)."""
 
+    def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
+        """One pass over the training sequences ``perm`` in order; the mean training loss, and
+        the loss on the validation sequences ``val`` after it."""
+        raise NotImplementedError
+
+    def set_learning_rate(self, learning_rate: float) -> None:
+        raise NotImplementedError
+
+    def weights(self):
+        raise NotImplementedError
+
     def epochs(self, plan, batch_size: int, val):
         """Run the epochs of ``plan``, an iterable of (training sequences in order, Adam's rate or
         None to keep it) drawn as they are needed, and yield each one's mean training loss, its
@@ -198,8 +209,6 @@ class _TorchEpochs(_Epochs):
         self.loss = torch.nn.MSELoss()
 
     def epoch(self, perm, batch_size: int, val) -> tuple[float, float]:
-        """One pass over the training sequences ``perm`` in order; the mean training loss, and
-        the loss on the validation sequences ``val`` after it."""
         self.model.train()
         total = 0.0
         for i in range(0, len(perm), batch_size):
