@@ -10,9 +10,9 @@ from softctl.runner import run
 from softctl.tuning import tune, tuning_task
 
 
-def direct(name, params, seed):
+def direct(name, params, seed, preset=None):
     """One candidate's run, made here as the procedure describes it."""
-    plant = make_plant("finger")
+    plant = make_plant("finger", preset=preset)
     controller = make_controller(name, plant, seed=seed, **params)
     return run(plant, controller, tuning_task(plant, plant.dt), seed=seed).mae
 
@@ -77,7 +77,5 @@ def test_the_fingers_tuning_records_reproduce_their_winners_run(name, preset):
                          / f"tuning_{name}.json").read_text())
     winner = min(record["trials"], key=lambda t: t["mae_mm"])
     params = {k: (tuple(v) if isinstance(v, list) else v) for k, v in winner["params"].items()}
-    plant = make_plant("finger", preset=preset)
-    controller = make_controller(name, plant, seed=0, **params)
-    mae = run(plant, controller, tuning_task(plant, plant.dt), seed=0).mae
+    mae = direct(name, params, 0, preset=preset)
     assert mae == pytest.approx(winner["mae_mm"], rel=1e-5), (reading, name, params)

@@ -340,6 +340,8 @@ class _JaxEpochs(_Epochs):
     """Adam in JAX, each epoch one compiled program (:func:`_jax_programs`), or several short
     epochs one program (:meth:`epochs`)."""
 
+    _rate: float                        # Adam's rate, on the host (:meth:`_use_rate`)
+
     def __init__(self, model, X, Y, learning_rate: float, dtype):
         import jax
         self._jax = jax
@@ -366,18 +368,23 @@ class _JaxEpochs(_Epochs):
         p = {k: self._on_device(v) for k, v in host.items()}
         zeros = {k: self._on_device(np.zeros(v.shape)) for k, v in host.items()}
         self.state = (p, zeros, zeros, self._on_device(0.0))
-        self.learning_rate = self._on_device(learning_rate)
-        self._rate = learning_rate          # the same, on the host
+        self._use_rate(learning_rate)
         self._val: Any = None               # the validation indices, on the device at first use
         self._shapes = (self.X.shape, self.Y.shape, tuple((k, v.shape) for k, v in p.items()),
                         np.dtype(self._np_dtype).str)
 
+    @staticmethod
+    def _batch_shape(n: int, batch_size: int) -> tuple[int, int]:
+        """(batches, rows) of an epoch over ``n`` sequences: one batch of the whole set is not
+        padded past it."""
+        batch_size = min(batch_size, n)
+        return -(-n // batch_size), batch_size
+
     def _batches(self, perm, batch_size: int):
-        """The epoch's mini-batches: indices and mask (1 real, 0 padding), each (batches, size)."""
+        """The epoch's mini-batches: indices and mask (1 real, 0 padding), each (batches, rows)."""
         perm = np.asarray(perm)
         n = len(perm)
-        batch_size = min(batch_size, n)     # one batch of the whole set is not padded past it
-        batches = -(-n // batch_size)
+        batches, batch_size = self._batch_shape(n, batch_size)
         index = np.zeros(batches * batch_size, dtype=np.int32)       # the last batch padded
         index[:n] = perm
         mask = np.zeros(batches * batch_size, dtype=self._np_dtype)
@@ -402,15 +409,16 @@ class _JaxEpochs(_Epochs):
         program's call (the same arithmetic as one at a time: a test). The epochs a call runs past
         the stopping point are thrown away, as are the plan's entries drawn for them."""
         plan = iter(plan)
-        for perm, learning_rate in plan:
-            k = max(1, _STEPS_PER_CALL // self._batches(perm, batch_size)[0].shape[0])
-            if k == 1:
-                if learning_rate is not None:
-                    self.set_learning_rate(learning_rate)
-                yield (*self.epoch(perm, batch_size, val), self.weights)
-            else:
-                yield from self._run_several([(perm, learning_rate), *itertools.islice(plan, k - 1)], k,
-                                             batch_size, val)
+        first = next(plan, None)
+        if first is None:
+            return
+        plan = itertools.chain([first], plan)
+        k = max(1, _STEPS_PER_CALL // self._batch_shape(len(first[0]), batch_size)[0])   # the same each epoch
+        if k == 1:
+            yield from super().epochs(plan, batch_size, val)
+            return
+        for planned in iter(lambda: list(itertools.islice(plan, k)), []):
+            yield from self._run_several(planned, k, batch_size, val)
 
     def _run_several(self, planned, k: int, batch_size: int, val):
         real = len(planned)                 # the plan's last call may be short: padded, one program shape
@@ -425,7 +433,7 @@ class _JaxEpochs(_Epochs):
             self.state, (losses, val_losses, weights) = self._several(
                 self._shapes + index.shape + (len(val),), self.state, self.X, self.Y, index, mask,
                 self._on_device(rates), self._validation_indices(val))
-            self.learning_rate = self._on_device(self._rate)
+        self._use_rate(self._rate)          # the rate the plan has reached, for what follows
         losses, val_losses = np.asarray(losses, dtype=float), np.asarray(val_losses)
         weights = {name: np.asarray(w) for name, w in weights.items()}       # views, no copies
         for j in range(real):
@@ -433,6 +441,10 @@ class _JaxEpochs(_Epochs):
                    functools.partial(_epoch_weights, weights, j))
 
     def set_learning_rate(self, learning_rate: float) -> None:
+        self._use_rate(learning_rate)
+
+    def _use_rate(self, learning_rate: float) -> None:
+        """Adam's rate from now on: ``_rate`` on the host, ``learning_rate`` on the device."""
         self._rate = learning_rate
         with self._precision():
             self.learning_rate = self._on_device(learning_rate)
