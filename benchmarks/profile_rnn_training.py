@@ -1,0 +1,156 @@
+"""Where the RNN's training time goes: a profile of the tuned finger recipe's compiled epochs.
+
+    python benchmarks/profile_rnn_training.py            # ~1 min
+    python benchmarks/profile_rnn_training.py --keep DIR # also keep the trace (open it in ui.perfetto.dev)
+
+The RNN's training (issue 16's "RNN training, 5000 samples" row) runs each epoch as one XLA
+program (:mod:`softctl.controllers.rnn_training`), so ``python -m cProfile`` sees one call an
+epoch and nothing inside it. This benchmark looks inside, two ways, both on ``softctl run``'s
+path (``make_controller("rnn", finger, data=...)``, the tuned options; only ``batch_size`` and
+``max_epochs`` set here: ``RNN.fit`` as ``make_controller`` calls it):
+
+1. **Batch size.** An epoch over the same 3996 training sequences in mini-batches of 8 .. 256
+   (8 epochs each, the median of 3 trainings): the rows are the same at every batch size, the
+   number of Adam steps is not. A least-squares fit of ``epoch = a x steps + C`` over the
+   batches up to the tuned 32 splits the tuned recipe's epoch (125 steps of 32) into what every
+   step costs whatever its size (``a``: the ~200 operations a step's program runs, each
+   dispatched, the small ones' whole cost) and the rest (``C``: the rows' arithmetic and the
+   validation loss). Past 32 a row's cost changes with the step's size, and the fit is not made there.
+2. **XLA's own profile** (:func:`jax.profiler.trace`, its Perfetto trace read here) of 4 epochs
+   of the tuned recipe: every operation of the epoch's program, by kind, per Adam step. The
+   profiler slows the epoch (both times are printed): it adds to each operation, so the shares
+   of the many small ones are read high and the products' share low.
+
+The machine is shared and noisy: read the figures against each other within the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gzip
+import json
+import os
+import re
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import softctl
+from softctl.controllers import RNN
+from softctl.controllers.defaults import RNN_DEFAULTS
+from softctl.experiment import reading, tuned
+from softctl.models import PseudoRigidFinger
+
+BATCHES = (8, 16, 32, 64, 128, 256)
+TUNED_BATCH = 32
+
+# an operation of the epoch's program, by its name in XLA's trace (the name of its fusion or thunk)
+KINDS = (("matrix products (dot, YNNPACK fusions)", re.compile(r"^(dot|dot_general|ynn_fusion)\b")),
+         ("data movement (copy, concatenate, pad, gather, slice)",
+          re.compile(r"^(copy|concatenate|pad|gather|slice|bitcast|dynamic)")),
+         ("elementwise (gates, loss, Adam's update: loop fusions)", re.compile(r"^(\w+_fusion|wrapped_)")))
+
+
+def epoch_seconds(finger, data, batch_size: int, epochs: int) -> tuple[float, int]:
+    """A new training's seconds per epoch (its ``fit_time_ms``, compiling apart) and its epochs:
+    ``RNN.fit`` with the reading's tuned options, as ``make_controller`` calls it (which keeps a
+    network it trained for the rest of the process: here each call trains)."""
+    options = {**tuned(reading(finger), "rnn"), "batch_size": batch_size, "max_epochs": epochs}
+    rnn = RNN.fit(data, RNN_DEFAULTS.n_samples, seed=0, **options)
+    return rnn.report.seconds / rnn.report.epochs, rnn.report.epochs
+
+
+def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
+    rows = []
+    n_train = None
+    print(f"1. Epoch time against batch size ({epochs} epochs a training, the median of {repeats} trainings)")
+    print(f"{'batch':>7} {'steps':>6} {'ms/epoch':>9} {'us/step':>8}")
+    for batch in BATCHES:
+        seconds = statistics.median(epoch_seconds(finger, data, batch, epochs)[0] for _ in range(repeats))
+        if n_train is None:
+            n_train = _training_sequences(data)
+        steps = -(-n_train // batch)
+        rows.append((steps, seconds))
+        print(f"{batch:>7} {steps:>6} {seconds * 1e3:>9.2f} {seconds / steps * 1e6:>8.1f}")
+    steps, seconds = np.array(rows, dtype=float).T
+    small = np.array(BATCHES) <= TUNED_BATCH     # where a row's arithmetic costs about the same at each size
+    (a, C), *_ = np.linalg.lstsq(np.column_stack([steps[small], np.ones(small.sum())]), seconds[small], rcond=None)
+    tuned_steps = -(-n_train // TUNED_BATCH)
+    epoch = a * tuned_steps + C
+    print(f"the fastest epoch: batch {BATCHES[int(np.argmin(seconds))]}")
+    print(f"fit over batches <= {TUNED_BATCH}: epoch = a x steps + C, a = {a * 1e6:.0f} us a step whatever its "
+          f"size, C = {C * 1e3:.1f} ms an epoch for its rows")
+    print(f"the tuned recipe's epoch ({tuned_steps} steps of {TUNED_BATCH}): {epoch * 1e3:.1f} ms = "
+          f"{a * tuned_steps * 1e3:.1f} ms of steps as steps ({a * tuned_steps / epoch:.0%}) + "
+          f"{C * 1e3:.1f} ms of rows ({C / epoch:.0%})\n")
+
+
+def _training_sequences(data) -> int:
+    """The training split's size, as :func:`softctl.controllers.rnn_training.train_network` makes it."""
+    from softctl.controllers.rnn_training import sequences
+    n = len(sequences(data.s, data.a)[0])
+    return n - max(1, int(round(RNN_DEFAULTS.validation_fraction * n)))
+
+
+def xla_profile(finger, data, folder: Path, epochs: int = 4) -> None:
+    import jax
+    epoch_seconds(finger, data, TUNED_BATCH, 1)              # compiled before the trace
+    plain, _ = epoch_seconds(finger, data, TUNED_BATCH, epochs)
+    options = jax.profiler.ProfileOptions()
+    options.python_tracer_level = 0       # Python's calls would crowd out XLA's operations
+    with jax.profiler.trace(str(folder), create_perfetto_trace=True, profiler_options=options):
+        profiled, ran = epoch_seconds(finger, data, TUNED_BATCH, epochs)
+    trace = next(folder.rglob("perfetto_trace.json.gz"))
+    events = json.load(gzip.open(trace))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    spans = [e for e in events if e.get("ph") == "X" and "dur" in e]
+    loops = [e for e in spans if e["name"].startswith("while")]
+    loop_us = sum(e["dur"] for e in loops)
+    steps = ran * -(-_training_sequences(data) // TUNED_BATCH)
+    by_kind = collections.defaultdict(lambda: [0.0, 0])
+    ops_us = 0.0
+    for e in spans:                       # the epoch programs' operations (the validation loss's too)
+        name = e["name"]
+        kind = next((label for label, pattern in KINDS if pattern.match(name)), None)
+        if kind is None:
+            continue
+        by_kind[kind][0] += e["dur"]
+        by_kind[kind][1] += 1
+        ops_us += e["dur"]
+    print(f"2. XLA's profile of {ran} epochs of the tuned recipe ({steps} Adam steps): an epoch "
+          f"{plain * 1e3:.1f} ms unprofiled, {profiled * 1e3:.1f} ms profiled")
+    print(f"{'operations':<56} {'per step':>9} {'us/step':>8} {'share':>6}")
+    for label, _ in KINDS:
+        us, count = by_kind[label]
+        print(f"{label:<56} {count / steps:>9.1f} {us / steps:>8.1f} {us / ops_us:>6.0%}")
+    print(f"{'all of them (the while loops: ' + format(loop_us / steps, '.1f') + ' us a step)':<56} "
+          f"{sum(c for _, c in by_kind.values()) / steps:>9.1f} {ops_us / steps:>8.1f}")
+    print(f"trace: {trace}")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--keep", metavar="DIR", help="write the profiler's trace here (kept)")
+    args = parser.parse_args(argv)
+    os.environ["SOFTCTL_NO_CACHE"] = "1"          # train, not load an earlier training
+    finger = PseudoRigidFinger()
+    data = softctl.babble(finger, 5000, seed=0)
+    start = time.perf_counter()
+    batch_sweep(finger, data)
+    if args.keep:
+        folder = Path(args.keep)
+        folder.mkdir(parents=True, exist_ok=True)
+        xla_profile(finger, data, folder)
+    else:
+        with tempfile.TemporaryDirectory() as folder:
+            xla_profile(finger, data, Path(folder))
+    print(f"({time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
