@@ -52,7 +52,8 @@ TUNED_BATCH = 32
 KINDS = (("matrix products (dot, YNNPACK fusions)", re.compile(r"^(dot|dot_general|ynn_fusion)\b")),
          ("data movement (copy, concatenate, pad, gather, slice)",
           re.compile(r"^(copy|concatenate|pad|gather|slice|bitcast|dynamic)")),
-         ("elementwise (gates, loss, Adam's update: loop fusions)", re.compile(r"^(\w+_fusion|wrapped_)")))
+         ("elementwise (gates, loss, Adam's update: loop fusions)", re.compile(r"^(\w+_fusion|wrapped_)")),
+         ("other operations", re.compile(r"^(?!while)[a-z][a-z0-9_\-]*\.\d+$")))   # an HLO name: word.N
 
 
 def epoch_seconds(finger, data, batch_size: int, epochs: int) -> tuple[float, int]:
@@ -96,7 +97,7 @@ def _training_sequences(data) -> int:
     return n - max(1, int(round(RNN_DEFAULTS.validation_fraction * n)))
 
 
-def xla_profile(finger, data, folder: Path, epochs: int = 4) -> None:
+def xla_profile(finger, data, folder: Path, keep: bool, epochs: int = 4) -> None:
     import jax
     epoch_seconds(finger, data, TUNED_BATCH, 1)              # compiled before the trace
     plain, _ = epoch_seconds(finger, data, TUNED_BATCH, epochs)
@@ -121,6 +122,9 @@ def xla_profile(finger, data, folder: Path, epochs: int = 4) -> None:
         by_kind[kind][0] += e["dur"]
         by_kind[kind][1] += 1
         ops_us += e["dur"]
+    if not ops_us:
+        raise SystemExit(f"no XLA operation found in the trace {trace}: this JAX's profiler names them "
+                         "otherwise than KINDS expects")
     print(f"2. XLA's profile of {ran} epochs of the tuned recipe ({steps} Adam steps): an epoch "
           f"{plain * 1e3:.1f} ms unprofiled, {profiled * 1e3:.1f} ms profiled")
     print(f"{'operations':<56} {'per step':>9} {'us/step':>8} {'share':>6}")
@@ -129,7 +133,8 @@ def xla_profile(finger, data, folder: Path, epochs: int = 4) -> None:
         print(f"{label:<56} {count / steps:>9.1f} {us / steps:>8.1f} {us / ops_us:>6.0%}")
     print(f"{'all of them (the while loops: ' + format(loop_us / steps, '.1f') + ' us a step)':<56} "
           f"{sum(c for _, c in by_kind.values()) / steps:>9.1f} {ops_us / steps:>8.1f}")
-    print(f"trace: {trace}")
+    if keep:
+        print(f"trace: {trace} (ui.perfetto.dev opens it)")
 
 
 def main(argv=None) -> None:
@@ -145,10 +150,10 @@ def main(argv=None) -> None:
     if args.keep:
         folder = Path(args.keep)
         folder.mkdir(parents=True, exist_ok=True)
-        xla_profile(finger, data, folder)
+        xla_profile(finger, data, folder, keep=True)
     else:
         with tempfile.TemporaryDirectory() as folder:
-            xla_profile(finger, data, Path(folder))
+            xla_profile(finger, data, Path(folder), keep=False)
     print(f"({time.perf_counter() - start:.0f} s)")
 
 
