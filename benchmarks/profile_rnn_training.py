@@ -1,11 +1,11 @@
 """Where the RNN's training time goes: a profile of the tuned finger recipe's compiled epochs.
 
-    python benchmarks/profile_rnn_training.py            # ~1 min
+    python benchmarks/profile_rnn_training.py            # ~40 s
     python benchmarks/profile_rnn_training.py --keep DIR # also keep the trace (open it in ui.perfetto.dev)
 
 The RNN's training (issue 16's "RNN training, 5000 samples" row) runs each epoch as one XLA
 program (:mod:`softctl.controllers.rnn_training`), so ``python -m cProfile`` sees one call an
-epoch and nothing inside it. This benchmark looks inside, two ways, both on ``softctl run``'s
+epoch and nothing inside it. This benchmark looks inside, three ways, on ``softctl run``'s
 path (``make_controller("rnn", finger, data=...)``, the tuned options; only ``batch_size`` and
 ``max_epochs`` set here: ``RNN.fit`` as ``make_controller`` calls it):
 
@@ -20,6 +20,12 @@ path (``make_controller("rnn", finger, data=...)``, the tuned options; only ``ba
    of the tuned recipe: every operation of the epoch's program, by kind, per Adam step. The
    profiler slows the epoch (both times are printed): it adds to each operation, so the shares
    of the many small ones are read high and the products' share low.
+3. **The products alone.** The tuned recipe's whole training (its epochs, its time), and a
+   program of nothing but its matrix products (the same shapes, as many a step, and the validation
+   loss's), timed epoch for epoch: what the training would take if nothing but its products cost
+   anything. Twice: a step's products free to run at once (on both cores), and one after another.
+   A step's are mostly one after another: the time steps of each layer, the layers, then the
+   backward pass in reverse; only its weights' gradients can run beside the rest.
 
 The machine is shared and noisy: read the figures against each other within the run.
 """
@@ -42,6 +48,7 @@ import numpy as np
 import softctl
 from softctl.controllers import RNN
 from softctl.controllers.defaults import RNN_DEFAULTS
+from softctl.controllers.rnn_training import SEQUENCE_LENGTH, sequences
 from softctl.experiment import reading, tuned
 from softctl.models import PseudoRigidFinger
 
@@ -92,7 +99,6 @@ def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
 
 def _training_sequences(data) -> int:
     """The training split's size, as :func:`softctl.controllers.rnn_training.train_network` makes it."""
-    from softctl.controllers.rnn_training import sequences
     n = len(sequences(data.s, data.a)[0])
     return n - max(1, int(round(RNN_DEFAULTS.validation_fraction * n)))
 
@@ -137,6 +143,86 @@ def xla_profile(finger, data, folder: Path, keep: bool, epochs: int = 4) -> None
         print(f"trace: {trace} (ui.perfetto.dev opens it)")
 
 
+def products(rows: int, n_in: int, hidden: int, layers: int, n_out: int, length: int, train: bool):
+    """The matrix products (M, K, N) of one pass of ``rows`` sequences through the network, as
+    the epoch's program runs them (:func:`softctl.controllers.rnn_training._jax_programs`'s
+    ``forward``, XLA's merging of a weight's gradients over the time steps into one product):
+    forward, and with ``train`` its gradient (the data's own gradient left out)."""
+    gates, out = 4 * hidden, []
+    for layer in range(layers):
+        n = n_in if layer == 0 else hidden
+        out += [(rows * length, n, gates)] + [(rows, hidden, gates)] * (length - 1)
+        if train:
+            out += [(rows, gates, hidden)] * (length - 1) + [(gates, rows * (length - 1), hidden),
+                                                             (gates, rows * length, n)]
+            out += [(rows * length, gates, n)] if layer > 0 else []
+    out += [(rows, hidden, n_out)] + ([(n_out, rows, hidden), (rows, n_out, hidden)] if train else [])
+    return out
+
+
+def products_floor(finger, data) -> None:
+    """The tuned recipe's training with nothing but its matrix products: a program of only them,
+    epoch for epoch, beside the training itself (its epochs), in the same run."""
+    import jax
+    import jax.numpy as jnp
+
+    options = tuned(reading(finger), "rnn")
+    rnn = RNN.fit(data, RNN_DEFAULTS.n_samples, seed=0, **options)
+    epochs, n_train = rnn.report.epochs, _training_sequences(data)
+    n_val = len(sequences(data.s, data.a)[0]) - n_train
+    batch, hidden, layers = options.get("batch_size", RNN_DEFAULTS.batch_size), RNN_DEFAULTS.hidden, RNN_DEFAULTS.layers
+    steps = -(-n_train // batch)
+    dims = (data.s.shape[1] + data.a.shape[1], hidden, layers, data.a.shape[1], SEQUENCE_LENGTH)
+    step_products = products(batch, dims[0], dims[1], dims[2], dims[3], dims[4], train=True)
+    val_products = products(n_val, dims[0], dims[1], dims[2], dims[3], dims[4], train=False)
+    flops = lambda ps: sum(2 * m * k * n for m, k, n in ps)              # noqa: E731
+    rng = np.random.default_rng(0)
+
+    def operands(ps):
+        return [(jnp.asarray(rng.uniform(-1, 1, (m, k)), jnp.float32), jnp.asarray(rng.uniform(-1, 1, (k, n)), jnp.float32))
+                for m, k, n in ps]
+
+    def program(chained: bool):
+        # each product's left operand takes a scalar in one element (an in-place update of a buffer
+        # the loop carries), so that XLA can neither hoist a product out of the loop nor drop it:
+        # the last step's (the step's products free to run at once, on both cores), or the product
+        # before's (one after another, as a step's forward and backward mostly are)
+        @jax.jit
+        def epoch(train_ops, val_ops):
+            def step(carry, _):
+                lefts, s = carry
+                new, total = [], jnp.float32(0)
+                for a, (_, b) in zip(lefts, train_ops):
+                    a = a.at[0, 0].set(total * 1e-30 + s if chained else s)
+                    total = total + (a @ b)[0, 0]
+                    new.append(a)
+                return (new, total * 1e-30), None
+            (_, s), _ = jax.lax.scan(step, ([a for a, _ in train_ops], jnp.float32(0)), None, length=steps)
+            return s + sum(((a @ b)[0, 0] for a, b in val_ops), jnp.float32(0)) * 1e-30
+        return epoch
+
+    train_ops, val_ops = operands(step_products), operands(val_products)
+    per_epoch = {}
+    for chained in (False, True):
+        epoch = program(chained)
+        epoch(train_ops, val_ops).block_until_ready()
+        times = []
+        for _ in range(20):
+            t = time.perf_counter()
+            epoch(train_ops, val_ops).block_until_ready()
+            times.append(time.perf_counter() - t)
+        per_epoch[chained] = statistics.median(times)
+    total = flops(step_products) * steps + flops(val_products)
+    print(f"3. The products alone: {len(step_products)} a step ({flops(step_products) / 1e6:.2f} MFLOP) and "
+          f"{len(val_products)} for the validation loss ({flops(val_products) / 1e6:.1f} MFLOP), "
+          f"{total / 1e9:.2f} GFLOP an epoch")
+    for chained, label in ((False, "a step's products at once"), (True, "one after another")):
+        seconds = per_epoch[chained]
+        print(f"a program of only them, {label}: {seconds * 1e3:.1f} ms an epoch ({total / seconds / 1e9:.0f} "
+              f"GFLOP/s), {seconds * epochs:.2f} s for the training's {epochs} epochs")
+    print(f"the training itself, in this run: {rnn.report.seconds:.2f} s; the goal: 3 s")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -154,6 +240,8 @@ def main(argv=None) -> None:
     else:
         with tempfile.TemporaryDirectory() as folder:
             xla_profile(finger, data, Path(folder), keep=False)
+    print()
+    products_floor(finger, data)
     print(f"({time.perf_counter() - start:.0f} s)")
 
 
