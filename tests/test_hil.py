@@ -774,38 +774,54 @@ def test_a_frame_a_stalled_rig_held_back_past_the_action_is_never_its_response(t
     from softctl.hil.rig import RigPlant
     from softctl.hil.tracker import UdpTracker, pack_datagram
 
-    tracker = UdpTracker("127.0.0.1", 0)
-    t0, period, n, h = time.monotonic() + 0.05, 0.05, 80, 50
-    captures = t0 + period * np.arange(n)
-    sends = captures + 0.0002
-    sends[h - 1], sends[h], sends[h + 1] = captures[h - 1] + 0.020, captures[h] + 0.040, captures[h] + 0.066
-    stall = (captures[h] + 0.035, captures[h] + 0.048)      # when the board is slow to reply
+    period, n, h = 0.05, 80, 50
 
-    def stream():
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            for i in range(n):
-                while time.monotonic() < sends[i]:
-                    time.sleep(max(0.0, min(sends[i] - time.monotonic() - 0.001, 0.01)))
-                s.sendto(pack_datagram(i + 1, 1000.0 + captures[i], 1.0, 2.0), tracker.address)
+    def run(folder):
+        folder.mkdir()
+        tracker = UdpTracker("127.0.0.1", 0)
+        t0 = time.monotonic() + 0.05
+        captures = t0 + period * np.arange(n)
+        sends = captures + 0.0002
+        sends[h - 1], sends[h], sends[h + 1] = captures[h - 1] + 0.020, captures[h] + 0.040, captures[h] + 0.066
+        stall = (captures[h] + 0.035, captures[h] + 0.048)      # when the board is slow to reply
 
-    class SlowValves(FakeValves):
-        def send(self, setpoints):
-            if stall[0] < time.monotonic() < stall[1]:
-                time.sleep(0.015)
-            return super().send(setpoints)
+        def stream():
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for i in range(n):
+                    while time.monotonic() < sends[i]:
+                        time.sleep(max(0.0, min(sends[i] - time.monotonic() - 0.001, 0.01)))
+                    s.sendto(pack_datagram(i + 1, 1000.0 + captures[i], 1.0, 2.0), tracker.address)
 
-    thread = threading.Thread(target=stream, daemon=True)
-    thread.start()
-    rig = RigPlant(SlowValves(), tracker, dt=period, settle=0.4, pacing="tracker", max_dropouts=100,
-                   origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6), log=tmp_path / "log.jsonl")
-    rig.reset()
-    while time.monotonic() < captures[-1] - 2 * period:
-        rig.step([0.0, 0.0])
-    timing = rig.timing()
-    rig.close()
-    thread.join()
-    tracker.close()
-    samples = read_log(tmp_path / "log.jsonl")["samples"]
+        class SlowValves(FakeValves):
+            def send(self, setpoints):
+                if stall[0] < time.monotonic() < stall[1]:
+                    time.sleep(0.015)
+                return super().send(setpoints)
+
+        thread = threading.Thread(target=stream, daemon=True)
+        thread.start()
+        rig = RigPlant(SlowValves(), tracker, dt=period, settle=0.4, pacing="tracker", max_dropouts=100,
+                       origin=(0.0, 0.0), max_speed=None, workspace=(-1e6, 1e6), log=folder / "log.jsonl")
+        rig.reset()
+        while time.monotonic() < captures[-1] - 2 * period:
+            rig.step([0.0, 0.0])
+        timing = rig.timing()
+        rig.close()
+        thread.join()
+        tracker.close()
+        samples = read_log(folder / "log.jsonl")["samples"]
+        return captures, samples, timing
+
+    # The scenario leaves the loop itself 5 ms: its action on H-1 goes out 20 ms after H-1's
+    # capture (H-1's own delay), and half a period (25 ms) would make it late, by the rig's rule.
+    # A stall of this machine's beyond that (one CI run: H a "late" dropout too) is the rule at
+    # work, not the fault this test is about, and the run is made again, up to three times in all;
+    # the last run's is checked whatever it was, so a loop at fault fails.
+    for attempt in range(3):
+        captures, samples, timing = run(tmp_path / f"run{attempt}")
+        own = [s["frame"] for s in samples if s["frame"] != h + 3 and (s["lateness_ms"] or 0) > 0.5 * period * 1e3]
+        if not own:
+            break
     valid = [s for s in samples if s["valid"]]
     early = [(s["frame"], s["sent_time"] - captures[s["frame"] - 1]) for s in valid
              if captures[s["frame"] - 1] < s["sent_time"]]
