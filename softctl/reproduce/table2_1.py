@@ -108,9 +108,11 @@ def fig_2_2(path: Path) -> Path:
             xs = np.linspace(lo, hi, 20)
             ax.plot(xs, f(p) - p / 3 * (xs - p), "b:", lw=2)
             ax.plot(p, f(p), "bo", ms=4)
-        err = np.mean(np.abs(f(x) - np.piecewise(
-            x, [(x >= lo) & (x <= hi) for lo, hi in zip(edges[:-1], edges[1:])],
-            [lambda xs, p=p: f(p) - p / 3 * (xs - p) for p in points])))  # type: ignore[call-overload]
+        approximation = np.zeros_like(x)     # each x by its piece's line (a shared edge: the later piece)
+        for p, lo, hi in zip(points, edges[:-1], edges[1:]):
+            inside = (x >= lo) & (x <= hi)
+            approximation[inside] = f(p) - p / 3 * (x[inside] - p)
+        err = np.mean(np.abs(f(x) - approximation))
         ax.set_title(f"({label}) {n} linear functions, mean error {err * 1e3:.1f}e-3")
         ax.set_xlabel("x")
         ax.grid(alpha=0.3)
