@@ -53,7 +53,12 @@ from softctl.experiment import reading, tuned
 from softctl.models import PseudoRigidFinger
 
 BATCHES = (8, 16, 32, 64, 128, 256)
-TUNED_BATCH = 32
+
+
+def recipe(finger) -> dict:
+    """The RNN's options for the finger's reading: its defaults, with the tuned ones over them."""
+    return {"batch_size": RNN_DEFAULTS.batch_size, "hidden": RNN_DEFAULTS.hidden, "layers": RNN_DEFAULTS.layers,
+            **tuned(reading(finger), "rnn")}
 
 # an operation of the epoch's program, by its name in XLA's trace (the name of its fusion or thunk)
 KINDS = (("matrix products (dot, YNNPACK fusions)", re.compile(r"^(dot|dot_general|ynn_fusion)\b")),
@@ -67,12 +72,13 @@ def epoch_seconds(finger, data, batch_size: int, epochs: int) -> tuple[float, in
     """A new training's seconds per epoch (its ``fit_time_ms``, compiling apart) and its epochs:
     ``RNN.fit`` with the reading's tuned options, as ``make_controller`` calls it (which keeps a
     network it trained for the rest of the process: here each call trains)."""
-    options = {**tuned(reading(finger), "rnn"), "batch_size": batch_size, "max_epochs": epochs}
+    options = {**recipe(finger), "batch_size": batch_size, "max_epochs": epochs}
     rnn = RNN.fit(data, RNN_DEFAULTS.n_samples, seed=0, **options)
     return rnn.report.seconds / rnn.report.epochs, rnn.report.epochs
 
 
 def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
+    tuned_batch = recipe(finger)["batch_size"]
     rows = []
     n_train = None
     print(f"1. Epoch time against batch size ({epochs} epochs a training, the median of {repeats} trainings)")
@@ -85,14 +91,14 @@ def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
         rows.append((steps, seconds))
         print(f"{batch:>7} {steps:>6} {seconds * 1e3:>9.2f} {seconds / steps * 1e6:>8.1f}")
     steps, seconds = np.array(rows, dtype=float).T
-    small = np.array(BATCHES) <= TUNED_BATCH     # where a row's arithmetic costs about the same at each size
+    small = np.array(BATCHES) <= tuned_batch     # where a row's arithmetic costs about the same at each size
     (a, C), *_ = np.linalg.lstsq(np.column_stack([steps[small], np.ones(small.sum())]), seconds[small], rcond=None)
-    tuned_steps = -(-n_train // TUNED_BATCH)
+    tuned_steps = -(-n_train // tuned_batch)
     epoch = a * tuned_steps + C
     print(f"the fastest epoch: batch {BATCHES[int(np.argmin(seconds))]}")
-    print(f"fit over batches <= {TUNED_BATCH}: epoch = a x steps + C, a = {a * 1e6:.0f} us a step whatever its "
+    print(f"fit over batches <= {tuned_batch}: epoch = a x steps + C, a = {a * 1e6:.0f} us a step whatever its "
           f"size, C = {C * 1e3:.1f} ms an epoch for its rows")
-    print(f"the tuned recipe's epoch ({tuned_steps} steps of {TUNED_BATCH}): {epoch * 1e3:.1f} ms = "
+    print(f"the tuned recipe's epoch ({tuned_steps} steps of {tuned_batch}): {epoch * 1e3:.1f} ms = "
           f"{a * tuned_steps * 1e3:.1f} ms of steps as steps ({a * tuned_steps / epoch:.0%}) + "
           f"{C * 1e3:.1f} ms of rows ({C / epoch:.0%})\n")
 
@@ -105,19 +111,20 @@ def _training_sequences(data) -> int:
 
 def xla_profile(finger, data, folder: Path, keep: bool, epochs: int = 4) -> None:
     import jax
-    epoch_seconds(finger, data, TUNED_BATCH, 1)              # compiled before the trace
-    plain, _ = epoch_seconds(finger, data, TUNED_BATCH, epochs)
+    tuned_batch = recipe(finger)["batch_size"]
+    epoch_seconds(finger, data, tuned_batch, 1)              # compiled before the trace
+    plain, _ = epoch_seconds(finger, data, tuned_batch, epochs)
     options = jax.profiler.ProfileOptions()
     options.python_tracer_level = 0       # Python's calls would crowd out XLA's operations
     with jax.profiler.trace(str(folder), create_perfetto_trace=True, profiler_options=options):
-        profiled, ran = epoch_seconds(finger, data, TUNED_BATCH, epochs)
+        profiled, ran = epoch_seconds(finger, data, tuned_batch, epochs)
     trace = next(folder.rglob("perfetto_trace.json.gz"))
     events = json.load(gzip.open(trace))
     events = events["traceEvents"] if isinstance(events, dict) else events
     spans = [e for e in events if e.get("ph") == "X" and "dur" in e]
     loops = [e for e in spans if e["name"].startswith("while")]
     loop_us = sum(e["dur"] for e in loops)
-    steps = ran * -(-_training_sequences(data) // TUNED_BATCH)
+    steps = ran * -(-_training_sequences(data) // tuned_batch)
     by_kind = collections.defaultdict(lambda: [0.0, 0])
     ops_us = 0.0
     for e in spans:                       # the epoch programs' operations (the validation loss's too)
@@ -166,11 +173,11 @@ def products_floor(finger, data) -> None:
     import jax
     import jax.numpy as jnp
 
-    options = tuned(reading(finger), "rnn")
+    options = recipe(finger)
     rnn = RNN.fit(data, RNN_DEFAULTS.n_samples, seed=0, **options)
     epochs, n_train = rnn.report.epochs, _training_sequences(data)
     n_val = len(sequences(data.s, data.a)[0]) - n_train
-    batch, hidden, layers = options.get("batch_size", RNN_DEFAULTS.batch_size), RNN_DEFAULTS.hidden, RNN_DEFAULTS.layers
+    batch, hidden, layers = options["batch_size"], options["hidden"], options["layers"]
     steps = -(-n_train // batch)
     dims = (data.s.shape[1] + data.a.shape[1], hidden, layers, data.a.shape[1], SEQUENCE_LENGTH)
     step_products = products(batch, dims[0], dims[1], dims[2], dims[3], dims[4], train=True)
