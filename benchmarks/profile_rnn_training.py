@@ -48,7 +48,7 @@ import numpy as np
 import softctl
 from softctl.controllers import RNN
 from softctl.controllers.defaults import RNN_DEFAULTS
-from softctl.controllers.rnn_training import SEQUENCE_LENGTH, sequences
+from softctl.controllers.rnn_training import SEQUENCE_LENGTH, sequences, validation_count
 from softctl.experiment import reading, tuned
 from softctl.models import PseudoRigidFinger
 
@@ -79,14 +79,12 @@ def epoch_seconds(finger, data, batch_size: int, epochs: int) -> tuple[float, in
 
 def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
     tuned_batch = recipe(finger)["batch_size"]
+    n_train, _ = split(data)
     rows = []
-    n_train = None
     print(f"1. Epoch time against batch size ({epochs} epochs a training, the median of {repeats} trainings)")
     print(f"{'batch':>7} {'steps':>6} {'ms/epoch':>9} {'us/step':>8}")
     for batch in BATCHES:
         seconds = statistics.median(epoch_seconds(finger, data, batch, epochs)[0] for _ in range(repeats))
-        if n_train is None:
-            n_train = _training_sequences(data)
         steps = -(-n_train // batch)
         rows.append((steps, seconds))
         print(f"{batch:>7} {steps:>6} {seconds * 1e3:>9.2f} {seconds / steps * 1e6:>8.1f}")
@@ -103,10 +101,12 @@ def batch_sweep(finger, data, epochs: int = 8, repeats: int = 3) -> None:
           f"{C * 1e3:.1f} ms of rows ({C / epoch:.0%})\n")
 
 
-def _training_sequences(data) -> int:
-    """The training split's size, as :func:`softctl.controllers.rnn_training.train_network` makes it."""
+def split(data) -> tuple[int, int]:
+    """The finger's training and validation sequences, as many as
+    :func:`softctl.controllers.rnn_training.train_network` makes of them."""
     n = len(sequences(data.s, data.a)[0])
-    return n - max(1, int(round(RNN_DEFAULTS.validation_fraction * n)))
+    n_val = validation_count(n, RNN_DEFAULTS.validation_fraction)
+    return n - n_val, n_val
 
 
 def xla_profile(finger, data, folder: Path, keep: bool, epochs: int = 4) -> None:
@@ -124,7 +124,7 @@ def xla_profile(finger, data, folder: Path, keep: bool, epochs: int = 4) -> None
     spans = [e for e in events if e.get("ph") == "X" and "dur" in e]
     loops = [e for e in spans if e["name"].startswith("while")]
     loop_us = sum(e["dur"] for e in loops)
-    steps = ran * -(-_training_sequences(data) // tuned_batch)
+    steps = ran * -(-split(data)[0] // tuned_batch)
     by_kind = collections.defaultdict(lambda: [0.0, 0])
     ops_us = 0.0
     for e in spans:                       # the epoch programs' operations (the validation loss's too)
@@ -175,14 +175,17 @@ def products_floor(finger, data) -> None:
 
     options = recipe(finger)
     rnn = RNN.fit(data, RNN_DEFAULTS.n_samples, seed=0, **options)
-    epochs, n_train = rnn.report.epochs, _training_sequences(data)
-    n_val = len(sequences(data.s, data.a)[0]) - n_train
-    batch, hidden, layers = options["batch_size"], options["hidden"], options["layers"]
+    epochs, (n_train, n_val) = rnn.report.epochs, split(data)
+    batch = options["batch_size"]
     steps = -(-n_train // batch)
-    dims = (data.s.shape[1] + data.a.shape[1], hidden, layers, data.a.shape[1], SEQUENCE_LENGTH)
-    step_products = products(batch, dims[0], dims[1], dims[2], dims[3], dims[4], train=True)
-    val_products = products(n_val, dims[0], dims[1], dims[2], dims[3], dims[4], train=False)
-    flops = lambda ps: sum(2 * m * k * n for m, k, n in ps)              # noqa: E731
+    network = dict(n_in=data.s.shape[1] + data.a.shape[1], hidden=options["hidden"], layers=options["layers"],
+                   n_out=data.a.shape[1], length=SEQUENCE_LENGTH)
+    step_products = products(batch, **network, train=True)
+    val_products = products(n_val, **network, train=False)
+
+    def flops(ps) -> int:
+        return sum(2 * m * k * n for m, k, n in ps)
+
     rng = np.random.default_rng(0)
 
     def operands(ps):

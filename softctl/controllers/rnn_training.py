@@ -53,7 +53,7 @@ from .._jit import count_compile_seconds
 from .._optional import require
 
 __all__ = ["SCHEDULES", "SEQUENCE_LENGTH", "TRAINERS", "TrainingReport", "learning_rate_at", "make_network",
-           "prepare_trainer", "resolve_trainer", "sequences", "train_network"]
+           "prepare_trainer", "resolve_trainer", "sequences", "train_network", "validation_count"]
 
 SEQUENCE_LENGTH = 5
 TRAINERS = ("jax", "torch")
@@ -172,6 +172,15 @@ def sequences(s: np.ndarray, a: np.ndarray):
     S = s[t[:, None] - (L - 2) + j]          # s_{t-3} .. s_{t+1}
     A = a[t[:, None] - L + j]                # a_{t-5} .. a_{t-1}
     return np.concatenate([S, A], axis=2), a[t]
+
+
+def validation_count(n: int, validation_fraction: float) -> int:
+    """How many of ``n`` training sequences :func:`train_network` holds out for early stopping.
+
+    >>> validation_count(4995, 0.2)
+    999
+    """
+    return max(1, int(round(validation_fraction * n)))
 
 
 class _Epochs:
@@ -480,7 +489,7 @@ def train_network(X: np.ndarray, Y: np.ndarray, input_size: int, output_size: in
     model = make_network(input_size, output_size, hidden, layers, seed)
     gen = torch.Generator().manual_seed(seed)
     order = torch.randperm(len(X), generator=gen)
-    n_val = max(1, int(round(validation_fraction * len(X))))
+    n_val = validation_count(len(X), validation_fraction)
     val, train = order[:n_val], order[n_val:]
     epochs_of = _JaxEpochs if trainer == "jax" else _TorchEpochs
     run = epochs_of(model, X, Y, learning_rate, getattr(torch, dtype))
