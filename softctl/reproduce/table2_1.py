@@ -104,14 +104,14 @@ def fig_2_2(path: Path) -> Path:
         points = np.linspace(-3, 3, n + 2)[1:-1]
         edges = np.concatenate([[-3], (points[1:] + points[:-1]) / 2, [3]])
         ax.plot(x, f(x), color="red", lw=2, label="z = -(x^2 + 1)/6")
-        for p, lo, hi in zip(points, edges[:-1], edges[1:]):
-            xs = np.linspace(lo, hi, 20)
-            ax.plot(xs, f(p) - p / 3 * (xs - p), "b:", lw=2)
-            ax.plot(p, f(p), "bo", ms=4)
         approximation = np.zeros_like(x)     # each x by its piece's line (a shared edge: the later piece)
         for p, lo, hi in zip(points, edges[:-1], edges[1:]):
+            line = lambda xs, p=p: f(p) - p / 3 * (xs - p)      # the tangent at p
+            xs = np.linspace(lo, hi, 20)
+            ax.plot(xs, line(xs), "b:", lw=2)
+            ax.plot(p, f(p), "bo", ms=4)
             inside = (x >= lo) & (x <= hi)
-            approximation[inside] = f(p) - p / 3 * (x[inside] - p)
+            approximation[inside] = line(x[inside])
         err = np.mean(np.abs(f(x) - approximation))
         ax.set_title(f"({label}) {n} linear functions, mean error {err * 1e3:.1f}e-3")
         ax.set_xlabel("x")
