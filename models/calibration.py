@@ -60,12 +60,12 @@ COMPILE_ABOVE, COMPILE_ABOVE_KEPT = 1000, 300
 
 def _step(plant, compiled: bool = False) -> ca.Function:
     """The plant's Radau step as a differentiable (interpreted) function; with ``compiled``, it
-    and the derivatives IPOPT asks of it are JIT-compiled by the C compiler (once per plant
-    class and process). The interpreted step is the one CasADi differentiates either way."""
-    from .plant import _step_function
-    key = (type(plant), plant.model.key, compiled)
+    and the derivatives IPOPT asks of it are JIT-compiled by the C compiler (once per model
+    and process). The interpreted step is the one CasADi differentiates either way."""
+    from .plant import _cached_step
+    key = (plant.model.digest, compiled)
     if key not in _INTERPRETED:
-        step = _step_function(plant.model, "radau", False)
+        step = _cached_step(plant.model, "radau", False)
         if compiled:
             jit = jit_options({"compiler_flags": [JIT_FLAGS]})     # into softctl._jit.folder()
             step = ca.Function("step", step.mx_in(), step.call(step.mx_in()), step.name_in(),

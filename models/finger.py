@@ -116,11 +116,14 @@ def _finger_model(actuator: bool = False) -> SymbolicModel:
     if actuator:
         udot = (command - u) / P[6]
         x, ode, xdot = ca.vertcat(x, u), ca.vertcat(ode, udot), ca.vertcat(xdot, udot)
+    units = {"q": "rad", "qdot": "rad/s", "u": "N m", "a_h": "-", "tip_x": "mm", "bending_stiffness": "N m^2",
+             "damping": "N m s", "mass": "kg", "actuation_gain": "N m", "gravity": "m/s^2", "length": "m",
+             "actuation_time": "s"}
     return SymbolicModel(
         x=x, a=a_h, p=ca.vertcat(*P),
         z=qddot, ode=ode, alg=inertia * qddot - forces, xdot=xdot,
         output=tip_x_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(x.numel()),
-        key="actuated" if actuator else "",
+        output_names=["tip_x"], units=units,
     )
 
 

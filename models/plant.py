@@ -8,6 +8,9 @@ expressions); :class:`SimulatedPlant` turns it into
   control period of a CasADi integrator followed by the output map. The
   integrator runs on normalised time (``d/dtau = dt d/dt``, tau in [0, 1]) so
   that ``dt`` is a parameter too: 8, 10 or 15 Hz share one function;
+- ``discrete(dt)``: the same step as a :class:`DiscreteModel`, ``F(x, a, p) -> x+`` and
+  ``h(x, p) -> s``, differentiable, for what works on the model rather than on the plant
+  (linearisation, the estimators, the OCP layer and NMPC);
 
 and implements the :class:`softctl.Plant` protocol on top (``reset``/``step``,
 seeded measurement noise, parameters changed by value without rebuilding).
@@ -24,6 +27,7 @@ compare against.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import warnings
 from dataclasses import dataclass, field
@@ -35,9 +39,9 @@ from softctl._buffers import bind
 from softctl._checks import as_vector
 from softctl._jit import options as jit_options
 
-__all__ = ["SymbolicModel", "SimulatedPlant"]
+__all__ = ["SymbolicModel", "DiscreteModel", "SimulatedPlant"]
 
-# (plant class, model key, method, jit) -> step function; built once per process.
+# (model digest, method, jit) -> step function; built once per process and model.
 _STEP_FUNCTIONS: dict = {}
 
 
@@ -101,9 +105,21 @@ class SymbolicModel:
         Parameter name -> default value, in the order of ``p``.
     x0 : numpy.ndarray
         The rest state that ``reset`` returns to.
-    key : str
-        Names the variant when one plant class has several models (the finger with or
-        without actuator dynamics); compiled step functions are shared per (class, key).
+    state_names, action_names, output_names : list of str, optional
+        One name per entry of ``x``, ``a`` and ``output`` (default: the symbols' own names,
+        ``x_0``, ... for a vector symbol).
+    units : dict, optional
+        Name (of a state, action, output or parameter) -> unit, for reports and docs.
+
+    A model is known by its expressions (:attr:`digest`), not by the object: two models written
+    alike share their compiled step functions, two that differ in any coefficient do not.
+
+    >>> import casadi as ca, numpy as np
+    >>> x, a, k = ca.SX.sym("x"), ca.SX.sym("a"), ca.SX.sym("k")
+    >>> lag = SymbolicModel(x=x, a=a, p=k, ode=-k * x + 50 * a, xdot=-k * x + 50 * a, output=x,
+    ...                     parameters={"k": 5.0}, x0=np.zeros(1), units={"x": "mm", "k": "1/s"})
+    >>> lag.state_names, lag.units["k"]
+    (['x'], '1/s')
     """
 
     x: ca.SX
@@ -116,7 +132,102 @@ class SymbolicModel:
     x0: np.ndarray
     z: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
     alg: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
-    key: str = ""
+    state_names: list = field(default_factory=list)
+    action_names: list = field(default_factory=list)
+    output_names: list = field(default_factory=list)
+    units: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.x0 = np.asarray(self.x0, dtype=float).ravel()
+        for name, symbol, given in (("x", self.x, "state_names"), ("a", self.a, "action_names")):
+            names = list(getattr(self, given)) or [symbol[i].name() for i in range(symbol.numel())]
+            if len(names) != symbol.numel():
+                raise ValueError(f"{given} has {len(names)} names for {symbol.numel()} entries of {name}")
+            setattr(self, given, names)
+        ny = self.output.numel()
+        names = list(self.output_names) or ([f"s[{i}]" for i in range(ny)])
+        if len(names) != ny:
+            raise ValueError(f"output_names has {len(names)} names for {ny} outputs")
+        self.output_names = names
+        if self.x0.size != self.x.numel():
+            raise ValueError(f"x0 has {self.x0.size} entries, x has {self.x.numel()}")
+        if len(self.parameters) != self.p.numel():
+            raise ValueError(f"{len(self.parameters)} parameter values for {self.p.numel()} symbols in p")
+        self._digest = ""
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 (hex) of the model's serialised expressions and rest state: what compiled step
+        functions are shared by, within a process and in softctl's cache."""
+        if not self._digest:
+            f = ca.Function("model", [self.x, self.z, self.a, self.p],
+                            [self.ode, self.alg, self.xdot, self.output])
+            self._digest = hashlib.sha256(f.serialize().encode() + self.x0.tobytes()).hexdigest()
+        return self._digest
+
+    def discrete(self, dt: float, method: str = "radau") -> DiscreteModel:
+        """The model over one control period ``dt`` (s): the plant's own step
+        (:class:`DiscreteModel`)."""
+        return DiscreteModel(self, dt, method)
+
+
+class DiscreteModel:
+    """A :class:`SymbolicModel` over one control period: ``x+ = F(x, a, p)``, ``s = h(x, p)``.
+
+    ``F`` is the simulator's own step (Radau IIA collocation by default, the same function
+    :class:`SimulatedPlant` runs, interpreted so that CasADi can differentiate it: its
+    Jacobians come by the implicit function theorem through the collocation's rootfinder).
+    Everything built on the model rather than on the plant takes one: the linearisation
+    (:func:`softctl.analysis.linearise`), the estimators (:mod:`softctl.estimators`), the OCP
+    layer (:class:`softctl.solvers.OCP`) and NMPC.
+
+    Attributes
+    ----------
+    F : casadi.Function
+        ``F(x, a, p) -> x_next``, (nx,), (da,), (np,) -> (nx,).
+    h : casadi.Function
+        ``h(x, p) -> s``, (nx,), (np,) -> (ds,) in mm.
+    dt : float
+        The period, s.
+    model : SymbolicModel
+    nx, na, ny, n_params : int
+    """
+
+    def __init__(self, model: SymbolicModel, dt: float, method: str = "radau"):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.model, self.dt, self.method = model, float(dt), method
+        step = _cached_step(model, method, jit=False)
+        self.nx, self.na, self.ny = model.x.numel(), model.a.numel(), model.output.numel()
+        self.n_params = model.p.numel()
+        x, a, p = ca.MX.sym("x", self.nx), ca.MX.sym("a", self.na), ca.MX.sym("p", self.n_params)
+        self.F = ca.Function("F", [x, a, p], [step(x, a, p, self.dt)[: self.nx]], ["x", "a", "p"], ["x_next"])
+        self.h = ca.Function("h", [model.x, model.p], [model.output], ["x", "p"], ["s"])
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return list(self.model.parameters)
+
+    def params(self, values: dict | None = None) -> np.ndarray:
+        """The parameter vector: the model's defaults, ``values`` (name -> number) over them."""
+        p = dict(self.model.parameters)
+        for name, value in (values or {}).items():
+            if name not in p:
+                raise KeyError(f"unknown parameter {name!r}; the model has {list(p)}")
+            p[name] = float(value)
+        return np.array(list(p.values()), dtype=float)
+
+    def __repr__(self) -> str:
+        return f"DiscreteModel(nx={self.nx}, na={self.na}, ny={self.ny}, dt={self.dt:g}, method={self.method!r})"
+
+
+def _cached_step(model: SymbolicModel, method: str, jit: bool) -> ca.Function:
+    """:func:`_step_function` of ``model``, built once per process for each model's expressions
+    (:attr:`SymbolicModel.digest`), method and jit."""
+    key = (model.digest, method, jit)
+    if key not in _STEP_FUNCTIONS:
+        _STEP_FUNCTIONS[key] = _step_function(model, method, jit)
+    return _STEP_FUNCTIONS[key]
 
 
 class SimulatedPlant:
@@ -136,8 +247,8 @@ class SimulatedPlant:
     jit : bool, optional
         Compile the Radau step to machine code with the system C compiler
         (CasADi's JIT; about 3x faster per step). Default: when ``cc`` or
-        ``gcc`` is on the PATH. The compiled function is built once per plant
-        class and process, and shared.
+        ``gcc`` is on the PATH. The compiled function is built once per process
+        for each model's expressions (:attr:`SymbolicModel.digest`), and shared.
     **params
         Values for the model's physical parameters (names in ``parameters``).
     """
@@ -181,10 +292,12 @@ class SimulatedPlant:
 
     # -- construction ---------------------------------------------------------------
     def _discretise(self, method: str) -> ca.Function:
-        key = (type(self), self.model.key, method, self.jit)
-        if key not in _STEP_FUNCTIONS:
-            _STEP_FUNCTIONS[key] = _step_function(self.model, method, self.jit)
-        return _STEP_FUNCTIONS[key]
+        return _cached_step(self.model, method, self.jit)
+
+    def discrete(self, dt: float | None = None) -> DiscreteModel:
+        """The plant's model over ``dt`` (default: the plant's period) with the plant's
+        integrator: :class:`DiscreteModel`. Its parameter vector is :attr:`param_vector`."""
+        return self.model.discrete(self.dt if dt is None else dt, self.method)
 
     @property
     def dt(self) -> float:
@@ -203,6 +316,11 @@ class SimulatedPlant:
     def params(self) -> dict:
         """Current physical parameters, name -> value (units in the plant's docstring)."""
         return dict(zip(self.model.parameters, self._p.tolist()))
+
+    @property
+    def param_vector(self) -> np.ndarray:
+        """The current parameters in the order of ``model.p``, (np,); a copy."""
+        return self._p.copy()
 
     def set_params(self, **values) -> None:
         """Change physical parameters by value; nothing is rebuilt."""

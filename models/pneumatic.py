@@ -179,8 +179,12 @@ def _model() -> SymbolicModel:
 
     x = ca.vertcat(p, b, z)
     xdot = ca.vertcat(pdot, bdot, zdot)
+    states = ["p_I", "p_II", "p_III", "p_IV", "b_x", "b_y", "z_x", "z_y"]
+    units = {**{n: "-" for n in states[:4]}, **{n: "rad" for n in states[4:]}, "a_h": "-", "a_v": "-",
+             "x": "mm", "y": "mm", **{n: unit for n, (_value, unit, _source) in PARAMETERS.items()}}
     return SymbolicModel(x=x, a=a, p=ca.vertcat(*P.values()), ode=xdot, xdot=xdot,
-                         output=tip_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(8))
+                         output=tip_mm, parameters=dict(zip(names, defaults)), x0=np.zeros(8),
+                         state_names=states, action_names=["a_h", "a_v"], output_names=["x", "y"], units=units)
 
 
 # Readings of the same physics. "rig" (the default) is fitted to a real rig's signature under

@@ -321,5 +321,5 @@ def adapj_function(adapj) -> ca.Function:
 def plant_function(plant) -> ca.Function:
     """A simulated plant's discretised dynamics, ``casadi.Function(x, a, p, dt) -> [x_next; s_next]``,
     with the same Radau step the plant itself runs (savable, code-generatable)."""
-    from softctl.models.plant import _step_function
-    return _step_function(plant.model, "radau", jit=False)
+    from softctl.models.plant import _cached_step
+    return _cached_step(plant.model, "radau", jit=False)
