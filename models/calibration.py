@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from softctl._jit import options as jit_options
+from softctl.solvers.shooting import defects
 
 __all__ = ["calibrate", "default_params"]
 
@@ -211,8 +212,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
 
         from .plant import _have_compiler
         compiled = _have_compiler() and N > (COMPILE_ABOVE if cache_dir() is None else COMPILE_ABOVE_KEPT)
-    nxt = _step(plant, compiled).map(N, "thread", 2)(X[:, :N], A_data, P[:, :N], ca.DM.ones(1, N) * dt)
-    g = ca.vec(ca.vertcat(X[:, 1:] - nxt[:nx, :], U[:, 1:] - U[:, :N]))
+    gaps = defects(_step(plant, compiled), X, A_data, P[:, :N], ca.DM.ones(1, N) * dt, parallel="thread", workers=2)
+    g = ca.vec(ca.vertcat(ca.reshape(gaps, nx, N), U[:, 1:] - U[:, :N]))
     y = plant.output_function.map(N + 1)(X, P)
     o = U[n_theta: n_theta + ds, :] if frame else ca.DM.zeros(ds, N + 1)
     if frame_2d:

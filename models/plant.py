@@ -201,7 +201,8 @@ class DiscreteModel:
         self.nx, self.na, self.ny = model.x.numel(), model.a.numel(), model.output.numel()
         self.n_params = model.p.numel()
         x, a, p = ca.MX.sym("x", self.nx), ca.MX.sym("a", self.na), ca.MX.sym("p", self.n_params)
-        self.F = ca.Function("F", [x, a, p], [step(x, a, p, self.dt)[: self.nx]], ["x", "a", "p"], ["x_next"])
+        x_next = _inlined(step, [x, a, p, ca.MX(self.dt)], [x, a, p])[0][: self.nx]
+        self.F = ca.Function("F", [x, a, p], [x_next], ["x", "a", "p"], ["x_next"])
         self.h = ca.Function("h", [model.x, model.p], [model.output], ["x", "p"], ["s"])
 
     @property
@@ -219,6 +220,29 @@ class DiscreteModel:
 
     def __repr__(self) -> str:
         return f"DiscreteModel(nx={self.nx}, na={self.na}, ny={self.ny}, dt={self.dt:g}, method={self.method!r})"
+
+
+def _inlined(f: ca.Function, args: list, symbols: list) -> list:
+    """``f(*args)`` as one expression graph in ``symbols``: every MXFunction it calls, at any
+    depth, inlined.
+
+    CasADi differentiates a call to an MXFunction by a derivative function that evaluates the
+    callee's inside again (casadi/casadi#564): through the step's nested calls (the step ->
+    the integrator -> the rootfinder) a Jacobian solved the collocation's Newton iteration
+    once more for each direction. Inlined, the graph holds the rootfinder's call itself, whose
+    derivative starts from its solution (the implicit function theorem).
+    """
+    outputs = f.call(args, True, False)
+    while True:
+        graph = ca.Function("graph", symbols, outputs)
+        calls = (graph.instruction_MX(k) for k in range(graph.n_instructions())
+                 if graph.instruction_id(k) == ca.OP_CALL)
+        node = next((c for c in calls if c.which_function().is_a("MXFunction")), None)
+        if node is None:
+            return outputs
+        callee = node.which_function()
+        inlined = callee.call([node.dep(i) for i in range(node.n_dep())], True, False)
+        outputs = ca.graph_substitute(outputs, [node.get_output(i) for i in range(callee.n_out())], inlined)
 
 
 def _cached_step(model: SymbolicModel, method: str, jit: bool) -> ca.Function:

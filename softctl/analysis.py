@@ -15,10 +15,18 @@
 >>> loop.stable, loop.poles.shape
 (True, (3,))
 
+The plant's own model, linearised at the steady state that holding an action
+from rest reaches (``A = dF/dx``, ``B = dF/da``, ``C = dh/dx``), to set beside
+what AdapJ's matrices imply:
+
+>>> lin = analysis.linearise(PseudoRigidFinger(), [0.3])   # a Linearisation
+>>> lin.system.state_labels, lin.system.input_labels, lin.system.output_labels
+(['q', 'qdot'], ['a_h'], ['tip_x'])
+
 Every system is a discrete-time ``control.StateSpace`` with the plant's
 ``dt`` and named signals: ``s[i]`` (mm), ``sd_next[i]`` (mm), ``a[i]``,
-``a_prev[i]``. Conventions follow :mod:`softctl` (``s[t]``, ``a[t]``,
-``sd[t + 1]``).
+``a_prev[i]``; a linearisation has the model's own names. Conventions
+follow :mod:`softctl` (``s[t]``, ``a[t]``, ``sd[t + 1]``).
 
 AdapJ's law with ``state_order = ns`` and ``action_order = na`` is the
 system with state ``x_t = [a_{t-1} .. a_{t-na}, s_{t-1} .. s_{t-ns+1}]``::
@@ -38,7 +46,8 @@ import numpy as np
 
 __all__ = ["controller_system", "implied_plant", "is_stable", "identify_arx", "ArxModel",
            "closed_loop", "ClosedLoop", "jacobian_distance", "parameter_trajectories",
-           "adapj_function", "plant_function"]
+           "adapj_function", "plant_function", "linearise", "Linearisation", "holding_action",
+           "dc_gain"]
 
 
 def _split(adapj_or_matrices):
@@ -323,3 +332,257 @@ def plant_function(plant) -> ca.Function:
     with the same Radau step the plant itself runs (savable, code-generatable)."""
     from softctl.models.plant import _cached_step
     return _cached_step(plant.model, "radau", jit=False)
+
+
+# -- the plant's own model, linearised -----------------------------------------------------------
+
+@dataclass(frozen=True)
+class Linearisation:
+    """A model linearised at an operating point: ``dx+ = A dx + B da``, ``ds = C dx``.
+
+    Deviations from the operating point: ``x = x_op + dx``, ``a = a_op + da``,
+    ``s = s_op + ds``.
+
+    Attributes
+    ----------
+    system : control.StateSpace
+        Discrete time, ``system.dt`` the period (s); ``A = dF/dx`` (nx, nx), ``B = dF/da``
+        (nx, da), ``C = dh/dx`` (ds, nx) in mm per unit of each state, ``D = 0``. States,
+        inputs and outputs are named by the model (``state_names``, ``action_names``,
+        ``output_names``).
+    x_op : numpy.ndarray, (nx,)
+        The state, in the model's units.
+    a_op : numpy.ndarray, (da,)
+        The action, in ``[-1, 1]``.
+    s_op : numpy.ndarray, (ds,)
+        The output ``h(x_op)``, mm.
+    hold_steps : int
+        Periods of holding ``a_op`` from rest it took to reach ``x_op`` (0: ``x_op`` was given).
+    """
+
+    system: ct.StateSpace
+    x_op: np.ndarray
+    a_op: np.ndarray
+    s_op: np.ndarray
+    hold_steps: int
+
+    @property
+    def dc_gain(self) -> np.ndarray:
+        """The steady-state gain ``ds / da``, (ds, da), mm per unit action (:func:`dc_gain`)."""
+        return dc_gain(self.system)
+
+
+def dc_gain(system, unit_tol: float = 1e-8) -> np.ndarray:
+    """The steady-state gain of a state-space system, (noutputs, ninputs).
+
+    ``C (I - A)^-1 B + D`` in discrete time, ``D - C A^-1 B`` in continuous time, except
+    for modes at rest (a pole at 1, or at 0 in continuous time: a singular value of
+    ``I - A``, or ``A``, below ``unit_tol`` of the largest). A model with hysteresis has
+    them: the rest state a hold reaches depends on the path, a continuum of steady
+    states. The input does not move such a mode, so the transfer function has no pole
+    there and its gain is finite: this returns it, the limit at ``z = 1`` (``s = 0``),
+    which ``control.dcgain`` does not (it inverts the near-singular matrix as it is). A
+    mode at rest that the input does move is an integrator: the gain is ``inf``.
+
+    >>> import control as ct
+    >>> hysteretic = ct.ss([[0.5, 0.0], [0.0, 1.0]], [[1.0], [0.0]], [[1.0, 1.0]], 0, 0.1)
+    >>> float(dc_gain(hysteretic)[0, 0])                          # 1 / (1 - 0.5); the mode at 1 left out
+    2.0
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in
+                  (system.A, system.B, system.C, system.D))
+    n = system.nstates
+    if n == 0:
+        return D.copy()
+    M = np.eye(n) - A if system.isdtime() else -A
+    U, singular, _ = np.linalg.svd(M)
+    at_rest = singular <= unit_tol * max(1.0, singular[0])
+    if not at_rest.any():
+        return C @ np.linalg.solve(M, B) + D
+    W = U[:, at_rest]                 # left null vectors of M: w^T (x+ - x) does not change
+    if np.abs(W.T @ B).max() > 1e-6 * max(np.abs(B).max(), np.finfo(float).tiny):
+        return np.full(D.shape, np.inf)
+    # the steady state of the other modes: M x = B with x free of the modes at rest (W^T x = 0)
+    stacked = np.vstack([M, W.T])
+    X = np.linalg.lstsq(stacked, np.vstack([B, np.zeros((W.shape[1], B.shape[1]))]), rcond=None)[0]
+    return C @ X + D
+
+
+def _discrete_model(plant, dt):
+    """``(DiscreteModel, params)`` of a simulated plant (its model and current parameters) or of
+    a ``(DiscreteModel, params)`` pair, over ``dt`` (s; default: its own period)."""
+    from softctl.models.plant import DiscreteModel
+
+    if isinstance(plant, tuple) and len(plant) == 2 and isinstance(plant[0], DiscreteModel):
+        model, params = plant
+        if dt is not None and dt != model.dt:
+            model = model.model.discrete(dt, model.method)
+    elif hasattr(plant, "discrete") and hasattr(plant, "param_vector"):
+        model, params = plant.discrete(dt), plant.param_vector
+    else:
+        raise TypeError(f"expected a simulated plant (with discrete() and param_vector) or a "
+                        f"(DiscreteModel, params) pair, got {type(plant).__name__}")
+    params = np.asarray(params, dtype=float).ravel()
+    if params.shape != (model.n_params,) or not np.isfinite(params).all():
+        raise ValueError(f"params must be {model.n_params} finite numbers, got {params}")
+    return model, params
+
+
+def _action(a, na: int, what: str = "a_op") -> np.ndarray:
+    from softctl._checks import as_vector
+
+    a = as_vector(a, na, what)
+    if not np.isfinite(a).all():
+        raise ValueError(f"{what} must be finite, got {a}")
+    if np.abs(a).max() > 1.0:
+        raise ValueError(f"{what} must lie in [-1, 1], got {a}")
+    return a
+
+
+def _hold_from_rest(model, params, a, tol: float, max_steps: int) -> tuple[np.ndarray, int]:
+    """Hold ``a`` from ``model.model.x0`` with the model's own step until no state changes by more
+    than ``tol (1 + |x_i|)`` over a period: ``(x_ss, steps)``; RuntimeError if it does not."""
+    x = np.array(model.model.x0, dtype=float)
+    change = np.inf
+    for step in range(1, max_steps + 1):
+        x_next = model.F(x, a, params).full().ravel()
+        if not np.isfinite(x_next).all():
+            raise RuntimeError(f"holding a = {a} from rest: the state became non-finite after {step} steps")
+        change = np.max(np.abs(x_next - x) / (1.0 + np.abs(x)))
+        x = x_next
+        if change <= tol:
+            return x, step
+    raise RuntimeError(f"holding a = {a} from rest reached no steady state in {max_steps} steps of "
+                       f"{model.dt:g} s (the last step still changed a state by {change:.3g} of it): "
+                       "give x_op, or a larger max_steps")
+
+
+def linearise(plant, a_op, *, dt: float | None = None, x_op=None, tol: float = 1e-10,
+              max_steps: int = 10_000) -> Linearisation:
+    """The plant's own model linearised at the steady state that holding ``a_op`` reaches.
+
+    The steady state is that of the model's step ``F`` (the simulator's own, see
+    :class:`softctl.models.plant.DiscreteModel`) holding ``a_op`` from the rest state
+    ``model.x0`` until no state changes by more than ``tol (1 + |x_i|)`` over a period.
+    From rest is part of the definition: with hysteresis (the pneumatic manipulator's
+    Bouc-Wen elements) where a hold ends depends on the path, and the linearisation has a
+    pole at 1 per such state (:func:`dc_gain` leaves them out). ``x_op`` replaces the hold
+    (it is not checked to be a steady state). At a kink of the model (``max(0, a)`` of the
+    antagonistic units at ``a = 0``) the Jacobian is CasADi's, the mean of the two sides'.
+
+    Parameters
+    ----------
+    plant : SimulatedPlant or (DiscreteModel, params)
+        A simulated plant (its model and current :attr:`param_vector`), or a discrete model
+        and its parameter vector (np,).
+    a_op : array_like, (da,)
+        The held action, in ``[-1, 1]``.
+    dt : float, optional
+        The period, s (default: the plant's or the model's).
+    x_op : array_like, (nx,), optional
+        The operating state, instead of the hold from rest.
+    tol : float
+        Relative change per period at which the hold has arrived.
+    max_steps : int
+        Periods of holding before giving up (RuntimeError).
+
+    Returns
+    -------
+    Linearisation
+        ``system`` (discrete, named signals), ``x_op``, ``a_op``, ``s_op`` (mm), ``hold_steps``.
+
+    Raises
+    ------
+    ValueError
+        ``a_op`` or ``x_op`` of the wrong shape, not finite, or ``|a_op| > 1``.
+    RuntimeError
+        The hold reaches no steady state within ``max_steps``.
+
+    >>> from softctl.models import PseudoRigidFinger
+    >>> lin = linearise(PseudoRigidFinger(), [0.3])
+    >>> lin.s_op.round(2), lin.hold_steps                     # mm; periods of 0.1 s from rest
+    (array([49.26]), 94)
+    >>> lin.system.poles().real.round(4)       # bending, d / k = 0.5 s: ~e^-0.2; inertia, damped by Radau
+    array([0.8187, 0.0015])
+    >>> lin.dc_gain.round(2)                                   # mm per unit action
+    array([[157.23]])
+    """
+    model, params = _discrete_model(plant, dt)
+    a_op = _action(a_op, model.na)
+    if x_op is None:
+        x_op, steps = _hold_from_rest(model, params, a_op, tol, max_steps)
+    else:
+        from softctl._checks import as_vector
+
+        x_op, steps = np.array(as_vector(x_op, model.nx, "x_op")), 0
+        if not np.isfinite(x_op).all():
+            raise ValueError(f"x_op must be finite, got {x_op}")
+    x, a, p = ca.MX.sym("x", model.nx), ca.MX.sym("a", model.na), ca.MX.sym("p", model.n_params)
+    # dF/dx and dF/da through the collocation's rootfinder (implicit function theorem)
+    x_next, s = model.F(x, a, p), model.h(x, p)
+    jacobians = ca.Function("jacobians", [x, a, p],
+                            [ca.jacobian(x_next, x), ca.jacobian(x_next, a), ca.jacobian(s, x), s])
+    A, B, C, s_op = (m.full() for m in jacobians(x_op, a_op, params))
+    names = model.model
+    system = ct.ss(A, B, C, np.zeros((model.ny, model.na)), model.dt, states=list(names.state_names),
+                   inputs=list(names.action_names), outputs=list(names.output_names), name="linearisation")
+    return Linearisation(system, x_op, a_op.copy(), s_op.ravel(), steps)
+
+
+def holding_action(plant, s_target, *, dt: float | None = None, tol_mm: float = 1e-4,
+                   tol: float = 1e-10, max_steps: int = 10_000) -> np.ndarray:
+    """The action whose hold from rest ends at ``s_target``: ``h(x_ss(a)) = s_target``.
+
+    ``x_ss(a)`` is :func:`linearise`'s steady state; the root is found by bounded least
+    squares on ``a`` in ``[-1, 1]^da`` (SciPy's ``least_squares``, central differences of
+    1e-4), started from the rest linearisation's inverse gain.
+
+    Parameters
+    ----------
+    plant : SimulatedPlant or (DiscreteModel, params)
+    s_target : array_like, (ds,)
+        The output to hold, mm.
+    tol_mm : float
+        How close the hold must end to ``s_target``, mm.
+
+    Returns
+    -------
+    numpy.ndarray, (da,)
+
+    Raises
+    ------
+    ValueError
+        ``s_target`` of the wrong shape or not finite, or out of reach: no action in
+        ``[-1, 1]^da`` holds it (the message gives the nearest steady state).
+
+    >>> from softctl.models import PseudoRigidFinger
+    >>> holding_action(PseudoRigidFinger(), [78.0]).round(4)   # mm -> a_h
+    array([0.4925])
+    """
+    from scipy.optimize import least_squares
+
+    from softctl._checks import as_vector
+
+    model, params = _discrete_model(plant, dt)
+    target = np.array(as_vector(s_target, model.ny, "s_target"))
+    if not np.isfinite(target).all():
+        raise ValueError(f"s_target must be finite, got {target}")
+
+    def steady_output(a):
+        x, _ = _hold_from_rest(model, params, np.clip(a, -1.0, 1.0), tol, max_steps)
+        return model.h(x, params).full().ravel()
+
+    rest = linearise((model, params), np.zeros(model.na), tol=tol, max_steps=max_steps)
+    gain = rest.dc_gain
+    start = np.zeros(model.na)
+    if np.isfinite(gain).all():
+        start = np.clip(np.linalg.pinv(gain) @ (target - rest.s_op), -1.0, 1.0)
+    found = least_squares(lambda a: steady_output(a) - target, start, bounds=(-1.0, 1.0),
+                          method="trf", jac="3-point", diff_step=1e-4, x_scale=1.0,
+                          xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    miss = np.abs(found.fun).max()
+    if miss > tol_mm:
+        reached = found.fun + target
+        raise ValueError(f"s_target {target} mm is out of reach: the nearest steady state held from rest "
+                         f"is {reached.round(3)} mm, at a = {found.x.round(4)}")
+    return found.x

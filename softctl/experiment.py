@@ -10,6 +10,7 @@ names such as ``finger``, ``sine-steps`` and ``adapj`` into objects:
 from __future__ import annotations
 
 import hashlib
+import time
 from typing import Any
 
 import numpy as np
@@ -127,6 +128,62 @@ def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=None, **options):
     return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
 
 
+def _model_knowledge(plant, seed: int) -> dict:
+    """What NMPC assumes of a simulated plant besides its model: the noise it knows (the
+    tracker's std, at least 0.05 mm so that the estimator never trusts a measurement
+    outright; the manipulator's pressure fluctuations as the pressures' process noise), and
+    the outlier gate's limits from 100 babbling samples, as the data-driven controllers get
+    them from theirs."""
+    from softctl.controllers._common import plausible_moves
+    nx = plant.model.x.numel()
+    process = np.full(nx, 1e-3)
+    kicks = float(getattr(plant, "pressure_noise", 0.0)) * np.sqrt(plant.dt / 0.1)
+    if kicks > 0:
+        process[:4] = kicks
+    max_jump, max_offset = plausible_moves(babble(plant, 100, seed=seed, kind=babble_kind(plant)).s)
+    return {"measurement_noise": max(float(getattr(plant, "noise_std", 0.0)), 0.05), "process_noise": process,
+            "max_jump": max_jump, "max_offset": max_offset}
+
+
+def _nmpc(plant, seed, n_samples, data, **options):
+    from softctl.controllers import NMPC
+    return NMPC(plant, **{**_model_knowledge(plant, seed), **options})
+
+
+# The twin's calibration starts this far from the plant's values (each estimated parameter
+# times this): a twin started at the truth would only show that the optimiser stays there.
+TWIN_START_FACTOR = 1.5
+_CALIBRATED: dict = {}
+
+
+def twin_params(plant, seed: int, n_samples: int, data) -> np.ndarray:
+    """The parameter vector ``softctl calibrate`` estimates from ``data`` (the babbling the RNN
+    gets) for ``plant``'s model, started ``TWIN_START_FACTOR`` away from the plant's values;
+    calibrated once per process for each plant reading, seed and size."""
+    from softctl.models.calibration import calibrate, default_params
+    key = (plant.model.digest, tuple(plant.param_vector.tolist()), plant.dt, seed, n_samples)
+    if key not in _CALIBRATED:
+        names = default_params(plant)
+        start = {n: TWIN_START_FACTOR * plant.params[n] for n in names}
+        report = calibrate(plant, data().head(n_samples), names, frame=False, start=start)
+        p = plant.param_vector
+        for name, value in report["params"].items():
+            p[list(plant.params).index(name)] = value
+        _CALIBRATED[key] = (p, report)
+    return _CALIBRATED[key][0].copy()
+
+
+def _nmpc_twin(plant, seed, n_samples, data, **options):
+    from softctl.controllers import NMPC
+    start = time.perf_counter()
+    params = twin_params(plant, seed, n_samples, data)
+    controller = NMPC(plant, params=params, **{**_model_knowledge(plant, seed), **options})
+    controller.name = "nmpc-twin"
+    controller.fit_time_ms = (time.perf_counter() - start) * 1e3 - controller.compile_ms   # calibration included
+    controller.n_fit_samples = n_samples
+    return controller
+
+
 # The hyperparameters softctl.tuning chose for each controller, per plant reading
 # (``reading``), on that reading's tuning task (`softctl tune --plant P [--preset R]
 # --controller all` regenerates them, with every trial, into runs/tuning/READING/;
@@ -183,6 +240,8 @@ CONTROLLERS = {
     "ifc": (_ifc, _defaults.RNN_DEFAULTS.n_samples),
     "rnn_100": (_rnn, 100),                 # the paper's RNN_100 (section 4.1): its name is its size
     "adapj": (_adapj, _defaults.ADAPJ_DEFAULTS.n_samples),
+    "nmpc": (_nmpc, 0),                     # the plant's own model: it babbles nothing
+    "nmpc-twin": (_nmpc_twin, _defaults.RNN_DEFAULTS.n_samples),   # calibrated on the RNN's data
 }
 
 
@@ -218,7 +277,8 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     them (``TUNED``).
     """
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
-    options = {**tuned(tuned_for or reading(plant), name), **options}
+    tuned_as = "nmpc" if name == "nmpc-twin" else name       # the twin runs with NMPC's winners
+    options = {**tuned(tuned_for or reading(plant), tuned_as), **options}
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=babble_kind(plant)))
     if builder in (_rnn, _ifc):

@@ -13,6 +13,23 @@ response, margins), the distance from the Jacobian manifold. Files:
 ``analysis.json``, ``analysis.md``, the pole-zero map, the closed-loop step
 response with the loop's Bode plot (SISO) or singular values (MIMO), the
 parameter trajectories, and each identification's ``identify_*`` files.
+
+A run of a simulated softctl plant (``finger``, ``pneumatic``) also gets the
+plant's own model beside what AdapJ's matrices imply (the "linearisation"
+section, ``linearisation.png``). The plant is rebuilt by name at the run's
+``dt`` (:func:`softctl.experiment.make_plant`) in the recorded preset, or the
+default one when the run records none (``result.json`` does not); the run's
+actions replayed on the rebuilt model say whether it is the run's plant. Its
+operating points are the task's holds (references constant for at least 2 s;
+without any, the centre of the task's range and its extreme targets along each
+axis). At each, the action that holds the target is found by a root search on
+the steady state held from rest (:func:`softctl.analysis.holding_action`: the
+model's definition, free of the controller's tracking error), the run's own
+mean action over the second half of the hold beside it, and the model is
+linearised there (:func:`softctl.analysis.linearise`): poles, the one-step gain
+``C B`` (AdapJ's ``A0^-1``) and the DC gain, in mm per unit action, set beside
+AdapJ's implied model with its initial and final matrices.
+
 ``softctl analyze --data FILE`` does the data part for any recording.
 """
 
@@ -88,6 +105,7 @@ def analyze_run(run_dir, out) -> dict:
     dt = result.dt
     report: dict[str, Any] = {"run": str(run_dir), "controller": info.get("controller"), "plant": info.get("plant"),
               "dt_s": dt, "identification": {}}
+    report["linearisation"] = _linearisation(result, out)
     identified = {}
     sources = {"run": Dataset(result.s, result.a, dt), "babbling": _recorded_babbling(run_dir)}
     for name, data in sources.items():
@@ -98,7 +116,8 @@ def analyze_run(run_dir, out) -> dict:
         report["note"] = ("the run is not AdapJ's: only its data are analysed" if "matrices_final" not in info
                           else "no identification succeeded: no closed-loop analysis")
         (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-        (out / "analysis.md").write_text(_markdown_identification(report["identification"]))
+        (out / "analysis.md").write_text(_markdown_identification(report["identification"])
+                                         + _markdown_linearisation(report["linearisation"]))
         return report
     final = {k: np.asarray(v) for k, v in info["matrices_final"].items()}
     matrices = (final["A0"], final["A1"], final["B0"])
@@ -127,7 +146,8 @@ def analyze_run(run_dir, out) -> dict:
     traj = analysis.parameter_trajectories(result)
     _figures(out, K, P, arx, loop, traj)
     (out / "analysis.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    (out / "analysis.md").write_text(_markdown(report) + _markdown_identification(report["identification"]))
+    (out / "analysis.md").write_text(_markdown(report) + _markdown_identification(report["identification"])
+                                     + _markdown_linearisation(report["linearisation"]))
     return report
 
 
@@ -230,7 +250,7 @@ def _figures(out, K, P, arx, loop, traj):
         axes[1].loglog(omega, np.abs(s_resp.complex).ravel(), label="|S| sensitivity")
     else:
         sv = ct.singular_values_response(loop.sensitivity, omega)
-        axes[1].loglog(omega, np.asarray(sv.fresp).reshape(-1, omega.size).T, label="singular values of S")
+        axes[1].loglog(omega, sv.magnitude.reshape(-1, omega.size).T, label="singular values of S")
     axes[1].set_xlabel("frequency (rad/s)")
     axes[1].set_title("loop and sensitivity")
     axes[1].legend(fontsize=8)
@@ -246,4 +266,264 @@ def _figures(out, K, P, arx, loop, traj):
         ax.set_xlabel("time (s)")
         ax.grid(alpha=0.3)
     fig.savefig(out / "parameters.png", dpi=110)
+    plt.close(fig)
+
+
+# -- the plant's own model beside AdapJ's ------------------------------------------------------
+
+HOLD_MIN_S = 2.0        # a reference constant this long is an operating point
+MAX_OPERATING_POINTS = 8
+
+
+def _operating_points(result, names) -> list[dict]:
+    """The task's holds, ``{"label", "target_mm", "a_held_by_run"}``, in order of the first
+    coordinate; without holds, the centre of the task's range and its extreme targets."""
+    sd, a = result.sd, result.a
+    shortest = max(10, int(round(HOLD_MIN_S / result.dt)))
+    points: list[dict] = []
+    start = 0
+    for end in range(1, sd.shape[0] + 1):       # runs [start, end) of identical references
+        if end < sd.shape[0] and np.array_equal(sd[end], sd[start]):
+            continue
+        if end - start >= shortest and not any(np.array_equal(p["target_mm"], sd[start]) for p in points):
+            # a[t] is aimed at sd[t + 1]: the hold's actions are a[start - 1 .. end - 2]; the second half
+            first, last = max(0, start - 1), min(end - 1, a.shape[0])
+            held = a[(first + last) // 2: last]
+            points.append({"label": "hold " + ", ".join(f"{v:.4g}" for v in sd[start]),
+                           "target_mm": sd[start].copy(), "a_held_by_run": held.mean(axis=0) if held.size else None})
+        start = end
+    if points:
+        points.sort(key=lambda p: p["target_mm"][0])
+        keep = np.unique(np.linspace(0, len(points) - 1, min(len(points), MAX_OPERATING_POINTS)).round().astype(int))
+        return [points[i] for i in keep]
+    low, high = sd[1:].min(axis=0), sd[1:].max(axis=0)
+    candidates = [("centre", (low + high) / 2)]
+    for i, name in enumerate(names):
+        candidates += [(f"{name} min", sd[1 + np.argmin(sd[1:, i])]), (f"{name} max", sd[1 + np.argmax(sd[1:, i])])]
+    for label, target in candidates:
+        if not any(np.allclose(p["target_mm"], target) for p in points):
+            points.append({"label": label, "target_mm": np.array(target, dtype=float), "a_held_by_run": None})
+    return points
+
+
+def _replay_rms_mm(model, params, result) -> np.ndarray:
+    """RMS difference (mm, per output) between the run's measurements and the model's noise-free
+    response to the run's actions from rest."""
+    T = result.a.shape[0]
+    x = model.F.mapaccum(T)(model.model.x0, result.a.T, params)
+    s = model.h.map(T)(x, params).full().T
+    return np.sqrt(np.nanmean((s - result.s[1:]) ** 2, axis=0))
+
+
+def _slowest_time_constant_s(poles, dt) -> float | None:
+    """The longest ``-dt / ln |p|`` of the poles strictly inside the unit circle, s."""
+    radii = np.abs(np.atleast_1d(poles))
+    radii = radii[(radii > 1e-12) & (radii < 1 - 1e-8)]
+    return float(np.max(-dt / np.log(radii))) if radii.size else None
+
+
+def _system_record(system) -> dict:
+    poles = system.poles()
+    poles = poles[np.argsort(-np.abs(poles), kind="stable")]        # the slowest first
+    at_one = int(np.sum(np.abs(poles - 1) < 1e-6)) if system.isdtime() else 0
+    return {"poles": _complex(poles), "poles_at_one": at_one,
+            "slowest_time_constant_s": _slowest_time_constant_s(poles, system.dt),
+            "first_step_gain_mm_per_action": (np.asarray(system.C) @ np.asarray(system.B)).tolist(),
+            "dc_gain_mm_per_action": analysis.dc_gain(system).tolist()}
+
+
+def _linearisation(result, out: Path) -> dict:
+    """The "linearisation" record of analysis.json (and linearisation.png); ``{"skipped": why}``
+    for a run of another plant, or when the plant cannot be rebuilt."""
+    from .experiment import PLANTS, PRESETS, make_plant
+
+    info, dt = result.info, result.dt
+    name = info.get("plant")
+    if name not in PLANTS:
+        return {"skipped": f"the run's plant {name!r} is not a simulated softctl plant "
+                           f"({', '.join(sorted(PLANTS))}): no model to linearise"}
+    preset = info.get("preset")
+    try:
+        plant = make_plant(name, preset=preset, dt=dt)
+        model, params = plant.discrete(), plant.param_vector
+        if (model.ny, model.na) != (result.s.shape[1], result.a.shape[1]):
+            raise ValueError(f"it has {model.ny} outputs and {model.na} actions, the run "
+                             f"{result.s.shape[1]} and {result.a.shape[1]}")
+        replay = _replay_rms_mm(model, params, result)
+    except (ValueError, TypeError, KeyError, RuntimeError) as exc:
+        return {"skipped": f"rebuilding the {name} plant at dt = {dt:g} s failed: {exc}"}
+    record: dict[str, Any] = {
+        "plant": name, "preset": preset or PRESETS[name][0], "preset_recorded": preset is not None,
+        "dt_s": dt, "replay_rms_error_mm": replay.tolist(),
+        "states": list(model.model.state_names), "inputs": list(model.model.action_names),
+        "outputs": list(model.model.output_names), "operating_points": []}
+    systems = []
+    for point in _operating_points(result, model.model.output_names):
+        entry: dict[str, Any] = {"label": point["label"], "target_mm": point["target_mm"].tolist(),
+                                 "a_held_by_run": None if point["a_held_by_run"] is None
+                                 else point["a_held_by_run"].tolist()}
+        try:
+            a_op = analysis.holding_action((model, params), point["target_mm"])
+            lin = analysis.linearise((model, params), a_op)
+        except (ValueError, RuntimeError) as exc:
+            entry["error"] = str(exc)
+            record["operating_points"].append(entry)
+            continue
+        entry.update({"a_op": lin.a_op.tolist(), "s_op_mm": lin.s_op.tolist(),
+                      "x_op": dict(zip(model.model.state_names, lin.x_op.tolist())),
+                      "hold_steps": lin.hold_steps, **_system_record(lin.system),
+                      "A": np.asarray(lin.system.A).tolist(), "B": np.asarray(lin.system.B).tolist(),
+                      "C": np.asarray(lin.system.C).tolist()})
+        record["operating_points"].append(entry)
+        systems.append((point["label"], lin))
+    implied = {}
+    for when in ("initial", "final"):
+        matrices = info.get(f"matrices_{when}")
+        if matrices is None:
+            continue
+        try:
+            implied[when] = analysis.implied_plant(tuple(np.asarray(matrices[k]) for k in ("A0", "A1", "B0")), dt)
+        except np.linalg.LinAlgError as exc:
+            record[f"implied_{when}"] = {"error": str(exc)}
+            continue
+        record[f"implied_{when}"] = _system_record(implied[when])
+    if systems:
+        _linearisation_figure(out / "linearisation.png", systems, implied, record)
+        record["figure"] = "linearisation.png"
+    return record
+
+
+def _gain_text(matrix) -> str:
+    g = np.asarray(matrix, dtype=float)
+    return str(g.round(2).tolist()) if g.size > 1 else f"{g.item():.2f}"
+
+
+def _markdown_linearisation(r: dict) -> str:
+    lines = ["", "## The plant's own model beside AdapJ's", ""]
+    if "skipped" in r:
+        return "\n".join(lines + [f"Skipped: {r['skipped']}.", ""])
+    reading = (f"preset \"{r['preset']}\" (recorded)" if r["preset_recorded"] else
+               f"the run records no preset: the default, \"{r['preset']}\"")
+    replay = ", ".join(f"{v:.4g}" for v in r["replay_rms_error_mm"])
+    lines += [f"The {r['plant']} rebuilt at dt = {r['dt_s']:g} s, {reading}. The run's actions replayed on its "
+              f"model from rest, without noise: rms {replay} mm from the run's measurements (near 0 for this "
+              "plant without noise; measurement noise, the manipulator's pressure fluctuations, or another "
+              "reading or parameters make it larger).", "",
+              "Linearised (`softctl.analysis.linearise`: A = dF/dx, B = dF/da, C = dh/dx) at the steady state "
+              "that holding the action from rest reaches; the action that holds each target by a root search "
+              "on that steady state (`softctl.analysis.holding_action`), the run's mean action over the second "
+              "half of the hold beside it. Gains in mm per unit action: one step (C B; AdapJ's A0^-1) and DC.", "",
+              "| operating point | s (mm) | action: steady state / run | poles | slowest time constant (s) "
+              "| one-step gain | DC gain |",
+              "|---|---|---|---|---|---|---|"]
+    at_one = 0
+    for p in r["operating_points"]:
+        if "error" in p:
+            lines.append(f"| {p['label']} | {p['target_mm']} | {p['error']} | | | | |")
+            continue
+        run = "-" if p["a_held_by_run"] is None else str(np.round(p["a_held_by_run"], 4).tolist())
+        tau = "-" if p["slowest_time_constant_s"] is None else f"{p['slowest_time_constant_s']:.3f}"
+        lines.append(f"| {p['label']} | {(np.round(p['s_op_mm'], 2) + 0.0).tolist()} | "
+                     f"{np.round(p['a_op'], 4).tolist()} / {run} | {_fmt_poles(p['poles'])} | {tau} | "
+                     f"{_gain_text(p['first_step_gain_mm_per_action'])} | {_gain_text(p['dc_gain_mm_per_action'])} |")
+        at_one = max(at_one, p["poles_at_one"])
+    for when in ("initial", "final"):
+        m = r.get(f"implied_{when}")
+        if m is None:
+            continue
+        if "error" in m:
+            lines.append(f"| AdapJ implied, {when} | | | {m['error']} | | | |")
+            continue
+        tau = "-" if m["slowest_time_constant_s"] is None else f"{m['slowest_time_constant_s']:.3f}"
+        lines.append(f"| AdapJ implied, {when} matrices | | | {_fmt_poles(m['poles'])} | {tau} | "
+                     f"{_gain_text(m['first_step_gain_mm_per_action'])} | {_gain_text(m['dc_gain_mm_per_action'])} |")
+    if at_one:
+        lines += ["", f"Up to {at_one} poles at 1: modes at rest that the input does not move (the hysteresis's "
+                      "continuum of steady states); the DC gain leaves them out (`softctl.analysis.dc_gain`). With "
+                      "hysteresis where a hold ends depends on the path: the action a run holds a target with "
+                      "differs from the hold from rest's, and the small-signal gain at a hold from the slope of "
+                      "the hold-from-rest map."]
+    if "figure" in r:
+        lines += ["", f"Figure: {r['figure']} (step responses, DC gain over the operating points, poles)."]
+    return "\n".join(lines) + "\n"
+
+
+def _linearisation_figure(path: Path, systems, implied: dict, record: dict) -> None:
+    """Unit-step responses (mm per unit action) of the linearisations and of AdapJ's implied models,
+    one panel per input-output channel; for a SISO plant the DC gain over the operating points;
+    and the poles."""
+    import matplotlib.pyplot as plt
+
+    first = systems[0][1].system
+    ny, na, dt = first.noutputs, first.ninputs, first.dt
+    taus = [t for t in [_slowest_time_constant_s(lin.system.poles(), dt) for _, lin in systems]
+            + [_slowest_time_constant_s(P.poles(), dt) for P in implied.values()] if t is not None]
+    steps = int(np.clip(np.ceil(5 * max(taus, default=1.0) / dt), 10, 300))
+    time = np.arange(steps + 1) * dt
+    siso = ny == na == 1
+    columns = na + (2 if siso else 1)
+    fig = plt.figure(figsize=(4.6 * columns, 3.8 * ny), constrained_layout=True)
+    grid = fig.add_gridspec(ny, columns)
+    colours = plt.cm.viridis(np.linspace(0, 0.9, len(systems)))
+    styles = {"initial": dict(color="tab:orange", ls="--", lw=2), "final": dict(color="tab:red", lw=2)}
+    inputs, outputs = record["inputs"], record["outputs"]
+    for i in range(ny):
+        for j in range(na):
+            ax = fig.add_subplot(grid[i, j])
+            for (label, lin), colour in zip(systems, colours):
+                y = ct.step_response(lin.system, time, squeeze=False).outputs[i, j]
+                ax.step(time, y, where="post", color=colour, lw=1.2, label=f"plant, {label}")
+            for when, P in implied.items():
+                y = ct.step_response(P, time, squeeze=False).outputs[i, j]
+                ax.step(time, y, where="post", label=f"AdapJ implied, {when}", **styles[when])
+            ax.set_title(f"step of {inputs[j]} -> {outputs[i]}", fontsize=10)
+            ax.set_xlabel("time (s)")
+            ax.set_ylabel("mm per unit action")
+            ax.grid(alpha=0.3)
+            if i == j == 0:
+                ax.legend(fontsize=7, loc="lower right")
+    if siso:
+        ax = fig.add_subplot(grid[0, na])
+        levels = [lin.s_op[0] for _, lin in systems]
+        gains = [lin.dc_gain[0, 0] for _, lin in systems]
+        ax.plot(levels, gains, "o-", color="tab:blue", label="plant's linearisation")
+        for when, P in implied.items():
+            ax.axhline(analysis.dc_gain(P)[0, 0], label=f"AdapJ implied, {when}", **styles[when])
+        ax.set_xlabel(f"{outputs[0]} at the operating point (mm)")
+        ax.set_ylabel("DC gain (mm per unit action)")
+        ax.set_title("steady-state gain over the operating points", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    ax = fig.add_subplot(grid[:, columns - 1])
+    entries = [(f"plant, {label}", lin.system.poles(), dict(marker="x", s=60, color=colour))
+               for (label, lin), colour in zip(systems, colours)]
+    entries += [(f"AdapJ implied, {when}", P.poles(),
+                 dict(marker="o", s=70, facecolors="none", edgecolors=styles[when]["color"], lw=1.5))
+                for when, P in implied.items()]
+    # the slowest poles, where the plant and AdapJ's model differ by little: a zoomed inset
+    slow = [p[np.argmax(np.where(np.abs(p) < 1 - 1e-6, np.abs(p), -1))] for _, p, _ in entries if p.size]
+    zoom = ax.inset_axes([0.2, 0.56, 0.34, 0.34])
+    theta = np.linspace(0, 2 * np.pi, 400)
+    for axis in (ax, zoom):
+        axis.plot(np.cos(theta), np.sin(theta), "k:", lw=0.8)
+        for label, poles, style in entries:
+            axis.scatter(poles.real, poles.imag, label=label, **style)
+        axis.grid(alpha=0.3)
+    centre = np.mean(slow)
+    half = max(0.01, 1.3 * np.max(np.abs(np.asarray(slow) - centre)))
+    zoom.set_xlim(centre.real - half, centre.real + half)
+    zoom.set_ylim(centre.imag - half, centre.imag + half)
+    zoom.set_title("slowest poles", fontsize=8, pad=3)
+    zoom.tick_params(labelsize=7)
+    zoom.xaxis.set_major_locator(plt.MaxNLocator(3))
+    zoom.yaxis.set_major_locator(plt.MaxNLocator(3))
+    ax.indicate_inset_zoom(zoom, edgecolor="0.5")
+    ax.set_xlim(-1.1, 1.1)
+    ax.set_ylim(-1.1, 1.1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("Re")
+    ax.set_ylabel("Im")
+    ax.set_title("poles (discrete time)", fontsize=10)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -21,7 +21,7 @@ The procedure, the same for each controller:
    (and so the CLI and the reproductions) applies; ``softctl tune
    --controller NAME`` regenerates them. IFC is tuned on RNN's tuned network
    (its own hyperparameter is the gain); RNN_100 is tuned like RNN, on its
-   100 samples.
+   100 samples; NMPC's twin (``nmpc-twin``) runs with NMPC's winners.
 """
 
 from __future__ import annotations
@@ -54,6 +54,9 @@ SEARCH_SPACES: dict[str, dict[str, Any]] = {
     "rnn_100": _RNN_SPACE,
     # the network is RNN's (tuned defaults); IFC's own hyperparameter is its gain
     "ifc": {"gain": [float(g) for g in np.round(np.geomspace(1e-3, 1.0, BUDGET), 5)]},
+    # the model is the plant's; what is tuned is the horizon and the weights (the twin,
+    # nmpc-twin, runs with nmpc's winners, as IFC with RNN's network)
+    "nmpc": {"horizon": [5, 10, 20], "r_weight": [0.01, 0.1, 1.0, 10.0, 100.0], "disturbance": [True, False]},
 }
 
 
