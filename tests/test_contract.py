@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import softctl
-from softctl.controllers import IFC, RNN, AdapJ, IterativeMPC, Jacobian
+from softctl.controllers import IFC, NMPC, RNN, AdapJ, IterativeMPC, Jacobian
 from softctl.models import PseudoRigidFinger
 
 
@@ -29,10 +29,12 @@ def build(name, finger_data, small_rnn):
         "mpc": lambda: IterativeMPC.fit(data, 400),
         "rnn": lambda: small_rnn,
         "ifc": lambda: IFC(small_rnn, gain=0.2),
+        "nmpc": lambda: NMPC(finger, horizon=5, rate_limit=0.5),
     }[name]()
 
 
-EXPECTED_PARAMS = {"adapj": 3, "jacobian": 1, "jacobian_qp": 1, "mpc": 4, "rnn": 13089, "ifc": 13090}
+# NMPC's are the model's physical parameters, which it knows and does not adapt
+EXPECTED_PARAMS = {"adapj": 3, "jacobian": 1, "jacobian_qp": 1, "mpc": 4, "rnn": 13089, "ifc": 13090, "nmpc": 6}
 
 
 @pytest.mark.parametrize("name", list(EXPECTED_PARAMS))

@@ -171,7 +171,7 @@ def closed_loop(controller, plant, task, corrupt_until=0, seed=0):
     return np.array(true), np.array(actions), np.array(params)
 
 
-@pytest.mark.parametrize("name", ["adapj", "jacobian", "mpc", "rnn_100", "ifc"])
+@pytest.mark.parametrize("name", ["adapj", "jacobian", "mpc", "rnn_100", "ifc", "nmpc"])
 def test_every_controller_shrugs_off_nan_inf_none_and_spikes(name):
     task, tail = long_task(), 2000
     options = {"n_samples": 100} if name == "ifc" else {}

@@ -19,8 +19,8 @@ controller (as do-mpc's ``Model`` -> ``Simulator``, ``EKF``, ``MPC``). Each step
 The targets ``sd_{t+1} .. sd_{t+N}`` are the task's preview when the runner gives one
 (:meth:`NMPC.set_reference`, the :class:`softctl.protocols.Previewing` protocol), else
 ``sd_{t+1}`` held. A missing or implausible measurement (the outlier gate,
-:mod:`softctl.controllers._common`) makes the estimator predict only; the OCP is still solved
-from the prediction. A failed solve, or an estimator whose model failed, holds the last action
+:mod:`softctl.controllers._common`) makes the estimator predict only and the controller hold
+its last action, as every softctl controller does. A failed solve, or an estimator whose model failed, holds the last action
 (the documented safe action) and starts the next solve cold; failures are counted
 (``qp.n_failures``).
 
@@ -209,9 +209,11 @@ class NMPC:
             self.estimator.reset()
             self.qp.reset()
         else:
-            solution = self.last_solution = self.qp.solve(x_hat, self._a_prev, ref, disturbance=self.estimator.d)
-            if solution.ok:
-                a = clipped(solution.u[0], *self.action_bounds)
+            if s is not None:                 # missing: the estimate follows the model, the action holds
+                solution = self.last_solution = self.qp.solve(x_hat, self._a_prev, ref,
+                                                              disturbance=self.estimator.d)
+                if solution.ok:
+                    a = clipped(solution.u[0], *self.action_bounds)
         self._a_prev = a
         self._t += 1
         return a.copy()

@@ -26,11 +26,13 @@ from .report import write_comparison
 
 __all__ = ["reproduce_table4_1", "PAPER", "ORDER", "COLOURS"]
 
-ORDER = ["jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj"]
+# the paper's six, then the model-based reference (not in the paper): NMPC on the plant's own
+# model, and on the model calibrated from the RNN's 5000 babbling samples
+ORDER = ["jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj", "nmpc", "nmpc-twin"]
 SINE_END_S = 250.0   # sine_steps(): the sinusoid, then the holds
 # Fig. 4.1's colours.
 COLOURS = {"jacobian": "gold", "mpc": "magenta", "rnn": "tab:blue", "ifc": "tab:green",
-           "rnn_100": "cyan", "adapj": "tab:red"}
+           "rnn_100": "cyan", "adapj": "tab:red", "nmpc": "black", "nmpc-twin": "grey"}
 
 # Table 4.1 of the paper: error (mm), computational time (ms), parameters, training time (ms).
 _PAPER = {
