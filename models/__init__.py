@@ -13,7 +13,7 @@ numbers), discretised by a CasADi integrator at the plant's ``dt``.
 
 from .calibration import calibrate
 from .finger import PseudoRigidFinger
-from .plant import SimulatedPlant, SymbolicModel
+from .plant import DiscreteModel, SimulatedPlant, SymbolicModel
 from .pneumatic import PneumaticManipulator
 
-__all__ = ["SimulatedPlant", "SymbolicModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate"]
+__all__ = ["SimulatedPlant", "SymbolicModel", "DiscreteModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate"]

@@ -323,9 +323,11 @@ class EKF:
             self._no_update()
         return self._z[: self.model.nx].copy()
 
+    # The checks below test one number, the squared norm, before looking at the entries: it
+    # is finite when they all are (or they are beyond 1e154), in a fraction of numpy's isfinite.
     def _action(self, a) -> None:
         a = as_vector(a, self.model.na, "action")
-        if not np.isfinite(a).all():
+        if not (math.isfinite(a.dot(a)) or np.isfinite(a).all()):
             raise ValueError(f"action must be finite, got {a}")
         self._a[:] = a
 
@@ -334,10 +336,11 @@ class EKF:
         if y is None:
             return False
         y = as_vector(y, self.model.ny, "measurement")
-        if np.isnan(y).any():
-            return False
-        if not np.isfinite(y).all():
-            raise ValueError(f"measurement must be finite or NaN (missing), got {y}")
+        if not math.isfinite(y.dot(y)):
+            if np.isnan(y).any():
+                return False
+            if not np.isfinite(y).all():
+                raise ValueError(f"measurement must be finite or NaN (missing), got {y}")
         self._y[:] = y
         return True
 
@@ -441,14 +444,27 @@ class MHE:
         A, Y, mask, p_value = ca.MX.sym("A", model.na, M), ca.MX.sym("Y", ny, M + 1), \
             ca.MX.sym("mask", 1, M + 1), ca.MX.sym("p", model.n_params)
         L_R = np.linalg.inv(np.linalg.cholesky(ekf._R))         # L_R^T L_R = R^-1
-        residuals = ca.DM(L_R) @ (Y - output(X, p_value))
-        cost = (ca.sumsqr(L_bar @ (X[:, 0] - x_bar)) + ca.sumsqr(W)
-                + ca.sum2(mask * ca.sum1(residuals**2)))
+        measured = ca.DM(L_R) @ (Y - output(X, p_value)) * ca.repmat(mask, ny, 1)    # mask is 0 or 1
+        residuals = ca.vertcat(L_bar @ (X[:, 0] - x_bar), ca.vec(W), ca.vec(measured))
+        w = ca.vertcat(ca.vec(X), ca.vec(W))
+        values = ca.vertcat(x_bar, ca.vec(L_bar), ca.vec(A), ca.vec(Y), ca.vec(mask), p_value)
         gaps = defects(step, X, A, p_value) - ca.vec(ca.DM(G) @ W)
-        nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(W)), "f": cost, "g": gaps,
-               "p": ca.vertcat(x_bar, ca.vec(L_bar), ca.vec(A), ca.vec(Y), ca.vec(mask), p_value)}
-        ipopt = {"print_level": 0, "sb": "yes", **solver_options}
-        solver = ca.nlpsol("mhe", "ipopt", nlp, {"ipopt": ipopt, "print_time": False})
+        # The Gauss-Newton Hessian 2 J^T J of the least-squares cost, the constraints' curvature
+        # left out (Bock's generalised Gauss-Newton for multiple shooting): positive
+        # semi-definite, so IPOPT needs no inertia correction, and no second derivatives of the
+        # collocation's rootfinder (the exact Hessian's cost and its ill-conditioning).
+        J = ca.jacobian(residuals, w)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", gaps.numel())
+        hessian = ca.Function("gauss_newton", [w, values, lam_f, lam_g], [ca.triu(2 * lam_f * (J.T @ J))],
+                              ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        nlp = {"x": w, "f": ca.sumsqr(residuals), "g": gaps, "p": values}
+        # IPOPT stops at tol (1e-8), or at the first iterate within acceptable_tol (1e-6): a
+        # window that fits its data to rounding (noise-free data, a warm start already at the
+        # optimum) sits on the floor the collocation's Newton tolerance leaves in the gradients,
+        # where a line search can only fail.
+        ipopt = {"print_level": 0, "sb": "yes", "acceptable_iter": 1, **solver_options}
+        solver = ca.nlpsol("mhe", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "hess_lag": hessian,
+                                                          "calc_lam_p": False})
         return solver, r
 
     @property
@@ -485,6 +501,7 @@ class MHE:
                 raise ValueError("a_prev may be None only for the first measurement after reset")
             ekf.update(y if measured else None)
             self._measured_first = True
+            self._X[:] = ekf._z[:, None]
         else:
             saved = ekf._z.copy(), ekf._P.copy()
             try:

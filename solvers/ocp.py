@@ -311,7 +311,7 @@ class OCPSolver:
         self._extra = {k: v.copy() for k, v in ocp._extra_values.items()}
         self._X = np.zeros((ocp.nx, self.N + 1), order="F")     # the warm start
         self._U = np.zeros((ocp.nu, self.N), order="F")
-        self._guessed = False
+        self._guessed = self._given = False
         self._outputs = ocp.h.map(self.N + 1)
         self.n_solves = 0
         self.n_failures = 0
@@ -349,6 +349,17 @@ class OCPSolver:
         """Forget the warm start: the next solve starts from ``x0`` and ``u_prev`` held."""
         self._guessed = False
 
+    def initial_guess(self, x, u) -> None:
+        """Start the next solve from the trajectory ``x`` (N + 1, nx) and ``u`` (N, nu), as given
+        (not shifted); later solves shift their last solution as usual."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        if x.shape != (self.N + 1, self.ocp.nx) or u.shape != (self.N, self.ocp.nu):
+            raise ValueError(f"x must be ({self.N + 1}, {self.ocp.nx}) and u ({self.N}, {self.ocp.nu})")
+        if not (np.isfinite(x).all() and np.isfinite(u).all()):
+            raise ValueError("the initial guess must be finite")
+        self._X[:], self._U[:] = x.T, u.T
+        self._guessed, self._given = True, True
+
     def _inputs(self, x0, u_prev, reference):
         ocp = self.ocp
         x0 = np.asarray(x0, float).ravel()
@@ -368,6 +379,9 @@ class OCPSolver:
         """Shift the last solution by one step (the last node's state and action held), or start
         from ``x0`` and ``u_prev`` held."""
         lo, hi = self.ocp.input_bounds
+        if self._given:                    # initial_guess: as given
+            self._given = False
+            return
         if not self._guessed:
             self._X[:] = x0[:, None]
             self._U[:] = np.clip(u_prev, lo, hi)[:, None]
@@ -456,7 +470,7 @@ class GaussNewtonSQP(OCPSolver):
                 dX_cols.append(As[k] @ dX_cols[k] + Bs[k] @ dU[:, k] + gaps[k])
             dX = ca.horzcat(*dX_cols)
             decision = ca.vertcat(ca.vec(dU), ca.vec(S))
-            self._states = ca.Function("states", [theta, ca.vec(dU)], [ca.vec(dX)])
+            self._states = ca.Function("states", [theta, ca.vec(dU)], [ca.densify(ca.vec(dX))])
         else:
             dX = ca.SX.sym("dX", nx, N + 1)
             rows, lower, upper = [dX[:, 0]], [x0 - Xb[:, 0]], [x0 - Xb[:, 0]]
@@ -513,7 +527,8 @@ class GaussNewtonSQP(OCPSolver):
         stage_lin = ca.Function("linearise", [x, u, pm], [x_next, ca.vec(J[:, :nx]), ca.vec(J[:, nx:])])
         Xs, Us, P = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N), ca.MX.sym("p", npar)
         lin = stage_lin.map(N)(Xs, Us, ca.repmat(P, 1, N))
-        linearise = ca.Function("ocp_linearise", [Xs, Us, P], [ca.vec(lin[0]), ca.vec(lin[1]), ca.vec(lin[2])])
+        # dense: a bound output buffer holds the nonzeros alone, and a Jacobian has structural zeros
+        linearise = ca.Function("ocp_linearise", [Xs, Us, P], [ca.densify(ca.vec(m)) for m in lin])
         if compiled:
             linearise = jit(linearise, ({"compiler_flags": ["-O2"]},), "the OCP's linearisation", stacklevel=4)
         self._linearise = linearise

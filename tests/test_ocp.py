@@ -10,7 +10,7 @@ import pytest
 
 import softctl
 from softctl.controllers import NMPC
-from softctl.models import PseudoRigidFinger, SimulatedPlant, SymbolicModel
+from softctl.models import PneumaticManipulator, PseudoRigidFinger, SimulatedPlant, SymbolicModel
 from softctl.solvers import OCP
 
 
@@ -75,6 +75,27 @@ def test_sqp_iterated_converges_to_ipopts_solution_on_the_finger():
     np.testing.assert_allclose(sqp.u, ipopt.u, atol=1e-6)
     np.testing.assert_allclose(sqp.x, ipopt.x, atol=1e-6)
     assert np.isclose(sqp.u.max(), 0.6, atol=1e-6)
+
+
+def test_sqp_iterated_converges_to_ipopts_solution_on_the_manipulator():
+    # 8 states, 2 actions, the plant's own reading: a Jacobian with structural zeros (the
+    # chambers' pressures), the valves' max(0, a) switches
+    plant = PneumaticManipulator(noise_std=0.0, pressure_noise=0.0)
+    ocp = OCP(plant.discrete(), horizon=10)
+    ocp.least_squares(ocp.y - ocp.ref, 1.0)
+    ocp.least_squares(ocp.u - ocp.u_prev, 1.0)
+    ocp.bound_input(-1, 1)
+    plant.reset()
+    for _ in range(30):
+        plant.step([0.3, -0.2])
+    x0 = plant.state
+    solvers = {"sqp": ocp.solver("sqp", tol=1e-10, max_iter=100, backend="qpsol"), "ipopt": ocp.solver("ipopt")}
+    for solver in solvers.values():
+        solver.set(p=plant.param_vector)
+    plans = {name: solver.solve(x0, [0.3, -0.2], np.array([12.0, -5.0])) for name, solver in solvers.items()}
+    assert all(plan.ok for plan in plans.values()), {k: v.status for k, v in plans.items()}
+    np.testing.assert_allclose(plans["sqp"].u, plans["ipopt"].u, atol=1e-6)
+    np.testing.assert_allclose(plans["sqp"].x, plans["ipopt"].x, atol=1e-6)
 
 
 def test_soft_output_bounds_keep_the_problem_feasible_and_hold_where_they_can():
