@@ -6,7 +6,6 @@ package's time-series convention: ``s[t]`` measured at step ``t``, ``a[t]`` held
 ``w ~ N(0, Q)``, ``v ~ N(0, R)``. Each takes one step at a time, ``x_hat = step(a_prev, s)``
 with the action applied since the last step (``None`` for the first measurement):
 
->>> import numpy as np
 >>> from softctl.models import PseudoRigidFinger
 >>> plant = PseudoRigidFinger(noise_std=0.5, seed=0)
 >>> ekf = EKF(plant.discrete(), Q=[1e-6, 1e-4], R=[0.5**2])     # rad^2, (rad/s)^2; mm^2
@@ -44,8 +43,8 @@ from softctl.solvers.shooting import defects
 
 __all__ = ["EKF", "MHE"]
 
-# (model digest, dt, method, disturbance, compiled) -> the EKF's (step, predict, update)
-# functions: built, and compiled, once per process for each model.
+# (model digest, dt, method, disturbance, compiled) -> the EKF's step function: built, and
+# compiled, once per process for each model.
 _FUNCTIONS: dict = {}
 
 
@@ -96,28 +95,29 @@ def _augmented(model: DiscreteModel, disturbance: bool):
     return z, a, p, ca.vertcat(x_next, d), (s + d if disturbance else s)
 
 
-def _ekf_functions(model: DiscreteModel, disturbance: bool, compiled: bool) -> tuple:
-    """``(step, predict, update)``, the EKF's three evaluations as CasADi functions::
+def _ekf_function(model: DiscreteModel, disturbance: bool, compiled: bool) -> ca.Function:
+    """The EKF's step as one CasADi function::
 
-        predict(z, P, a, p, Q)          -> (z+, P+, check)
-        update(z, P, y, p, R)           -> (z+, P+, e, S, nis, check)
-        step(z, P, a, y, p, Q, R)       -> update(predict(...))
+        step(z, P, a, y, p, Q, R, flags) -> (z+, P+, e, S, nis, check)
 
-    ``check`` is the sum of every other output: finite if and only if they all are (a NaN
-    stays NaN, an infinity stays infinite or becomes NaN), one number for Python to test.
-    Built once per process for each model; ``compiled`` JIT-compiles each to C
-    (:func:`softctl._jit.jit`, with its fallback)."""
+    ``flags = [predict, update]`` (each 0 or 1) choose the predict, the update, or both: one
+    function for every kind of step, compiled once (the update costs little beside ``F``, and
+    a branch not taken does not reach the outputs: ``if_else`` is ``c ? a : 0``, NaN-safe).
+    ``check`` is the sum of the state's and the covariance's entries and the NIS: finite if
+    and only if they all are, one number for Python to test. Built once per process for each
+    model; ``compiled`` JIT-compiles it to C (:func:`softctl._jit.jit`, with its fallback)."""
     key = (model.model.digest, model.dt, model.method, disturbance, compiled)
     if key in _FUNCTIONS:
         return _FUNCTIONS[key]
     z, a, p, z_next, s = _augmented(model, disturbance)
     n, ny = z.numel(), model.ny
     P, Q, R, y = ca.MX.sym("P", n, n), ca.MX.sym("Q", n, n), ca.MX.sym("R", ny, ny), ca.MX.sym("y", ny)
+    flags = ca.MX.sym("flags", 2)
+    predicted, measured = flags[0], flags[1]
 
     A = ca.densify(ca.jacobian(z_next, z))
-    P_pred = A @ P @ A.T + Q
-    predict = ca.Function("ekf_predict", [z, P, a, p, Q],
-                          [z_next, P_pred, ca.sum1(z_next) + ca.sum1(ca.sum2(P_pred))])
+    z_prior = ca.if_else(predicted, z_next, z)
+    P_prior = ca.if_else(predicted, A @ P @ A.T + Q, P)
 
     H = ca.densify(ca.jacobian(s, z))
     e = y - s
@@ -127,18 +127,16 @@ def _ekf_functions(model: DiscreteModel, disturbance: bool, compiled: bool) -> t
     joseph = ca.MX.eye(n) - gain @ H
     P_new = joseph @ P @ joseph.T + gain @ R @ gain.T   # Joseph form: stays PSD in rounding
     P_new = 0.5 * (P_new + P_new.T)                    # and exactly symmetric
-    z_new = z + gain @ e
-    check = ca.sum1(z_new) + ca.sum1(ca.sum2(P_new)) + nis
-    update = ca.Function("ekf_update", [z, P, y, p, R], [z_new, P_new, e, S, nis, check])
+    update = ca.Function("ekf_update", [z, P, y, p, R], [z + gain @ e, P_new, e, S, nis])
 
-    z_pred, P_p, _ = predict(z, P, a, p, Q)
-    step = ca.Function("ekf_step", [z, P, a, y, p, Q, R], update(z_pred, P_p, y, p, R))
-    functions = (step, predict, update)
+    z_post, P_post, e, S, nis = update(z_prior, P_prior, y, p, R)
+    z_new, P_new = ca.if_else(measured, z_post, z_prior), ca.if_else(measured, P_post, P_prior)
+    check = ca.sum1(z_new) + ca.sum1(ca.sum2(P_new)) + ca.if_else(measured, nis, 0)
+    step = ca.Function("ekf_step", [z, P, a, y, p, Q, R, flags], [z_new, P_new, e, S, nis, check])
     if compiled:
-        functions = tuple(jit(f, ({"compiler_flags": ["-O2"]},), f"the EKF's {f.name()[4:]} function",
-                              stacklevel=4) for f in functions)
-    _FUNCTIONS[key] = functions
-    return functions
+        step = jit(step, ({"compiler_flags": ["-O2"]},), "the EKF's step", stacklevel=4)
+    _FUNCTIONS[key] = step
+    return step
 
 
 class EKF:
@@ -195,7 +193,8 @@ class EKF:
     params : numpy.ndarray (n_params,)
 
     Missing and bad data: a measurement that is None or has a NaN is missing: the step
-    predicts only (the covariance grows, the state follows ``F``). A wrong shape, an
+    predicts only (the state follows ``F``, the covariance is the prediction's, no
+    measurement narrows it). A wrong shape, an
     infinite measurement or a non-finite action raises ``ValueError``. A step whose result
     is not finite (the model failed: a state or action outside its range) raises
     ``FloatingPointError``. Either way nothing changes: the estimate stays as it was.
@@ -226,15 +225,11 @@ class EKF:
         self._a, self._y = np.zeros(model.na), np.zeros(ny)
         self._z_new, self._P_new = np.zeros(n), np.zeros((n, n), order="F")
         self._e, self._S = np.full(ny, np.nan), np.full((ny, ny), np.nan, order="F")
-        self._nis, self._check = np.full(1, np.nan), np.zeros(1)
-        step, predict, update = _ekf_functions(model, self.disturbance, compiled)
-        updated = (self._z_new, self._P_new, self._e, self._S, self._nis, self._check)
-        self._bound = [
-            bind(step, (self._z, self._P, self._a, self._y, self._params, self._Q, self._R), updated),
-            bind(predict, (self._z, self._P, self._a, self._params, self._Q),
-                 (self._z_new, self._P_new, self._check)),
-            bind(update, (self._z, self._P, self._y, self._params, self._R), updated)]
-        self._step, self._predict, self._update = (evaluate for _buffer, evaluate in self._bound)
+        self._nis, self._check, self._flags = np.full(1, np.nan), np.zeros(1), np.zeros(2)
+        self._buffer, self._evaluate = bind(
+            _ekf_function(model, self.disturbance, compiled),
+            (self._z, self._P, self._a, self._y, self._params, self._Q, self._R, self._flags),
+            (self._z_new, self._P_new, self._e, self._S, self._nis, self._check))
         self.reset()
 
     def _initial_state(self, x0) -> np.ndarray:
@@ -294,33 +289,20 @@ class EKF:
         (None: no prediction, for the first measurement), then update with the measurement
         ``y`` (ny,) in mm (None or NaN: missing, no update). Returns the state estimate (nx,)."""
         measured = self._measurement(y)
-        if a_prev is None:
-            if measured:
-                self._run(self._update)
-            else:
-                self._no_update()
-        else:
+        if a_prev is not None:
             self._action(a_prev)
-            if measured:
-                self._run(self._step)
-            else:
-                self._run(self._predict)
-                self._no_update()
+        self._run(a_prev is not None, measured)
         return self._z[: self.model.nx].copy()
 
     def predict(self, a) -> np.ndarray:
         """The prediction alone, with ``a`` (da,) held over one period; returns ``x`` (nx,)."""
         self._action(a)
-        self._run(self._predict)
-        self._no_update()
+        self._run(True, False)
         return self._z[: self.model.nx].copy()
 
     def update(self, y) -> np.ndarray:
         """The update alone, with ``y`` (ny,) in mm (None or NaN: nothing); returns ``x`` (nx,)."""
-        if self._measurement(y):
-            self._run(self._update)
-        else:
-            self._no_update()
+        self._run(False, self._measurement(y))
         return self._z[: self.model.nx].copy()
 
     # The checks below test one number, the squared norm, before looking at the entries: it
@@ -344,14 +326,18 @@ class EKF:
         self._y[:] = y
         return True
 
-    def _run(self, evaluate) -> None:
-        """Evaluate into the scratch outputs; keep them only if all are finite."""
-        evaluate()
-        if not math.isfinite(self._check[0]):
+    def _run(self, predicted: bool, measured: bool) -> None:
+        """Evaluate the step into the scratch outputs; keep them only if all are finite."""
+        if predicted or measured:
+            self._flags[0], self._flags[1] = predicted, measured
+            self._evaluate()
+            if not math.isfinite(self._check[0]):
+                self._no_update()
+                raise FloatingPointError("the EKF's step gave a non-finite result (the model failed at "
+                                         f"x = {self.x}, a = {self._a}); the estimate is unchanged")
+            self._z[:], self._P[:] = self._z_new, self._P_new
+        if not measured:
             self._no_update()
-            raise FloatingPointError("the EKF's step gave a non-finite result (the model failed at "
-                                     f"x = {self.x}, a = {self._a}); the estimate is unchanged")
-        self._z[:], self._P[:] = self._z_new, self._P_new
 
     def _no_update(self) -> None:
         self._e[:], self._S[:], self._nis[:] = np.nan, np.nan, np.nan
@@ -383,7 +369,8 @@ class MHE:
     measurement) of an :class:`EKF` run alongside on the same data, at the window's first
     node: the "filtering update" of the arrival cost (Rao, Rawlings & Lee 2001,
     "Constrained linear state estimation -- a moving horizon approach", Automatica 37(10);
-    Rawlings, Mayne & Diehl 2017, *Model Predictive Control*, Sec. 4.3). For a linear model
+    with an EKF for a nonlinear model: Rao, Rawlings & Mayne 2003, IEEE TAC 48(2);
+    Rawlings, Mayne & Diehl 2017, *Model Predictive Control*, Ch. 4). For a linear model
     with Gaussian noise the MHE's estimate is then the Kalman filter's.
 
     The NLP is built once. Until the window is full (the first ``horizon`` steps) it starts at
@@ -391,7 +378,9 @@ class MHE:
     measurement are predictions (no measurement: at the optimum their ``w`` is zero and they
     change nothing). A missing measurement (None or a NaN) is masked out of the cost: only
     numbers change, never the problem. Each solve is warm-started from the last solution,
-    shifted, with the EKF's estimate at the new node.
+    shifted, with the EKF's estimate at the new node. IPOPT runs on the Gauss-Newton Hessian
+    of the cost (the constraints' curvature left out: Bock's generalised Gauss-Newton), and
+    stops at its ``tol`` or at the first iterate within its ``acceptable_tol``.
 
     Parameters
     ----------
@@ -401,7 +390,7 @@ class MHE:
     Q, R, params, x0, disturbance, disturbance_q
         As :class:`EKF`'s.
     P_arrival : array_like, optional
-        The prior's covariance at reset (:class:`EKF`'s ``P0``; default ``Q``).
+        The prior's covariance at reset (:class:`EKF`'s ``P0``, of ``[x; d]``; default ``Q``).
     solver_options : dict, optional
         IPOPT options (``{"tol": 1e-10}``) over the defaults (silent: ``print_level`` 0,
         ``sb`` yes, no timing printed).
@@ -479,7 +468,7 @@ class MHE:
     def reset(self, x0=None, P_arrival=None) -> None:
         """Start again from ``x0`` (nx,) and ``P_arrival`` (default: the constructor's)."""
         self.ekf.reset(x0, P_arrival)
-        M, n = self.horizon, self.ekf.n
+        M = self.horizon
         self._nodes = 1                                   # nodes of data in the window
         self._measured_first = False
         self._A = np.zeros((self.model.na, M))

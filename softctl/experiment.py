@@ -21,7 +21,7 @@ from .dataset import babble
 from .tasks import TASKS
 
 __all__ = ["PLANTS", "PRESETS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller",
-           "reading", "tuned", "plant_for_preset", "babble_kind"]
+           "reading", "tuned", "plant_for_preset", "babble_kind", "model_plant", "twin_params"]
 
 
 def _finger(**kw):
@@ -128,6 +128,19 @@ def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=None, **options):
     return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
 
 
+def model_plant(plant):
+    """The simulated plant whose model NMPC plans on: ``plant`` itself when it is simulated;
+    for the rig (a :class:`softctl.Plant` with no model), the manipulator's default reading at
+    the rig's period, the reading fitted to a real rig's signature (``nmpc-twin`` calibrates
+    it on the rig's own babbling instead)."""
+    if hasattr(plant, "discrete"):
+        return plant
+    if (plant.state_dim, plant.action_dim) != (2, 2):
+        raise ValueError(f"NMPC needs a model: {type(plant).__name__} has none, and is not 2-D like the "
+                         "pneumatic manipulator whose model the rig takes")
+    return make_plant("pneumatic", dt=plant.dt)
+
+
 def _model_knowledge(plant, seed: int) -> dict:
     """What NMPC assumes of a simulated plant besides its model: the noise it knows (the
     tracker's std, at least 0.05 mm so that the estimator never trusts a measurement
@@ -147,7 +160,8 @@ def _model_knowledge(plant, seed: int) -> dict:
 
 def _nmpc(plant, seed, n_samples, data, **options):
     from softctl.controllers import NMPC
-    return NMPC(plant, **{**_model_knowledge(plant, seed), **options})
+    model = model_plant(plant)
+    return NMPC(model, **{**_model_knowledge(model, seed), **options})
 
 
 # The twin's calibration starts this far from the plant's values (each estimated parameter
@@ -159,13 +173,15 @@ _CALIBRATED: dict = {}
 def twin_params(plant, seed: int, n_samples: int, data) -> np.ndarray:
     """The parameter vector ``softctl calibrate`` estimates from ``data`` (the babbling the RNN
     gets) for ``plant``'s model, started ``TWIN_START_FACTOR`` away from the plant's values;
-    calibrated once per process for each plant reading, seed and size."""
+    calibrated once per process for each model, its values and the recording."""
     from softctl.models.calibration import calibrate, default_params
-    key = (plant.model.digest, tuple(plant.param_vector.tolist()), plant.dt, seed, n_samples)
+    recording = data().head(n_samples)
+    digest = hashlib.sha1(np.ascontiguousarray(recording.s).tobytes() + np.ascontiguousarray(recording.a).tobytes())
+    key = (plant.model.digest, tuple(plant.param_vector.tolist()), plant.dt, digest.hexdigest())
     if key not in _CALIBRATED:
         names = default_params(plant)
         start = {n: TWIN_START_FACTOR * plant.params[n] for n in names}
-        report = calibrate(plant, data().head(n_samples), names, frame=False, start=start)
+        report = calibrate(plant, recording, names, frame=False, start=start)
         p = plant.param_vector
         for name, value in report["params"].items():
             p[list(plant.params).index(name)] = value
@@ -176,8 +192,9 @@ def twin_params(plant, seed: int, n_samples: int, data) -> np.ndarray:
 def _nmpc_twin(plant, seed, n_samples, data, **options):
     from softctl.controllers import NMPC
     start = time.perf_counter()
-    params = twin_params(plant, seed, n_samples, data)
-    controller = NMPC(plant, params=params, **{**_model_knowledge(plant, seed), **options})
+    model = model_plant(plant)
+    params = twin_params(model, seed, n_samples, data)
+    controller = NMPC(model, params=params, **{**_model_knowledge(model, seed), **options})
     controller.name = "nmpc-twin"
     controller.fit_time_ms = (time.perf_counter() - start) * 1e3 - controller.compile_ms   # calibration included
     controller.n_fit_samples = n_samples

@@ -78,7 +78,7 @@ def test_ekf_is_the_kalman_filter_on_a_linear_model(linear):
             S = C @ P_prior @ C.T + R_LIN
             assert np.allclose(ekf.innovation_covariance, S, rtol=0, atol=1e-10)
             assert np.allclose(ekf.innovation, y - C @ x_prior, rtol=0, atol=1e-10)
-            assert ekf.nis == pytest.approx(float((y - C @ x_prior) ** 2 / S[0, 0]), abs=1e-9)
+            assert ekf.nis == pytest.approx(((y - C @ x_prior) ** 2 / S[0, 0]).item(), abs=1e-9)
         else:
             assert np.isnan(ekf.nis) and np.isnan(ekf.innovation).all()
 
@@ -97,6 +97,19 @@ def test_ekf_reaches_the_steady_state_kalman_gain(linear):
     assert np.allclose(ekf.P @ C.T @ np.linalg.inv(R_LIN), gain, rtol=0, atol=1e-10)   # K = P+ C^T R^-1
 
 
+def test_predict_then_update_is_one_step(linear):
+    model, *_ = linear
+    one, two = (EKF(model, Q_LIN, R_LIN, x0=[0.3, 0.0], P0=P0_LIN) for _ in range(2))
+    for a, y in [([0.5], [0.2]), ([-0.2], [0.1]), ([0.1], [0.3])]:
+        one.step(a, y)
+        two.predict(a)
+        assert np.isnan(two.nis)
+        two.update(y)
+        assert np.array_equal(one.x, two.x) and np.array_equal(one.P, two.P) and one.nis == two.nis
+    one.reset()
+    assert np.array_equal(one.x, [0.3, 0.0]) and np.array_equal(one.P, P0_LIN) and np.isnan(one.nis)
+
+
 @pytest.mark.parametrize("missing", [None, [np.nan]])
 def test_a_missing_measurement_predicts_only(linear, missing):
     model, A, B, C = linear
@@ -105,7 +118,7 @@ def test_a_missing_measurement_predicts_only(linear, missing):
     x, P = ekf.x, ekf.P
     assert ekf.step([0.5], missing) == pytest.approx(A @ x + B[:, 0] * 0.5, abs=1e-12)
     assert np.allclose(ekf.P, A @ P @ A.T + Q_LIN, rtol=0, atol=1e-12)
-    assert np.trace(ekf.P) > np.trace(P)                        # nothing measured: less certain
+    assert ekf.P[0, 0] > 1.2 * P[0, 0]                          # the measured state: less certain
     assert np.isnan(ekf.nis) and np.isnan(ekf.innovation_covariance).all()
     x, P = ekf.x, ekf.P
     ekf.update(missing)                                         # the update alone: nothing

@@ -830,3 +830,39 @@ def test_a_frame_a_stalled_rig_held_back_past_the_action_is_never_its_response(t
     assert timing["tracker_dropouts_by_reason"] == {"late": 1}, timing
     assert timing["tracker_stamps_trusted"] and timing["tracker_delayed_frames"] >= 3, timing
     assert 38 <= timing["tracker_delivery_delay_ms_max"] <= 42, timing
+
+
+def _simulated_nmpc_mae(rate, settle, realizations=8):
+    """NMPC on the vented manipulator in pure simulation (VentedManipulator, as the rig run
+    sees it: no babbling, then the spiral), averaged over ``realizations`` draws of the tracker
+    noise. Built as `hil run --controller nmpc` builds it for the rig: its model the
+    manipulator's default reading at the loop's period (softctl.experiment.model_plant)."""
+    maes, controller = [], None
+    for k in range(realizations):
+        plant = VentedManipulator(1 / rate, settle, noise_seed=2000 + k)
+        plant.reset()            # the rig rests before its run: the run's reset then vents
+        controller = controller or make_controller("nmpc", plant)      # built once; each run resets it
+        maes.append(softctl.run(plant, controller, softctl.tasks.spiral(dt=1 / rate)).mae)
+    return float(np.mean(maes))
+
+
+def test_nmpc_on_the_emulated_rig_at_10_hz_has_no_overrun_and_tracks_like_the_simulation(tmp_path):
+    """`hil run --controller nmpc` (RTI + EKF on the model, the issue's row) against the emulator
+    at 10 Hz: no overrun, fresh measurements, and an MAE within 1.3x of the same scenario
+    simulated."""
+    emu = Emulator("--time-scale", TRACKING, "--seed", "1", *CLOCK)
+    try:
+        done = hil_run(emu, tmp_path, "--settle", SETTLE, "--controller", "nmpc", time_scale=TRACKING)
+    finally:
+        emu.stop()
+    assert done.returncode == 0, done.stderr
+    samples = check_fresh(tmp_path)
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["controller"] == "nmpc" and len(samples) == 600
+    assert timing["overruns"] == 0, timing
+    assert result["qp_failures"] == 0, result
+    sim = _simulated_nmpc_mae(10, float(SETTLE) * float(TRACKING))
+    print(f"nmpc: rig {result['mae_mm']:.3f} mm, simulation {sim:.3f} mm ({result['mae_mm'] / sim:.2f}x), "
+          f"step p99 {result['step_time_us_p99']:.0f} us")
+    assert result["mae_mm"] <= 1.3 * sim, (result["mae_mm"], sim)

@@ -10,11 +10,12 @@ def test_table4_2_machinery_on_two_workers(tmp_path):
                                  scenarios=["10Hz", "Robot 3"], rnn_options={"max_epochs": 2})
     doc = json.loads((tmp_path / "table4.2.json").read_text())
     cells = {(r["scenario"], r["controller"]) for r in doc["rows"]}
-    assert len(cells) == 2 * 2 * 4 and ("star-Robot 3", "adapj") in cells
+    assert len(cells) == 2 * 2 * 6 and ("star-Robot 3", "adapj") in cells and ("spiral-10Hz", "nmpc-twin") in cells
     assert len(doc["paper"]["rows"]) == 40
+    samples = {"adapj": 100, "nmpc": 0}
     for row in doc["rows"]:
         assert row["mae_mm"] > 0 and len(row["trial_mae_mm"]) == 1
-        assert row["n_fit_samples"] == (100 if row["controller"] == "adapj" else 5000)
+        assert row["n_fit_samples"] == samples.get(row["controller"], 5000)
     assert (tmp_path / "fig4.3.png").read_bytes()[:4] == b"\x89PNG"
     assert "table4.2.md" in " ".join(outcome["files"])
 

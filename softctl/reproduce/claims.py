@@ -53,8 +53,9 @@ def check_claims(out) -> list[dict]:
         rows = t42["rows"]
         scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
         wins = 0
-        for sc in scenarios:
-            cell = {r["controller"]: r["mae_mm"] for r in rows if r["scenario"] == sc}
+        for sc in scenarios:          # among the paper's controllers (NMPC is not in the paper)
+            cell = {r["controller"]: r["mae_mm"] for r in rows
+                    if r["scenario"] == sc and r["controller"] in ("mpc", "rnn", "ifc", "adapj")}
             wins += min(cell, key=lambda k: cell[k]) == "adapj"
         add("Table 4.2", "AdapJ has the lowest MAE in every row (10 of 10 in the paper)",
             f"{wins} of {len(scenarios)} rows", wins == len(scenarios))

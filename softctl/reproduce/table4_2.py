@@ -3,7 +3,9 @@
     softctl reproduce table4.2 --out runs/table4.2
 
 Protocol (the paper's): MPC, RNN, IFC and AdapJ x {spiral, star} x {Robot 1
-at 10 Hz, 8 Hz, 15 Hz, Robot 2, Robot 3} x 3 trials = 120 runs. Every
+at 10 Hz, 8 Hz, 15 Hz, Robot 2, Robot 3} x 3 trials = 120 runs; then, not in the paper,
+NMPC on each scenario's own model (``nmpc``) and on the model calibrated on Robot 1 at 10 Hz
+(``nmpc-twin``), 60 runs more. Every
 controller is initialised once, on Robot 1 at 10 Hz (seed 0): AdapJ from 100
 babbling samples, the others from 5000; none is re-trained per scenario
 (AdapJ and MPC keep adapting online within each run, from their initial
@@ -32,14 +34,16 @@ import numpy as np
 
 from softctl import tasks
 from softctl.dataset import babble
-from softctl.experiment import make_controller, make_plant, reading, tuned
+from softctl.experiment import babble_kind, make_controller, make_plant, reading, tuned, twin_params
 from softctl.runner import run
 
 from .report import write_comparison
 
-__all__ = ["reproduce_table4_2", "SCENARIOS", "CONTROLLERS", "PAPER"]
+__all__ = ["reproduce_table4_2", "SCENARIOS", "CONTROLLERS", "PAPER_CONTROLLERS", "PAPER"]
 
-CONTROLLERS = ["mpc", "rnn", "ifc", "adapj"]
+# the paper's four, then the model-based reference (not in the paper)
+PAPER_CONTROLLERS = ["mpc", "rnn", "ifc", "adapj"]
+CONTROLLERS = PAPER_CONTROLLERS + ["nmpc", "nmpc-twin"]
 SCENARIOS = {
     "10Hz": {"robot": 1, "dt": 0.1},
     "8Hz": {"robot": 1, "dt": 0.125},
@@ -49,7 +53,8 @@ SCENARIOS = {
 }
 TASKS: dict[str, Callable[..., tasks.Task]] = {"spiral": tasks.spiral, "star": tasks.star}
 TRIALS = (1, 2, 3)
-COLOURS = {"mpc": "purple", "rnn": "tab:blue", "ifc": "tab:green", "adapj": "tab:red"}
+COLOURS = {"mpc": "purple", "rnn": "tab:blue", "ifc": "tab:green", "adapj": "tab:red", "nmpc": "black",
+           "nmpc-twin": "grey"}
 
 # Table 4.2 of the paper; its "triangle" rows are our star task.
 _PAPER_ERRORS = {
@@ -68,13 +73,29 @@ _PAPER_STEP_MS = {"mpc": 7.03, "rnn": 1.01, "ifc": 1.15, "adapj": 0.35}
 PAPER = [{"scenario": scenario, "controller": name, "mae_mm": mae, "std_mm": std,
           "step_time_us_mean": _PAPER_STEP_MS[name] * 1e3}
          for scenario, cells in _PAPER_ERRORS.items()
-         for name, (mae, std) in zip(CONTROLLERS, cells)]
+         for name, (mae, std) in zip(PAPER_CONTROLLERS, cells)]
 
 _WORKER: dict = {}   # per worker process: the controllers, built once
 
 
-def _controller(name: str, rnn_export: dict, preset: str | None):
-    """The controller ``name`` as initialised on Robot 1 at 10 Hz (built once per process)."""
+def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, twin: np.ndarray | None):
+    """The controller ``name`` as initialised on Robot 1 at 10 Hz (built once per process).
+
+    NMPC knows a model, not data: ``nmpc`` plans on the scenario's own plant (its robot and
+    period: the model-based reference), ``nmpc-twin`` on the model calibrated on Robot 1 at
+    10 Hz (``twin``, the parameters), at the scenario's period; neither learns online."""
+    if name in ("nmpc", "nmpc-twin"):
+        key = (name, preset, scenario)
+        if key not in _WORKER:
+            spec = SCENARIOS[scenario]
+            model = make_plant("pneumatic", preset=preset, robot=spec["robot"], dt=spec["dt"])
+            options = {} if name == "nmpc" else {"params": twin}
+            controller = make_controller("nmpc", model, seed=0, **options)
+            controller.name = name
+            if name == "nmpc-twin":
+                controller.n_fit_samples = 5000
+            _WORKER[key] = controller
+        return _WORKER[key]
     if (name, preset) not in _WORKER:
         from softctl.controllers import IFC, RNN
         robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
@@ -89,11 +110,11 @@ def _controller(name: str, rnn_export: dict, preset: str | None):
 
 
 def _run_one(name: str, task_name: str, scenario: str, trial: int, rnn_export: dict,
-             preset: str | None = None) -> dict:
+             preset: str | None = None, twin: np.ndarray | None = None) -> dict:
     plant = make_plant("pneumatic", preset=preset, robot=SCENARIOS[scenario]["robot"],
                        dt=SCENARIOS[scenario]["dt"], seed=trial)
     task = TASKS[task_name](dt=plant.dt)
-    result = run(plant, _controller(name, rnn_export, preset), task, seed=trial)
+    result = run(plant, _controller(name, rnn_export, preset, scenario, twin), task, seed=trial)
     return {"controller": name, "task": task_name, "scenario": scenario, "trial": trial,
             "error": result.error, "s": result.s, "step_time": result.step_time,
             "summary": result.summary()}
@@ -132,14 +153,19 @@ def _train_quietly(preset, rnn_options):
 
 
 def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, trials=TRIALS,
-                       scenarios=None, rnn_options=None, preset: str | None = None) -> dict:
+                       scenarios=None, rnn_options=None, preset: str | None = None, controllers=None) -> dict:
     """Run the 120 runs; write ``table4.2.json``, ``table4.2.md`` and ``fig4.3.png``.
 
     ``trials``, ``scenarios`` (names of ``SCENARIOS``) and ``rnn_options``
     (e.g. ``{"max_epochs": 3}``) shrink the protocol for quick checks; the
     defaults are the paper's. ``preset``: the manipulator's reading (its default if None).
+    ``controllers``: names of ``CONTROLLERS`` (default: all).
     """
     scenarios = list(scenarios or SCENARIOS)
+    controllers = list(controllers or CONTROLLERS)
+    unknown = sorted(set(controllers) - set(CONTROLLERS))
+    if unknown:
+        raise ValueError(f"unknown controllers {unknown}; choose from {CONTROLLERS}")
     from joblib import Parallel, delayed
 
     out = Path(out)
@@ -147,8 +173,13 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
         print("  initialising on Robot 1 at 10 Hz (RNN: 5000 samples)", flush=True)
     robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
     export = initial_rnn(preset, rnn_options).export()
-    jobs = [(name, task, scenario, trial, export, preset)
-            for task in TASKS for scenario in scenarios for name in CONTROLLERS for trial in trials]
+    twin = None
+    if "nmpc-twin" in controllers:
+        if progress:
+            print("  calibrating the twin on Robot 1's 5000 babbling samples", flush=True)
+        twin = twin_params(robot1, 0, 5000, lambda: babble(robot1, 5000, seed=0, kind=babble_kind(robot1)))
+    jobs = [(name, task, scenario, trial, export, preset, twin)
+            for task in TASKS for scenario in scenarios for name in controllers for trial in trials]
     if progress:
         print(f"  {len(jobs)} runs on {n_jobs} worker(s)", flush=True)
     runs = Parallel(n_jobs=n_jobs, verbose=5 if progress else 0)(delayed(_run_one)(*job) for job in jobs)
@@ -156,7 +187,7 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
     rows = []
     for task in TASKS:
         for scenario in scenarios:
-            for name in CONTROLLERS:
+            for name in controllers:
                 cell = [r for r in runs if (r["task"], r["scenario"], r["controller"]) == (task, scenario, name)]
                 errors = np.concatenate([r["error"] for r in cell])
                 steps = np.concatenate([r["step_time"] for r in cell])
