@@ -61,9 +61,12 @@ class DoMPC:
     true state (state feedback): ``act`` ignores ``s`` and reads ``plant.state``.
 
     The OCP is NMPC's (module docstring of :mod:`softctl.controllers.nmpc`) without the
-    estimator's disturbance: ``sum_{k=0}^{N-1} q |h(x_k) - sd_{t+k}|^2 + r |a_k - a_{k-1}|^2``
-    with ``a_{-1}`` the last action, no terminal cost, ``lo <= a_k <= hi``.
-    ``step_times`` (s) is the wall time of each ``make_step``; ``ipopt_times`` (s) IPOPT's own.
+    estimator's disturbance: ``sum_{k=0}^{N-1} q |h(x_k) - r_k|^2 + r |a_k - a_{k-1}|^2`` with
+    ``r_k = sd_{t+k}`` (``r_0 = sd_{t+1}``, a constant term), ``a_{-1}`` the last action, no
+    terminal cost, ``lo <= a_k <= hi``.
+    ``step_times`` (s) is the wall time of each ``make_step``, ``ipopt_times`` (s) IPOPT's own;
+    ``failures`` counts the solves IPOPT did not report a success (do-mpc applies their
+    last iterate).
     """
 
     name = "do-mpc"
@@ -113,6 +116,7 @@ class DoMPC:
         mpc.setup()
         self.step_times: list[float] = []
         self.ipopt_times: list[float] = []
+        self.failures = 0
 
     def set_reference(self, reference) -> None:
         """The coming targets ``reference(t, N)`` (:class:`softctl.protocols.Previewing`)."""
@@ -137,6 +141,7 @@ class DoMPC:
         self._t = 0
         self.step_times.clear()
         self.ipopt_times.clear()
+        self.failures = 0
 
     def act(self, s, sd_next) -> np.ndarray:
         self._sd_next = np.asarray(sd_next, float)
@@ -144,7 +149,9 @@ class DoMPC:
         start = time.perf_counter_ns()
         u = self.mpc.make_step(x)
         self.step_times.append((time.perf_counter_ns() - start) * 1e-9)
-        self.ipopt_times.append(float(self.mpc.solver_stats.get("t_wall_total", np.nan)))
+        stats = self.mpc.solver_stats
+        self.ipopt_times.append(float(stats.get("t_wall_total", np.nan)))
+        self.failures += not stats.get("success", False)
         self._t += 1
         # IPOPT meets bounds to its bound_relax_factor (1e-8); the plant accepts 1e-9
         return np.clip(np.asarray(u, float).ravel(), *self.action_bounds)
@@ -204,7 +211,8 @@ def _row(times_rounds: list[np.ndarray], result=None) -> dict:
     medians = [float(np.median(t)) * 1e6 for t in times_rounds]
     row = {"median_us": float(np.median(medians)),
            "p99_us": float(np.percentile(np.concatenate(times_rounds), 99)) * 1e6,
-           "round_medians_us": medians, "steps": int(sum(t.size for t in times_rounds))}
+           "max_us": float(max(t.max() for t in times_rounds)) * 1e6,
+           "round_medians_us": medians, "samples": int(sum(t.size for t in times_rounds))}
     if result is not None:
         row["mae_mm"] = result.mae
         for key in ("qp_failures", "outliers_rejected"):
@@ -243,9 +251,10 @@ def bench_plant(key: str, plant, task, do_mpc_options: dict | None, floors: list
             result = softctl.run(plant, controller, task)
         row = _row([np.asarray(controller.step_times)], result)
         row["ipopt_own_median_us"] = float(np.nanmedian(controller.ipopt_times)) * 1e6
+        row["ipopt_failures"] = controller.failures
         settings = controller.mpc.settings
-        row["collocation"] = {"type": settings.collocation_type, "deg": settings.collocation_deg,
-                              "ni": settings.collocation_ni}
+        row["collocation"] = {"type": settings.collocation_type, "degree": settings.collocation_deg,
+                              "finite_elements_per_step": settings.collocation_ni}
         rows["do_mpc"] = row
     for name, row in rows.items():
         goal = GOALS_US.get((key, name.split("_")[1] if name.startswith("nmpc_") else name))
@@ -261,6 +270,7 @@ def bench_plant(key: str, plant, task, do_mpc_options: dict | None, floors: list
     return figures
 
 
+FAULTS = ("qp_failures", "outliers_rejected", "ipopt_failures")
 LABELS = {"nmpc_rti_ekf": "nmpc rti + ekf", "nmpc_sqp_ekf": "nmpc sqp + ekf", "nmpc_ipopt_ekf": "nmpc ipopt + ekf",
           "do_mpc": "do-mpc (state fb)", "ekf": "ekf step alone"}
 
@@ -269,8 +279,8 @@ def print_table(report: dict) -> None:
     floor = report["python_floor_us"]
     print(f"Per step (us): median, p99; rti and the EKF the median of {ROUNDS} rounds' medians (rounds taken in "
           f"turn with the floor), sqp, ipopt and do-mpc one run. N = {HORIZON}. Python floor {floor:.3f} us "
-          f"(rounds: {' '.join(f'{f:.3f}' for f in report['python_floor_rounds_us'])}; an empty method call "
-          "act(s, sd_next), the runner's clock pair)")
+          f"(each plant's rounds: {' '.join(f'{f:.3f}' for f in report['python_floor_rounds_us'])}; an empty "
+          "method call act(s, sd_next), timed by the runner's clock pair)")
     print(f"{'plant':>11} {'row':>18} {'median':>9} {'p99':>9} {'goal':>6} {'met':>3} {'MAE mm':>8} "
           f"{'x floor':>8} {'x rti':>7}  faults")
     for key, figures in report["plants"].items():
@@ -279,15 +289,15 @@ def print_table(report: dict) -> None:
             goal = row.get("goal_us")
             met = "-" if goal is None else ("yes" if row["met"] else "no")
             mae = f"{row['mae_mm']:8.4f}" if "mae_mm" in row else f"{'-':>8}"
-            faults = ", ".join(f"{k.replace('_', ' ')} {row[k]}" for k in ("qp_failures", "outliers_rejected")
-                               if row.get(k))
+            faults = ", ".join(f"{k.replace('_', ' ')} {row[k]}" for k in FAULTS if row.get(k))
             print(f"{key:>11} {LABELS[name]:>18} {row['median_us']:9.1f} {row['p99_us']:9.1f} "
                   f"{(f'<={goal}' if goal else '-'):>6} {met:>3} {mae} {row['median_us'] / floor:8.0f} "
                   f"{row['median_us'] / rti:7.1f}  {faults}")
             if name == "do_mpc":
                 c = row["collocation"]
                 print(f"{'':>11} {'':>18} of which IPOPT's own clock {row['ipopt_own_median_us']:.1f} us; "
-                      f"{c['type']} collocation, degree {c['deg']}, {c['ni']} finite element(s) per step")
+                      f"max {row['max_us'] / 1e6:.2f} s; {c['type']} collocation, degree {c['degree']}, "
+                      f"{c['finite_elements_per_step']} finite element(s) per step")
     print()
     for key, figures in report["plants"].items():
         line = f"{key}, {figures['task']} ({figures['steps']} steps at {1 / figures['dt_s']:g} Hz, every row):"
@@ -301,10 +311,10 @@ def print_table(report: dict) -> None:
             if value is not None:
                 parts.append(f"{label} {value:+.1f} % ({'yes' if value <= 100 * MAE_GOAL else 'no'})")
         print(line + f" rti's MAE against {', '.join(parts)} (goal: at most +{100 * MAE_GOAL:g} %)")
-    if report["do_mpc"] is None:
+    if report["do_mpc_version"] is None:
         print("do-mpc rows skipped: do-mpc is not installed (pip install 'softctl[compare]')")
     else:
-        print(f"do-mpc {report['do_mpc']}: fed the plant's true state each step (state feedback, no estimator); "
+        print(f"do-mpc {report['do_mpc_version']}: fed the plant's true state each step (state feedback, no estimator); "
               "NMPC estimates its state with the EKF from the measurements")
 
 
@@ -331,8 +341,8 @@ def main(argv=None) -> None:
     plants = {key: bench_plant(key, plant, task, do_mpc_options, floors)
               for key, plant, task in _plants(args.seconds)}
     report = {"python_floor_us": float(np.median(floors)), "python_floor_rounds_us": floors, "rounds": ROUNDS,
-              "horizon": HORIZON, "plants": plants, "do_mpc": version, "casadi": ca.__version__,
-              "wall_s": time.perf_counter() - start}
+              "horizon_steps": HORIZON, "plants": plants, "do_mpc_version": version,
+              "casadi_version": ca.__version__, "wall_s": time.perf_counter() - start}
     print_table(report)
     print(f"wall clock of the benchmark: {report['wall_s']:.0f} s")
     if args.out:

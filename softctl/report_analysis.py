@@ -465,7 +465,8 @@ def _linearisation_figure(path: Path, systems, implied: dict, record: dict) -> N
     fig = plt.figure(figsize=(4.6 * columns, 3.8 * ny), constrained_layout=True)
     grid = fig.add_gridspec(ny, columns)
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(systems)))
-    styles = {"initial": dict(color="tab:orange", ls="--", lw=2), "final": dict(color="tab:red", lw=2)}
+    styles: dict[str, dict[str, Any]] = {"initial": dict(color="tab:orange", ls="--", lw=2),
+                                         "final": dict(color="tab:red", lw=2)}
     inputs, outputs = record["inputs"], record["outputs"]
     for i in range(ny):
         for j in range(na):
@@ -502,7 +503,7 @@ def _linearisation_figure(path: Path, systems, implied: dict, record: dict) -> N
                 for when, P in implied.items()]
     # the slowest poles, where the plant and AdapJ's model differ by little: a zoomed inset
     slow = [p[np.argmax(np.where(np.abs(p) < 1 - 1e-6, np.abs(p), -1))] for _, p, _ in entries if p.size]
-    zoom = ax.inset_axes([0.2, 0.56, 0.34, 0.34])
+    zoom = ax.inset_axes((0.2, 0.56, 0.34, 0.34))
     theta = np.linspace(0, 2 * np.pi, 400)
     for axis in (ax, zoom):
         axis.plot(np.cos(theta), np.sin(theta), "k:", lw=0.8)

@@ -42,6 +42,7 @@ target of ``y_k`` (row 0 is the current output's, which no action changes).
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -332,10 +333,11 @@ class OCPSolver:
                     raise ValueError(f"parameter {name} must be finite, got {value}")
                 self._p[ocp.parameter_names.index(name)] = v
             elif name in self._extra:
-                v = np.broadcast_to(np.asarray(value, float), self._extra[name].shape)
-                if not np.isfinite(v).all():
-                    raise ValueError(f"parameter {name} must be finite, got {value}")
-                self._extra[name][:] = v
+                target = self._extra[name]
+                given = np.asarray(value, float)
+                if given.size not in (1, target.size) or not math.isfinite(float(given.sum())):
+                    raise ValueError(f"parameter {name} must be {target.size} finite number(s), got {value}")
+                target[:] = given.ravel()
             else:
                 raise KeyError(f"unknown parameter {name!r}; the OCP has {ocp.parameter_names + list(self._extra)}")
 
@@ -371,7 +373,8 @@ class OCPSolver:
             ref = np.tile(ref.reshape(1, ocp.ny), (self.N + 1, 1))
         if ref.shape != (self.N + 1, ocp.ny):
             raise ValueError(f"reference must be ({self.N + 1}, {ocp.ny}) or ({ocp.ny},), got {ref.shape}")
-        if not (np.isfinite(x0).all() and np.isfinite(u_prev).all() and np.isfinite(ref).all()):
+        # a sum is finite if every entry is, short of an overflow that the check then refuses too
+        if not math.isfinite(float(x0.sum()) + float(u_prev.sum()) + float(ref.sum())):
             raise ValueError("x0, u_prev and reference must be finite")
         return x0, u_prev, ref
 
@@ -534,6 +537,7 @@ class GaussNewtonSQP(OCPSolver):
         self._linearise = linearise
         t = self.qp.theta
         self._views = {k: t[sl] for k, sl in self._slices.items()}
+        self._linearised = t[self._slices["Fk"].start: self._slices["Bk"].stop]
         if condensed:          # the states of a step in the actions, through bound buffers
             self._du, self._dx = np.zeros(self._n_u), np.zeros(self._n_x)
             self._states_buffer, self._states_evaluate = bind(self._states, (t, self._du), (self._dx,))
@@ -561,7 +565,7 @@ class GaussNewtonSQP(OCPSolver):
             v["X"][:] = self._X.ravel(order="F")
             v["U"][:] = self._U.ravel(order="F")
             self._lin_evaluate()
-            if not (np.isfinite(v["Fk"]).all() and np.isfinite(v["Ak"]).all() and np.isfinite(v["Bk"]).all()):
+            if not math.isfinite(float(self._linearised.sum())):      # Fk, Ak, Bk: one slice
                 ok, status = False, "the model's step is not finite along the trajectory"
                 break
             solution = self.qp.solve(self.qp.theta)

@@ -35,6 +35,8 @@ True
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from softctl.solvers import OCP
@@ -142,7 +144,7 @@ class NMPC:
         R = measurement_noise ** 2
         Q = np.broadcast_to(np.asarray(process_noise, float) ** 2, (discrete.nx,))
         q_d = (measurement_noise / 3 if disturbance_noise is None else disturbance_noise) ** 2
-        options = {"params": p, "disturbance": self.disturbance,
+        options: dict[str, Any] = {"params": p, "disturbance": self.disturbance,
                    "disturbance_q": q_d if self.disturbance else None}
         self.estimator = EKF(discrete, Q, R, **options) if estimator == "ekf" else \
             MHE(discrete, mhe_horizon, Q, R, **options)

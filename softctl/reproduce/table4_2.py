@@ -89,8 +89,8 @@ def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, 
         if key not in _WORKER:
             spec = SCENARIOS[scenario]
             model = make_plant("pneumatic", preset=preset, robot=spec["robot"], dt=spec["dt"])
-            options = {} if name == "nmpc" else {"params": twin}
-            controller = make_controller("nmpc", model, seed=0, **options)
+            controller = make_controller("nmpc", model, seed=0) if name == "nmpc" else \
+                make_controller("nmpc", model, seed=0, params=twin)
             controller.name = name
             if name == "nmpc-twin":
                 controller.n_fit_samples = 5000
