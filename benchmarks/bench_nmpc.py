@@ -260,7 +260,7 @@ def bench_plant(key: str, plant, task, do_mpc_options: dict | None, floors: list
         goal = GOALS_US.get((key, name.split("_")[1] if name.startswith("nmpc_") else name))
         if goal is not None:
             row["goal_us"], row["met"] = goal, row["median_us"] <= goal
-    figures = {"task": task.name, "steps": task.steps, "dt_s": task.dt, "rows": rows}
+    figures = {"plant": repr(plant), "task": task.name, "steps": task.steps, "dt_s": task.dt, "rows": rows}
     mae = rows["nmpc_rti_ekf"]["mae_mm"]
     for ref in ("do_mpc", "nmpc_ipopt_ekf"):
         if ref in rows:
@@ -288,7 +288,7 @@ def print_table(report: dict) -> None:
         for name, row in figures["rows"].items():
             goal = row.get("goal_us")
             met = "-" if goal is None else ("yes" if row["met"] else "no")
-            mae = f"{row['mae_mm']:8.4f}" if "mae_mm" in row else f"{'-':>8}"
+            mae = f"{row['mae_mm']:8.3g}" if "mae_mm" in row else f"{'-':>8}"
             faults = ", ".join(f"{k.replace('_', ' ')} {row[k]}" for k in FAULTS if row.get(k))
             print(f"{key:>11} {LABELS[name]:>18} {row['median_us']:9.1f} {row['p99_us']:9.1f} "
                   f"{(f'<={goal}' if goal else '-'):>6} {met:>3} {mae} {row['median_us'] / floor:8.0f} "
@@ -300,7 +300,8 @@ def print_table(report: dict) -> None:
                       f"{c['finite_elements_per_step']} finite element(s) per step")
     print()
     for key, figures in report["plants"].items():
-        line = f"{key}, {figures['task']} ({figures['steps']} steps at {1 / figures['dt_s']:g} Hz, every row):"
+        line = (f"{key} {figures['plant']}, {figures['task']} ({figures['steps']} steps at "
+                f"{1 / figures['dt_s']:g} Hz, every row):")
         if "do_mpc_over_rti" in figures:
             ratio = figures["do_mpc_over_rti"]
             line += f" do-mpc / rti per step {ratio:.0f}x (goal >= {SPEEDUP_GOAL:g}x: " \

@@ -289,6 +289,18 @@ class OCP:
         return ca.Function("q", [self.x, self.u, self.u_prev, self.ref, self.p, self._extra_vector(), dx, du, dup], [q])
 
 
+def _expanded(F: ca.Function) -> ca.Function | None:
+    """``F`` as an SX function of plain operations, or None where it is not one (a rootfinder or
+    an integrator inside: CasADi's SX keeps those as calls, which the QP's expressions cannot
+    differentiate twice)."""
+    try:
+        F_sx = F if F.is_a("SXFunction") else F.expand()
+    except RuntimeError:
+        return None
+    calls = any(F_sx.instruction_id(k) == ca.OP_CALL for k in range(F_sx.n_instructions()))
+    return None if calls else F_sx
+
+
 def _penalty(value: float) -> float:
     value = float(value)
     if not (np.isfinite(value) and value > 0):
@@ -436,6 +448,17 @@ class GaussNewtonSQP(OCPSolver):
         defects enter the QP.
     max_iter, tol : int, float
         ``"sqp"``: at most ``max_iter`` steps, until ``max |dw| < tol``.
+
+    Attributes
+    ----------
+    qp : ParametricQP
+        The QP; ``qp.theta`` its parameter buffer.
+    slices, views : dict
+        That buffer by part, as slices of it and as views into it: ``X`` and ``U`` (the linearisation point, vec of
+        (nx, N + 1) and (nu, N)), ``x0``, ``u_prev``, ``ref`` (vec of (ny, N + 1)), ``p``,
+        ``e`` (the named parameters, in their order). A controller with a fixed linearisation
+        point (a linear model: IterativeMPC) writes its numbers into them and calls
+        ``qp.solve(qp.theta)`` itself; the plan's first action is then ``U[:nu] + x[:nu]``.
     """
 
     def __init__(self, ocp: OCP, *, iterate: bool = False, backend: str = "osqp", settings: dict | None = None,
@@ -446,24 +469,39 @@ class GaussNewtonSQP(OCPSolver):
         nx, nu, ny, N, npar = ocp.nx, ocp.nu, ocp.ny, self.N, ocp.n_params
         extra = ocp._extra_vector()
         ne = extra.numel()
+        # A step that expands to SX (no rootfinder inside: an explicit or discrete-time model) is
+        # linearised inside the QP's own data function; another (the plants' Radau step) by a
+        # function of its own, which writes into the QP's parameters.
+        F_sx = _expanded(ocp.F)
+        self.symbolic = F_sx is not None
         # theta: the linearisation point, the sample's numbers, then what the linearisation writes
-        sizes = {"X": nx * (N + 1), "U": nu * N, "x0": nx, "u_prev": nu, "ref": ny * (N + 1), "p": npar,
-                 "e": ne, "Fk": nx * N, "Ak": nx * nx * N, "Bk": nx * nu * N}
+        sizes = {"X": nx * (N + 1), "U": nu * N, "x0": nx, "u_prev": nu, "ref": ny * (N + 1), "p": npar, "e": ne}
+        if not self.symbolic:
+            sizes.update({"Fk": nx * N, "Ak": nx * nx * N, "Bk": nx * nu * N})
         edges = np.cumsum([0, *sizes.values()])
-        self._slices = {k: slice(int(a), int(b)) for k, a, b in zip(sizes, edges[:-1], edges[1:])}
+        self.slices = {k: slice(int(a), int(b)) for k, a, b in zip(sizes, edges[:-1], edges[1:])}
         theta = ca.SX.sym("theta", int(edges[-1]))
-        part = {k: theta[sl] for k, sl in self._slices.items()}
+        part = {k: theta[sl] for k, sl in self.slices.items()}
         Xb, Ub = ca.reshape(part["X"], nx, N + 1), ca.reshape(part["U"], nu, N)
         ref = ca.reshape(part["ref"], ny, N + 1)
-        Fk = ca.reshape(part["Fk"], nx, N)
         p, e, x0, u_prev = part["p"], part["e"], part["x0"], part["u_prev"]
         soft = ocp._soft_rows()
         n_soft = sum(expr.numel() for expr, *_ in soft)
         dU = ca.SX.sym("dU", nu, N)
         S = ca.SX.sym("S", n_soft, N)
-        As = [ca.reshape(part["Ak"][k * nx * nx:(k + 1) * nx * nx], nx, nx) for k in range(N)]
-        Bs = [ca.reshape(part["Bk"][k * nx * nu:(k + 1) * nx * nu], nx, nu) for k in range(N)]
-        gaps = [Fk[:, k] - Xb[:, k + 1] for k in range(N)]      # the shooting defects at the point
+        if self.symbolic:
+            assert F_sx is not None
+            xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+            x_next = F_sx(xs, us, ocp.p)
+            stage_lin = ca.Function("linearise", [xs, us, ocp.p],
+                                    [x_next, ca.jacobian(x_next, xs), ca.jacobian(x_next, us)])
+            pieces = [stage_lin(Xb[:, k], Ub[:, k], p) for k in range(N)]
+            Fs, As, Bs = ([piece[i] for piece in pieces] for i in range(3))
+        else:
+            Fs = [part["Fk"][k * nx:(k + 1) * nx] for k in range(N)]
+            As = [ca.reshape(part["Ak"][k * nx * nx:(k + 1) * nx * nx], nx, nx) for k in range(N)]
+            Bs = [ca.reshape(part["Bk"][k * nx * nu:(k + 1) * nx * nu], nx, nu) for k in range(N)]
+        gaps = [Fs[k] - Xb[:, k + 1] for k in range(N)]      # the shooting defects at the point
         rows, lower, upper = [], [], []
         if condensed:
             # the linearised dynamics eliminate the states: dX_0 = x0 - X_0,
@@ -522,7 +560,18 @@ class GaussNewtonSQP(OCPSolver):
         self.qp = ParametricQP(decision, theta, cost, ca.vertcat(*rows), ca.vertcat(*lower), ca.vertcat(*upper),
                                backend=backend, settings=settings, compiled=compiled and backend == "osqp")
         self._n_x, self._n_u = nx * (N + 1), nu * N
-        # the linearisation: F and its Jacobians at the first N nodes, into theta's Fk, Ak, Bk
+        t = self.qp.theta
+        self.views = {k: t[sl] for k, sl in self.slices.items()}
+        if condensed:          # the states of a step in the actions, through bound buffers
+            self._du, self._dx = np.zeros(self._n_u), np.zeros(self._n_x)
+            self._states_buffer, self._states_evaluate = bind(self._states, (t, self._du), (self._dx,))
+        if not self.symbolic:
+            self._bind_linearisation(compiled)
+
+    def _bind_linearisation(self, compiled: bool) -> None:
+        """The linearisation: F and its Jacobians at the first N nodes, written into theta's Fk,
+        Ak and Bk (compiled where a compiler works)."""
+        ocp, nx, nu, N, npar = self.ocp, self.ocp.nx, self.ocp.nu, self.N, self.ocp.n_params
         x, u, pm = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", npar)
         x_next = ocp.F(x, u, pm)
         # one Jacobian in (x, u): two would each evaluate the step (a rootfinder) again
@@ -536,14 +585,10 @@ class GaussNewtonSQP(OCPSolver):
             linearise = jit(linearise, ({"compiler_flags": ["-O2"]},), "the OCP's linearisation", stacklevel=4)
         self._linearise = linearise
         t = self.qp.theta
-        self._views = {k: t[sl] for k, sl in self._slices.items()}
-        self._linearised = t[self._slices["Fk"].start: self._slices["Bk"].stop]
-        if condensed:          # the states of a step in the actions, through bound buffers
-            self._du, self._dx = np.zeros(self._n_u), np.zeros(self._n_x)
-            self._states_buffer, self._states_evaluate = bind(self._states, (t, self._du), (self._dx,))
+        self._linearised = t[self.slices["Fk"].start: self.slices["Bk"].stop]
         self._lin_buffer, self._lin_evaluate = bind(
-            linearise, (t[self._slices["X"]][: nx * N], self._views["U"], self._views["p"]),
-            (self._views["Fk"], self._views["Ak"], self._views["Bk"]))
+            linearise, (t[self.slices["X"]][: nx * N], self.views["U"], self.views["p"]),
+            (self.views["Fk"], self.views["Ak"], self.views["Bk"]))
 
     def solve(self, x0, u_prev, reference, **parameters) -> OCPSolution:
         """One RTI step (or, iterating, the SQP to convergence) from the shifted last solution."""
@@ -552,7 +597,7 @@ class GaussNewtonSQP(OCPSolver):
             self.set(**parameters)
         x0, u_prev, ref = self._inputs(x0, u_prev, reference)
         self._warm_start(x0, u_prev)
-        v = self._views
+        v = self.views
         v["x0"][:] = x0
         v["u_prev"][:] = u_prev
         v["ref"][:] = ref.ravel()              # row after row: (ny, N + 1) column-major
@@ -564,8 +609,9 @@ class GaussNewtonSQP(OCPSolver):
             steps += 1
             v["X"][:] = self._X.ravel(order="F")
             v["U"][:] = self._U.ravel(order="F")
-            self._lin_evaluate()
-            if not math.isfinite(float(self._linearised.sum())):      # Fk, Ak, Bk: one slice
+            if not self.symbolic:
+                self._lin_evaluate()
+            if not self.symbolic and not math.isfinite(float(self._linearised.sum())):   # Fk, Ak, Bk
                 ok, status = False, "the model's step is not finite along the trajectory"
                 break
             solution = self.qp.solve(self.qp.theta)

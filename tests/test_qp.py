@@ -67,14 +67,27 @@ def test_backends_agree_on_the_jacobian_qp():
             assert_agree(solve_all(make, th2))
 
 
+def mpc_theta(controller, W, s, s_prev, a_prev, sd) -> np.ndarray:
+    """The parameters of ``controller``'s (an IterativeMPC's) QP, by part of the OCP layer's
+    buffer: the model ``W`` (vec), the state ``[s, s_prev, a_prev]``, the last action, the
+    targets ``sd`` of x_1 .. x_N (the linearisation point stays 0)."""
+    slices = controller.ocp_solver.slices
+    theta = np.zeros(controller.qp.n_theta)
+    theta[slices["p"]] = W
+    theta[slices["x0"]] = np.concatenate([np.atleast_1d(s), np.atleast_1d(s_prev), np.atleast_1d(a_prev)])
+    theta[slices["u_prev"]] = a_prev
+    theta[slices["ref"]] = np.concatenate([np.zeros(np.size(s)), np.ravel(sd)])
+    return theta
+
+
 def test_backends_agree_on_the_mpc_qp():
     rng = np.random.default_rng(2)
     thetas = []
+    layout = IterativeMPC(0.5, 0.1, 20.0, 5.0, horizon=5, r_weight=10.0)
     for _ in range(20):
         W = [rng.uniform(0.3, 0.6), rng.uniform(0.0, 0.3), rng.uniform(15, 30), rng.uniform(0, 10)]
         s, s_prev, a_prev = rng.uniform(-60, 60), rng.uniform(-60, 60), rng.uniform(-1, 1)
-        sd = rng.uniform(-100, 100, size=5)
-        thetas.append(np.concatenate([W, [s, s_prev, a_prev], sd]))
+        thetas.append(mpc_theta(layout, W, s, s_prev, a_prev, rng.uniform(-100, 100, size=5)))
     make = lambda b: IterativeMPC(0.5, 0.1, 20.0, 5.0, horizon=5, r_weight=10.0, backend=b).qp
     assert_agree(solve_all(make, thetas))
 
@@ -98,17 +111,22 @@ def test_a_long_data_function_is_compiled_and_gives_the_virtual_machines_numbers
     from softctl.solvers.qp import JIT_MIN_INSTRUCTIONS
     ds = da = 2
     Th = [0.5 * np.eye(ds), 0.1 * np.eye(ds), 20.0 * np.eye(ds, da), 5.0 * np.eye(ds, da)]
-    qp, twin = (IterativeMPC(*Th, horizon=5, r_weight=1.0, compiled_qp=compiled_qp).qp for _ in range(2))
+    controller, other = (IterativeMPC(*Th, horizon=5, r_weight=1.0, compiled_qp=compiled_qp) for _ in range(2))
+    qp, twin, model = controller.qp, other.qp, controller.ocp_solver.slices["p"]
     assert qp._data_vm.n_instructions() >= JIT_MIN_INSTRUCTIONS
     assert (qp._compiled_osqp is not None) is compiled_qp
     if not compiled_qp:
         assert qp._data.name().endswith("_c") and twin._data is qp._data
+    # the entries MPC writes (its model, state, last action and targets of x_1 .. x_N; the
+    # linearisation point X, U stays 0, where a huge entry would cancel against itself)
+    parts = controller.ocp_solver.slices
+    used = np.r_[np.arange(parts["x0"].start, parts["u_prev"].stop), np.arange(parts["ref"].start + ds, parts["p"].stop)]
     rng = np.random.default_rng(6)
     for k in range(200):
         theta = rng.normal(0, 10, qp.n_theta)
-        theta[:16] = rng.normal(0, 0.3, 16)          # the model, vec(W) (8, 2): a stable one
+        theta[model] = rng.normal(0, 0.3, 16)        # the model, vec(W) (8, 2): a stable one
         if k % 4 == 1:
-            theta[rng.integers(qp.n_theta)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
+            theta[rng.choice(used)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
         solution = qp.solve(theta)
         evaluated = (qp._values_out, qp._stats) if compiled_qp else qp._data(theta)
         for a, b in zip(qp._data_vm(theta), evaluated):

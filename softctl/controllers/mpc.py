@@ -14,8 +14,9 @@ next ``horizon`` actions::
     min  sum_k  |s_{t+k} - sd_{t+k}|^2 + r |a_{t+k-1} - a_{t+k-2}|^2,  k = 1..N
     s.t. the model's predictions,  -1 <= a <= 1
 
-built once in CasADi (:class:`softctl.solvers.ParametricQP`), its model,
-state and references passed as numbers each step. The references are the
+posed once by the OCP layer (:class:`softctl.solvers.OCP`, its QP a
+:class:`softctl.solvers.ParametricQP`), its model, state and references passed as numbers
+each step. The references are the
 task's next ``N`` when the runner gives the controller a reference function
 (:meth:`IterativeMPC.set_reference`, the :class:`softctl.protocols.Previewing`
 protocol); without one, ``sd_{t+1}`` is held over the horizon. A failed solve holds the last action.
@@ -26,7 +27,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from softctl.solvers import OnlineLinearRegression, ParametricQP, QPSolution
+from softctl.solvers import OCP, OnlineLinearRegression, ParametricQP, QPSolution
 
 from ._common import (
     JumpGate,
@@ -101,13 +102,15 @@ class IterativeMPC:
                                 "trust_radius": trust_radius}
         OnlineLinearRegression(self._W0, **self._update_options)   # validate now
         self.qp = self._build_qp(backend, compiled_qp)
-        # act writes the QP's parameters in place, into views of its buffer, in _build_qp's
-        # order [vec(W), s, s_prev, a_prev, vec(sd)]: no concatenation and no copy in solve
-        theta, p = self.qp.theta, 2 * ds + 2 * da
-        edges = np.cumsum([0, p * ds, ds, ds, da])
-        self._theta_W = theta[: edges[1]].reshape((p, ds), order="F")
-        self._theta_s, self._theta_s_prev, self._theta_a_prev = (theta[lo:hi] for lo, hi in zip(edges[1:], edges[2:]))
-        self._theta_sd = theta[edges[-1]:].reshape(self.horizon, ds)      # row k: sd_{t+1+k}
+        # act writes the QP's parameters in place, into views of its buffer (the OCP layer's
+        # parts: the state [s, s_prev, a_prev], the last action, the reference rows, the model):
+        # no concatenation and no copy in solve
+        parts, p = self._parts, 2 * ds + 2 * da
+        self._theta_W = parts["p"].reshape((p, ds), order="F")
+        x0 = parts["x0"]
+        self._theta_s, self._theta_s_prev, self._theta_a_prev = x0[:ds], x0[ds: 2 * ds], x0[2 * ds:]
+        self._theta_u_prev = parts["u_prev"]
+        self._theta_sd = parts["ref"].reshape(self.horizon + 1, ds)[1:]      # row k: sd_{t+1+k}
         self.fit_time_ms = 0.0
         self.compile_ms = 0.0        # C compiling within the fit (_common.fitted)
         self.n_fit_samples = 0
@@ -117,23 +120,29 @@ class IterativeMPC:
         self.reset(np.zeros(ds))
 
     def _build_qp(self, backend: str, compiled: bool) -> ParametricQP:
+        """The horizon's QP, by the OCP layer (:class:`softctl.solvers.OCP`): the forward model as
+        a discrete step of the state ``[s_t, s_{t-1}, a_{t-1}]``, its weights the parameters.
+        The model is linear, so one QP at the linearisation point 0 is the exact plan, in the
+        actions ``a_t .. a_{t+N-1}`` (the condensed QP): ``act`` never moves that point."""
         ds, da, N = self.state_dim, self.action_dim, self.horizon
-        u = ca.SX.sym("a", da, N)                     # a_t .. a_{t+N-1}
-        W = ca.SX.sym("W", 2 * ds + 2 * da, ds)       # the model, as the regression holds it
-        s, s_prev, a_prev = ca.SX.sym("s", ds), ca.SX.sym("s_prev", ds), ca.SX.sym("a_prev", da)
-        sd = ca.SX.sym("sd", ds, N)                   # sd_{t+1} .. sd_{t+N}
-        Th1, Th2 = W[:ds, :].T, W[ds: 2 * ds, :].T
-        Th3, Th4 = W[2 * ds: 2 * ds + da, :].T, W[2 * ds + da:, :].T
-        cost = 0
-        s_k, s_km1, a_km1 = s, s_prev, a_prev
-        for k in range(N):
-            s_next = Th1 @ s_k + Th2 @ s_km1 + Th3 @ u[:, k] + Th4 @ a_km1
-            cost += ca.sumsqr(s_next - sd[:, k]) + self.r_weight * ca.sumsqr(u[:, k] - a_km1)
-            s_km1, s_k, a_km1 = s_k, s_next, u[:, k]
-        low, high = self.action_bounds
-        theta = ca.vertcat(ca.vec(W), s, s_prev, a_prev, ca.vec(sd))
-        return ParametricQP(ca.vec(u), theta, cost, ca.vec(u), low * np.ones(da * N),
-                            high * np.ones(da * N), backend=backend, compiled=compiled)
+        x, u = ca.SX.sym("x", 2 * ds + da), ca.SX.sym("a", da)
+        W = ca.SX.sym("W", (2 * ds + 2 * da) * ds)    # the model, as the regression holds it
+        Wm = ca.reshape(W, 2 * ds + 2 * da, ds)
+        Th1, Th2 = Wm[:ds, :].T, Wm[ds: 2 * ds, :].T
+        Th3, Th4 = Wm[2 * ds: 2 * ds + da, :].T, Wm[2 * ds + da:, :].T
+        s, s_prev, a_prev = x[:ds], x[ds: 2 * ds], x[2 * ds:]
+        step = ca.Function("arx", [x, u, W], [ca.vertcat(Th1 @ s + Th2 @ s_prev + Th3 @ u + Th4 @ a_prev, s, u)])
+        output = ca.Function("s", [x, W], [s])
+        ocp = OCP(F=step, h=output, horizon=N, parameter_values=self._W0.ravel(order="F"))
+        # sum_k |s_{t+k} - sd_{t+k}|^2 (k = 1 .. N; stage 0's s_t is given) + r |a_k - a_{k-1}|^2
+        ocp.least_squares(ocp.y - ocp.ref, 1.0)
+        ocp.least_squares(ocp.y - ocp.ref, 1.0, terminal=True)
+        if self.r_weight > 0:
+            ocp.least_squares(ocp.u - ocp.u_prev, self.r_weight)
+        ocp.bound_input(*self.action_bounds)
+        self.ocp_solver = solver = ocp.solver("rti", backend=backend, compiled=compiled)
+        self._parts = solver.views
+        return solver.qp
 
     @classmethod
     def fit(cls, dataset, n_samples: int = D.n_samples, **options) -> IterativeMPC:
@@ -218,7 +227,7 @@ class IterativeMPC:
             self._theta_W[...] = self._model._W          # the model's own weights (.weights copies)
             self._theta_s[:] = s
             self._theta_s_prev[:] = self._s_prev
-            self._theta_a_prev[:] = self._a_prev
+            self._theta_a_prev[:] = self._theta_u_prev[:] = self._a_prev
             self._write_references(sd_next)
             solution = self.last_solution = self.qp.solve(self.qp.theta)
             if solution.ok:            # within the bounds to OSQP's tolerance: onto them
