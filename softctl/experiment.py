@@ -214,6 +214,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
         "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
         "ifc": {"gain": 1e-3},
+        "nmpc": {"horizon": 10, "r_weight": 0.01, "disturbance": False},
     },
     "pneumatic": {
         "adapj": {"rule": "lm", "trust_radius": 1e-5},
@@ -221,6 +222,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50},
         "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
         "ifc": {"gain": 3.38e-3},
+        "nmpc": {"horizon": 5, "r_weight": 1.0, "disturbance": False},
     },
     "finger:paper": {
         "adapj": {"rule": "lm", "trust_radius": 3e-4},
@@ -229,12 +231,14 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "rnn": {"learning_rate": 1e-3, "batch_size": 128, "patience": 30},
         "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
         "ifc": {"gain": 1e-3},
+        "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": True},
     },
     "pneumatic:smooth": {
         "adapj": {"rule": "lm", "trust_radius": 1e-3},
         "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
         "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
         "ifc": {"gain": 2.25e-3},
+        "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": False},
     },
 }
 

@@ -61,7 +61,7 @@ def test_the_cli_refuses_seeds_below_one_before_any_run(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("preset", ["default", "paper"])
-@pytest.mark.parametrize("name", ["adapj", "jacobian", "mpc"])
+@pytest.mark.parametrize("name", ["adapj", "jacobian", "mpc", "nmpc"])
 def test_the_fingers_tuning_records_reproduce_their_winners_run(name, preset):
     """The records under docs/tuning/ are what the code gives: each of the finger's readings'
     AdapJ, Jacobian and MPC winners, run again as the procedure runs it, has its record's MAE to
