@@ -185,3 +185,36 @@ def test_nmpc_is_offset_free_under_a_20_percent_gain_mismatch():
         steady.append(max(result.error[k * 150 + 100: k * 150 + 138].mean() for k in range(3)))
     assert steady[0] < 0.05, steady
     assert steady[1] > 10 * steady[0], steady        # without it, the mismatch shows
+
+
+def test_nmpc_is_offset_free_on_the_manipulator_under_a_20_percent_pressure_gain_mismatch():
+    """The issue's case: the controller's model has 0.8x the manipulator's pressure gain; held
+    targets, noise-free (the steady error is the offset, not the tracker's noise): below
+    0.05 mm with the output disturbance. (Without it the error vanishes too, 5e-8 mm against
+    2e-8: the model's Bouc-Wen states are integrating modes, poles at 1, which the EKF moves
+    to absorb the offset. The finger, with none, shows the difference: the test above.)"""
+    plant = PneumaticManipulator(noise_std=0.0, pressure_noise=0.0)
+    wrong = dict(plant.params, pressure_gain=0.8 * plant.params["pressure_gain"])
+    targets = [[10.0, -5.0], [-15.0, 8.0], [5.0, 12.0]]
+    task = softctl.tasks.Task("holds", np.vstack([np.repeat([t], 150, axis=0) for t in targets]
+                                                 + [np.array([targets[-1]])]), plant.dt)
+    controller = NMPC(plant, params=wrong, disturbance=True, horizon=10, r_weight=1.0)
+    result = softctl.run(plant, controller, task)
+    assert result.info["qp_failures"] == 0
+    steady = max(result.error[k * 150 + 100: k * 150 + 138].mean() for k in range(3))
+    assert steady < 0.05, steady
+    assert result.error[:20].max() > 1.0          # the targets are steps: there was an error to remove
+
+
+def test_a_failed_solve_holds_the_last_action_and_is_counted():
+    """OSQP allowed one iteration cannot solve the QP: each act returns the documented safe
+    action (the last one: zeros from the start) and the failures are counted."""
+    plant = PseudoRigidFinger()
+    controller = NMPC(plant, horizon=5, solver_options={"settings": {"max_iter": 1}})
+    s = plant.reset()
+    controller.reset(s)
+    for _ in range(5):
+        a = controller.act(s, np.array([50.0]))
+        assert np.array_equal(a, np.zeros(1))
+        s = plant.step(a)
+    assert controller.qp.n_failures == 5 and controller.qp.n_solves == 5
