@@ -3,13 +3,13 @@
     python benchmarks/bench_nmpc.py              # the table
     python benchmarks/bench_nmpc.py --out DIR    # also DIR/bench_nmpc.json
 
-Rows, on the finger's sine-steps and the pneumatic manipulator's spiral (the first
-``--seconds`` of each, 60 s by default: the same slice for every row of a plant), each closed
-by ``softctl.run`` from the plant's seeded reset:
+Rows, on the finger's sine-steps and the pneumatic manipulator's spiral (``--seconds`` of
+each, 60 s by default, from ``SLICE_START_S``: the same slice for every row of a plant), each
+closed by ``softctl.run`` from the plant's seeded reset:
 
 - NMPC (:class:`softctl.controllers.NMPC`, built the CLI's way:
-  ``softctl.experiment.make_controller("nmpc", plant, seed=0)``, N = 10) with its EKF, by the
-  real-time iteration (``rti``), SQP to convergence (``sqp``) and IPOPT (``ipopt``, softctl's
+  ``softctl.experiment.make_controller("nmpc", plant, seed=0)``, the plant's tuned options but
+  N = 10 on both plants) with its EKF, by the real-time iteration (``rti``), SQP to convergence (``sqp``) and IPOPT (``ipopt``, softctl's
   own reference): the wall time of each ``act`` (estimator and OCP), and the run's MAE;
 - do-mpc's MPC on the same model: the plant's own CasADi expressions (the finger's DAE with
   its algebraic state, the manipulator's explicit ODE), its parameters fixed to the plant's,
@@ -20,7 +20,8 @@ by ``softctl.run`` from the plant's seeded reset:
   its default IPOPT, silenced. It is fed the plant's TRUE state each step (state feedback, no
   estimator, an advantage over NMPC's EKF) and its time is the wall time of ``make_step``;
 - the EKF alone: ``EKF.step(a_prev, s)`` replayed over the rti run's actions and measurements;
-- the Python floor: an empty method call ``act(s, sd_next)``, timed by the same clock pair.
+- the Python floor: ``bench_core.floor_time``'s (an ``act`` of one small mat-vec: what no Python
+  controller goes below), timed by the same clock pair.
 
 The goal rows (rti, the EKF) and the floor are measured in ``ROUNDS`` rounds taken in turn,
 each figure the median of the rounds' medians; the reference rows (sqp, ipopt, do-mpc: tens
@@ -41,6 +42,7 @@ import warnings
 
 import casadi as ca
 import numpy as np
+from bench_core import floor_time  # the project's one Python floor (same folder)
 
 import softctl
 from softctl.experiment import make_controller
@@ -157,27 +159,6 @@ class DoMPC:
         return np.clip(np.asarray(u, float).ravel(), *self.action_bounds)
 
 
-class _Empty:
-    def act(self, s, sd_next):
-        pass
-
-
-def floor_time(steps: int = 10000, repeats: int = 5) -> float:
-    """An empty method call's time (s), timed as ``softctl.run`` times ``act``: the median of
-    ``repeats`` medians of ``steps`` calls."""
-    empty, s, sd = _Empty(), np.ones(2), np.ones(2)
-    clock = time.perf_counter_ns
-    medians = []
-    for _ in range(repeats):
-        times = np.empty(steps)
-        for i in range(steps):
-            start = clock()
-            empty.act(s, sd)
-            times[i] = clock() - start
-        medians.append(float(np.median(times)))
-    return float(np.median(medians)) * 1e-9
-
-
 def ekf_times(estimator, result) -> np.ndarray:
     """Per-call wall time (s) of ``estimator.step(a_prev, s_t)`` over a run's actions and
     measurements, from a reset."""
@@ -192,14 +173,22 @@ def ekf_times(estimator, result) -> np.ndarray:
     return times * 1e-9
 
 
+# Where each plant's slice starts, s. The finger's sinusoid alone is tracked to 1e-7 mm by a
+# controller that knows the plant's model (the MAEs would compare rounding); from 280 s the
+# slice holds 26 mm and steps to -52 mm at 300 s, a transient whose error the MAE compares.
+SLICE_START_S = {"finger": 280.0, "manipulator": 0.0}
+
+
 def _plants(seconds: float):
     """(key, plant, task slice) of each plant: the same slice for every row of a plant."""
     finger = PseudoRigidFinger()
     rig = PneumaticManipulator(noise_std=0.1)
     for key, plant, task in (("finger", finger, softctl.tasks.sine_steps(dt=finger.dt)),
                              ("manipulator", rig, softctl.tasks.spiral(dt=rig.dt))):
-        n = min(task.steps, int(round(seconds / task.dt)))
-        yield key, plant, softctl.tasks.Task(f"{task.name}-{n * task.dt:g}s", task.sd[: n + 1], task.dt)
+        first = int(round(SLICE_START_S[key] / task.dt))
+        n = min(task.steps - first, int(round(seconds / task.dt)))
+        name = f"{task.name}-{first * task.dt:g}-{(first + n) * task.dt:g}s"
+        yield key, plant, softctl.tasks.Task(name, task.sd[first: first + n + 1], task.dt)
 
 
 def _progress(message: str) -> None:
@@ -260,7 +249,10 @@ def bench_plant(key: str, plant, task, do_mpc_options: dict | None, floors: list
         goal = GOALS_US.get((key, name.split("_")[1] if name.startswith("nmpc_") else name))
         if goal is not None:
             row["goal_us"], row["met"] = goal, row["median_us"] <= goal
-    figures = {"plant": repr(plant), "task": task.name, "steps": task.steps, "dt_s": task.dt, "rows": rows}
+    figures = {"plant": repr(plant), "task": task.name, "steps": task.steps, "dt_s": task.dt,
+               "nmpc_options": {"horizon_steps": rti.horizon, "q_weight_per_mm2": rti.q_weight,
+                                "r_weight_per_action2": rti.r_weight, "disturbance": rti.disturbance},
+               "rows": rows}
     mae = rows["nmpc_rti_ekf"]["mae_mm"]
     for ref in ("do_mpc", "nmpc_ipopt_ekf"):
         if ref in rows:
@@ -279,8 +271,8 @@ def print_table(report: dict) -> None:
     floor = report["python_floor_us"]
     print(f"Per step (us): median, p99; rti and the EKF the median of {ROUNDS} rounds' medians (rounds taken in "
           f"turn with the floor), sqp, ipopt and do-mpc one run. N = {HORIZON}. Python floor {floor:.3f} us "
-          f"(each plant's rounds: {' '.join(f'{f:.3f}' for f in report['python_floor_rounds_us'])}; an empty "
-          "method call act(s, sd_next), timed by the runner's clock pair)")
+          f"(each plant's rounds: {' '.join(f'{f:.3f}' for f in report['python_floor_rounds_us'])}; "
+          "bench_core's floor, an act of one small mat-vec, timed by the runner's clock pair)")
     print(f"{'plant':>11} {'row':>18} {'median':>9} {'p99':>9} {'goal':>6} {'met':>3} {'MAE mm':>8} "
           f"{'x floor':>8} {'x rti':>7}  faults")
     for key, figures in report["plants"].items():
@@ -300,8 +292,11 @@ def print_table(report: dict) -> None:
                       f"{c['finite_elements_per_step']} finite element(s) per step")
     print()
     for key, figures in report["plants"].items():
+        o = figures["nmpc_options"]
         line = (f"{key} {figures['plant']}, {figures['task']} ({figures['steps']} steps at "
-                f"{1 / figures['dt_s']:g} Hz, every row):")
+                f"{1 / figures['dt_s']:g} Hz, every row); N {o['horizon_steps']}, q {o['q_weight_per_mm2']:g}, "
+                f"r {o['r_weight_per_action2']:g} (do-mpc's too), NMPC's output disturbance "
+                f"{'on' if o['disturbance'] else 'off'}:")
         if "do_mpc_over_rti" in figures:
             ratio = figures["do_mpc_over_rti"]
             line += f" do-mpc / rti per step {ratio:.0f}x (goal >= {SPEEDUP_GOAL:g}x: " \

@@ -374,6 +374,15 @@ class OCPSolver:
         self._X[:], self._U[:] = x.T, u.T
         self._guessed, self._given = True, True
 
+    def _begin(self, x0, u_prev, reference, parameters: dict):
+        """A solve's start, the same for every solver: the named parameters set, the inputs
+        checked (:meth:`_inputs`), the warm start shifted; returns the checked inputs."""
+        if parameters:
+            self.set(**parameters)
+        x0, u_prev, ref = self._inputs(x0, u_prev, reference)
+        self._warm_start(x0, u_prev)
+        return x0, u_prev, ref
+
     def _inputs(self, x0, u_prev, reference):
         ocp = self.ocp
         x0 = np.asarray(x0, float).ravel()
@@ -593,10 +602,7 @@ class GaussNewtonSQP(OCPSolver):
     def solve(self, x0, u_prev, reference, **parameters) -> OCPSolution:
         """One RTI step (or, iterating, the SQP to convergence) from the shifted last solution."""
         start = time.perf_counter()
-        if parameters:
-            self.set(**parameters)
-        x0, u_prev, ref = self._inputs(x0, u_prev, reference)
-        self._warm_start(x0, u_prev)
+        x0, u_prev, ref = self._begin(x0, u_prev, reference, parameters)
         v = self.views
         v["x0"][:] = x0
         v["u_prev"][:] = u_prev
@@ -686,10 +692,7 @@ class IpoptSolver(OCPSolver):
     def solve(self, x0, u_prev, reference, **parameters) -> OCPSolution:
         """The NLP to IPOPT's tolerance from the shifted last solution."""
         start = time.perf_counter()
-        if parameters:
-            self.set(**parameters)
-        x0, u_prev, ref = self._inputs(x0, u_prev, reference)
-        self._warm_start(x0, u_prev)
+        x0, u_prev, ref = self._begin(x0, u_prev, reference, parameters)
         extra = np.concatenate([v for v in self._extra.values()]) if self._extra else np.zeros(0)
         theta = np.concatenate([x0, u_prev, ref.ravel(), self._p, extra])     # ref: (ny, N + 1) column-major
         w0 = np.concatenate([self._X.ravel(order="F"), self._U.ravel(order="F"), np.zeros(self._n_soft * self.N)])
