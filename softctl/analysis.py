@@ -472,7 +472,8 @@ def linearise(plant, a_op, *, dt: float | None = None, x_op=None, tol: float = 1
 
     Parameters
     ----------
-    plant : SimulatedPlant or (DiscreteModel, params)
+    plant : SimulatedPlant or tuple
+        A simulated plant, or a pair ``(DiscreteModel, params)``.
         A simulated plant (its model and current :attr:`param_vector`), or a discrete model
         and its parameter vector (np,).
     a_op : array_like, (da,)
@@ -539,7 +540,8 @@ def holding_action(plant, s_target, *, dt: float | None = None, tol_mm: float = 
 
     Parameters
     ----------
-    plant : SimulatedPlant or (DiscreteModel, params)
+    plant : SimulatedPlant or tuple
+        A simulated plant, or a pair ``(DiscreteModel, params)``.
     s_target : array_like, (ds,)
         The output to hold, mm.
     tol_mm : float

@@ -159,7 +159,7 @@ class EKF:
         squared per period; a vector is its diagonal, a number times the identity.
     R : array_like, (ny, ny) or (ny,) or float
         Measurement noise covariance, mm^2; positive definite.
-    params : array_like (n_params,) or dict, optional
+    params : array_like or dict, optional
         The model's parameters: a vector in the model's order, or name -> value over the
         model's defaults (:meth:`DiscreteModel.params`). Default: the model's defaults.
     x0 : array_like (nx,), optional
@@ -190,7 +190,8 @@ class EKF:
         after a step without one.
     Q, R : numpy.ndarray
         The covariances in use, ``Q`` of ``[x; d]``.
-    params : numpy.ndarray (n_params,)
+    params : numpy.ndarray
+        The model's parameters in use, shape ``(np,)``.
 
     Missing and bad data: a measurement that is None or has a NaN is missing: the step
     predicts only (the state follows ``F``, the covariance is the prediction's, no

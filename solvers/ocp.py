@@ -28,13 +28,13 @@ are zero whenever the bounds can hold, and the problem is feasible whatever they
 
 Solvers (:meth:`OCP.solver`):
 
-``"rti"``    the real-time iteration (Diehl, Bock & Schloeder 2005; acados's control default):
-    one SQP step a sample. The last trajectory is shifted by one step, the step ``F`` is
-    linearised along it (its Jacobians by CasADi's AD, in one compiled function), and one QP
-    is solved by OSQP through :class:`~softctl.solvers.ParametricQP`, warm-started.
-``"sqp"``    the same Gauss-Newton SQP iterated to convergence (full steps) each sample.
-``"ipopt"``  the whole NLP by IPOPT (exact Hessian), warm-started from the shifted last
-    solution: the reference the two others are checked against.
+- ``"rti"``: the real-time iteration (Diehl, Bock & Schloeder 2005; acados's control
+  default), one SQP step a sample. The last trajectory is shifted by one step, the step ``F``
+  is linearised along it (its Jacobians by CasADi's AD, in one compiled function), and one QP
+  is solved by OSQP through :class:`~softctl.solvers.ParametricQP`, warm-started.
+- ``"sqp"``: the same Gauss-Newton SQP iterated to convergence (full steps) each sample.
+- ``"ipopt"``: the whole NLP by IPOPT (exact Hessian), warm-started from the shifted last
+  solution: the reference the two others are checked against.
 
 Time series: ``x`` (N + 1, nx), ``u`` (N, nu), ``reference`` (N + 1, ny) with row ``k`` the
 target of ``y_k`` (row 0 is the current output's, which no action changes).
@@ -107,6 +107,11 @@ def _bounds(lower, upper, n: int, what: str) -> tuple[np.ndarray, np.ndarray]:
 class OCP:
     """A finite-horizon optimal control problem on ``x+ = F(x, u, p)``, ``y = h(x, p)``.
 
+    The symbols to write costs and bounds with: ``x`` (nx), ``u`` (nu), ``u_prev`` (nu, the
+    previous stage's action; at stage 0 the last applied action), ``y`` (= h(x, p)),
+    ``ref`` (ny, the stage's reference row), ``p`` (the model's parameters) and those made by
+    :meth:`parameter`.
+
     Parameters
     ----------
     model : softctl.models.DiscreteModel, optional
@@ -118,11 +123,6 @@ class OCP:
         ``h(x[, p]) -> y``. ``h`` must be expandable to SX (no rootfinder inside).
     parameter_values : array, optional
         With ``F``, ``h``: the default ``p``.
-
-    The symbols to write costs and bounds with: ``x`` (nx), ``u`` (nu), ``u_prev`` (nu, the
-    previous stage's action; at stage 0 the last applied action), ``y`` (= h(x, p)),
-    ``ref`` (ny, the stage's reference row), ``p`` (the model's parameters) and those made by
-    :meth:`parameter`.
     """
 
     def __init__(self, model=None, horizon: int = 10, *, F: ca.Function | None = None,
