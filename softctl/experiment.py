@@ -133,7 +133,8 @@ def model_plant(plant):
     for the rig (a :class:`softctl.Plant` with no model), the manipulator's default reading at
     the rig's period, the reading fitted to a real rig's signature (``nmpc-twin`` calibrates
     it on the rig's own babbling instead)."""
-    if hasattr(plant, "discrete"):
+    from softctl.models import SimulatedPlant
+    if isinstance(plant, SimulatedPlant):
         return plant
     if (plant.state_dim, plant.action_dim) != (2, 2):
         raise ValueError(f"NMPC needs a model: {type(plant).__name__} has none, and is not 2-D like the "

@@ -103,10 +103,15 @@ class NMPC:
                  output_bounds=None, penalty: float = 1e3, mhe_horizon: int = 10,
                  max_jump: float | None = None, max_offset: float | None = None, solver_options: dict | None = None):
         from softctl.estimators import EKF, MHE
+        from softctl.models.plant import DiscreteModel, SimulatedPlant
         start = fit_clock()
-        discrete = model.discrete() if hasattr(model, "param_vector") else model
-        if params is None and hasattr(model, "param_vector"):
-            params = model.param_vector
+        if isinstance(model, SimulatedPlant):
+            discrete = model.discrete()
+            params = model.param_vector if params is None else params
+        elif isinstance(model, DiscreteModel):
+            discrete = model
+        else:
+            raise TypeError(f"NMPC takes a SimulatedPlant or a DiscreteModel, got {type(model).__name__}")
         p = discrete.params(params) if isinstance(params, dict) or params is None else np.asarray(params, float)
         if p.shape != (discrete.n_params,) or not np.isfinite(p).all():
             raise ValueError(f"params must be {discrete.n_params} finite numbers")
@@ -145,7 +150,7 @@ class NMPC:
         Q = np.broadcast_to(np.asarray(process_noise, float) ** 2, (discrete.nx,))
         q_d = (measurement_noise / 3 if disturbance_noise is None else disturbance_noise) ** 2
         options: dict[str, Any] = {"params": p, "disturbance": self.disturbance,
-                   "disturbance_q": q_d if self.disturbance else None}
+                                   "disturbance_q": q_d if self.disturbance else None}
         self.estimator = EKF(discrete, Q, R, **options) if estimator == "ekf" else \
             MHE(discrete, mhe_horizon, Q, R, **options)
         self.gate = JumpGate(max_jump, max_offset)
