@@ -172,8 +172,9 @@ class EKF:
     disturbance : bool
         Estimate an integrating output disturbance ``d`` (ny,), mm.
     disturbance_q : float or array_like (ny,), optional
-        The variance of its random walk per period, mm^2 (default: ``diag(R) / 100``: for a
-        disturbance alone, a gain of about 0.1, a time constant of about ten periods).
+        The variance of its random walk per period, mm^2 (default: ``diag(R) / 9``, a third
+        of the measurement noise's std: for a disturbance alone, a gain of about 0.3, a time
+        constant of about three periods, what offset-free control needs of it).
     compiled : bool
         Evaluate the filter's compiled C (default), or CasADi's virtual machine (the same
         numbers to rounding; slower).
@@ -210,7 +211,7 @@ class EKF:
         self._R = _covariance(R, ny, "R", definite=True)
         Q = _covariance(Q, nx, "Q")
         if self.disturbance:
-            q_d = np.diag(self._R) / 100 if disturbance_q is None else disturbance_q
+            q_d = np.diag(self._R) / 9 if disturbance_q is None else disturbance_q
             Q = np.block([[Q, np.zeros((nx, ny))], [np.zeros((ny, nx)), _covariance(q_d, ny, "disturbance_q")]])
         elif disturbance_q is not None:
             raise ValueError("disturbance_q is given but disturbance=False")

@@ -262,7 +262,7 @@ CONTROLLERS = {
     "ifc": (_ifc, _defaults.RNN_DEFAULTS.n_samples),
     "rnn_100": (_rnn, 100),                 # the paper's RNN_100 (section 4.1): its name is its size
     "adapj": (_adapj, _defaults.ADAPJ_DEFAULTS.n_samples),
-    "nmpc": (_nmpc, 0),                     # the plant's own model: it babbles nothing
+    "nmpc": (_nmpc, 0),                     # the plant's own model (100 babbling samples set its outlier gate alone)
     "nmpc-twin": (_nmpc_twin, _defaults.RNN_DEFAULTS.n_samples),   # calibrated on the RNN's data
 }
 

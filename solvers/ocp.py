@@ -143,8 +143,10 @@ class OCP:
         self.n_params = F.sparsity_in(2).numel() if F.n_in() > 2 else 0
         if h.sparsity_in(0).numel() != self.nx:
             raise ValueError(f"h takes {h.sparsity_in(0).numel()} states, F {self.nx}")
-        self.F = F if F.n_in() > 2 else ca.Function("F", [F.mx_in(0), F.mx_in(1), ca.MX.sym("p", 0)],
-                                                      [F(F.mx_in(0), F.mx_in(1))])
+        # one form for every solver: F(x, u, p) -> x_next, its first output alone
+        x_in, u_in, p_in = ca.MX.sym("x", self.nx), ca.MX.sym("u", self.nu), ca.MX.sym("p", self.n_params)
+        outputs = F.call([x_in, u_in, p_in] if F.n_in() > 2 else [x_in, u_in])
+        self.F = F if F.n_in() > 2 and F.n_out() == 1 else ca.Function("F", [x_in, u_in, p_in], [outputs[0]])
         self.x, self.u, self.u_prev = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("u_prev", self.nu)
         self.p = ca.SX.sym("p", self.n_params)
         h_sx = h.expand() if h.is_a("MXFunction") else h
@@ -230,8 +232,8 @@ class OCP:
 
     def solver(self, method: str = "rti", **options) -> OCPSolver:
         """The problem's solver: ``"rti"``, ``"sqp"`` (:class:`GaussNewtonSQP`'s options:
-        ``backend``, ``settings``, ``compiled``, ``max_iter``, ``tol``) or ``"ipopt"``
-        (``ipopt_options``)."""
+        ``backend``, ``settings``, ``compiled``, ``condensed``, ``regularisation``, ``max_iter``,
+        ``tol``) or ``"ipopt"`` (``ipopt_options``)."""
         if method not in OCP_SOLVERS:
             raise ValueError(f"method must be one of {OCP_SOLVERS}, got {method!r}")
         if not self._least_squares and not self._costs:
@@ -360,8 +362,9 @@ class OCPSolver:
                 **{k: v.copy() for k, v in self._extra.items()}}
 
     def reset(self) -> None:
-        """Forget the warm start: the next solve starts from ``x0`` and ``u_prev`` held."""
-        self._guessed = False
+        """Forget the warm start (an :meth:`initial_guess` too): the next solve starts from
+        ``x0`` and ``u_prev`` held."""
+        self._guessed = self._given = False
 
     def initial_guess(self, x, u) -> None:
         """Start the next solve from the trajectory ``x`` (N + 1, nx) and ``u`` (N, nu), as given

@@ -112,14 +112,21 @@ def test_soft_output_bounds_keep_the_problem_feasible_and_hold_where_they_can():
         held = solver.solve(x0, [0.0], np.array([80.0]))     # the target lies past the bound
         assert held.ok, held.status
         assert held.y[1:, 0].max() <= 30.0 + 1e-5
+        assert held.y[-1, 0] > 29.0                           # and the plan goes as far as it lets it
     # bounds no action can meet (the tip cannot leave 0 mm within one step by 50 mm): feasible
     impossible = OCP(plant.discrete(), horizon=5)
     impossible.least_squares(impossible.y - impossible.ref, 1.0)
     impossible.bound_input(-1, 1)
-    impossible.soft_bound_output(50.0, 60.0, penalty=10.0)
-    solution = impossible.solver("rti").solve(x0, [0.0], np.array([0.0]))
-    assert solution.ok, solution.status
-    assert np.isfinite(solution.u).all() and np.abs(solution.u).max() <= 1 + 1e-9
+    impossible.soft_bound_output(50.0, 60.0, penalty=1e4)
+    for method in ("rti", "ipopt"):
+        solution = impossible.solver(method).solve(x0, [0.0], np.array([0.0]))
+        assert solution.ok, solution.status
+        assert np.isfinite(solution.u).all() and np.abs(solution.u).max() <= 1 + 1e-7
+        # the L1 penalty (1e4 a mm) outweighs the tracking: full action towards the band, which
+        # the first step cannot reach (its slack carries the violation)
+        assert solution.u[0, 0] > 0.99 and solution.y[1, 0] < 50.0, (method, solution.y.ravel())
+    # converged, the band holds from the second step on
+    assert solution.y[2:, 0].min() > 50.0 - 1e-5 and solution.y[2:, 0].max() < 60.0 + 1e-5
 
 
 def test_named_parameters_are_set_by_name_and_bad_input_is_refused():
@@ -218,3 +225,42 @@ def test_a_failed_solve_holds_the_last_action_and_is_counted():
         assert np.array_equal(a, np.zeros(1))
         s = plant.step(a)
     assert controller.qp.n_failures == 5 and controller.qp.n_solves == 5
+
+
+def test_a_step_without_parameters_or_with_more_outputs_takes_its_first_output():
+    x, u = ca.MX.sym("x", 2), ca.MX.sym("u")
+    F = ca.Function("F", [x, u], [ca.vertcat(0.9 * x[0] + u, 0.8 * x[1] + x[0]), x])     # no p; two outputs
+    xs = ca.SX.sym("x", 2)
+    ocp = OCP(F=F, h=ca.Function("h", [xs], [xs[1]]), horizon=4)
+    ocp.least_squares(ocp.y - ocp.ref, 1.0)
+    ocp.least_squares(ocp.u, 0.1)
+    plans = [ocp.solver(m).solve(np.zeros(2), [0.0], np.array([1.0])).u for m in ("rti", "ipopt")]
+    np.testing.assert_allclose(plans[0], plans[1], atol=1e-7)
+    assert abs(plans[0][0, 0]) > 0.1
+
+
+def test_reset_forgets_an_initial_guess():
+    ocp, *_rest, x0 = linear_problem()
+    solver = ocp.solver("rti", backend="qpsol")
+    cold = solver.solve(x0, np.zeros(2), np.zeros(1)).u
+    solver.initial_guess(np.full((ocp.horizon + 1, 3), 5.0), np.full((ocp.horizon, 2), 2.0))
+    solver.reset()
+    np.testing.assert_allclose(solver.solve(x0, np.zeros(2), np.zeros(1)).u, cold, atol=1e-12)
+
+
+def test_nmpc_takes_a_parameter_dict_over_the_plants_current_values():
+    plant = PseudoRigidFinger()
+    plant.set_params(damping=2.0)
+    controller = NMPC(plant, horizon=3, params={"mass": 0.03})
+    named = dict(zip(plant.params, controller.params))
+    assert named["damping"] == 2.0 and named["mass"] == 0.03
+
+
+def test_nmpc_stays_within_bounds_that_exclude_rest():
+    plant = PseudoRigidFinger()
+    controller = NMPC(plant, horizon=3, action_bounds=(0.2, 1.0))
+    s = plant.reset()
+    controller.reset(s)
+    for measured in (s, None, np.array([np.nan]), s + 3.0):
+        a = controller.act(measured, np.array([60.0]))
+        assert 0.2 <= a[0] <= 1.0

@@ -80,12 +80,13 @@ class NMPC:
         Estimate an integrating output disturbance and subtract it in the OCP (offset-free
         control under model mismatch).
     disturbance_noise : float, optional
-        Its random walk's std per period, mm (default ``measurement_noise / 3``).
+        Its random walk's std per period, mm (default: the EKF's, ``measurement_noise / 3``).
     action_bounds : (float, float)
     rate_limit : float, optional
         ``|a_k - a_{k-1}|`` at most this per step (hard; None: no limit).
     output_bounds : (lower, upper), optional
-        Soft bounds on the output, mm (each ``(ds,)`` or a number), with ``penalty`` per mm.
+        Soft bounds on the model's output ``h(x)``, mm (each ``(ds,)`` or a number), with
+        ``penalty`` per mm; the disturbance estimate is not added to it.
     mhe_horizon : int
         The MHE's window (``estimator="mhe"``).
     max_jump, max_offset : float, optional
@@ -107,7 +108,9 @@ class NMPC:
         start = fit_clock()
         if isinstance(model, SimulatedPlant):
             discrete = model.discrete()
-            params = model.param_vector if params is None else params
+            # a dict names what differs from the plant's current values
+            params = model.param_vector if params is None else \
+                {**model.params, **params} if isinstance(params, dict) else params
         elif isinstance(model, DiscreteModel):
             discrete = model
         else:
@@ -132,6 +135,7 @@ class NMPC:
         ocp = OCP(discrete, self.horizon)
         d = ocp.parameter("disturbance", discrete.ny)
         ocp.least_squares(ocp.y + d - ocp.ref, self.q_weight)
+        ocp.least_squares(ocp.y + d - ocp.ref, self.q_weight, terminal=True)     # sd_{t+N}, x_N's target
         if self.r_weight > 0:
             ocp.least_squares(ocp.u - ocp.u_prev, self.r_weight)
         if self.a_weight > 0:
@@ -148,9 +152,8 @@ class NMPC:
         self.qp.set(p=p)
         R = measurement_noise ** 2
         Q = np.broadcast_to(np.asarray(process_noise, float) ** 2, (discrete.nx,))
-        q_d = (measurement_noise / 3 if disturbance_noise is None else disturbance_noise) ** 2
-        options: dict[str, Any] = {"params": p, "disturbance": self.disturbance,
-                                   "disturbance_q": q_d if self.disturbance else None}
+        q_d = None if disturbance_noise is None or not self.disturbance else disturbance_noise ** 2
+        options: dict[str, Any] = {"params": p, "disturbance": self.disturbance, "disturbance_q": q_d}
         self.estimator = EKF(discrete, Q, R, **options) if estimator == "ekf" else \
             MHE(discrete, mhe_horizon, Q, R, **options)
         self.gate = JumpGate(max_jump, max_offset)
@@ -185,7 +188,7 @@ class NMPC:
         self.estimator.reset()
         self.qp.reset()
         self.gate.reset(s0)
-        self._a_prev = np.zeros(self.action_dim)
+        self._a_prev = clipped(np.zeros(self.action_dim), *self.action_bounds)   # at rest, within the bounds
         self._t = 0
         self._ref = np.zeros((self.horizon + 1, self.state_dim))
 

@@ -33,7 +33,9 @@ def check_claims(out) -> list[dict]:
 
     t41 = _load(out, "table4.1")
     if t41:
-        mae = {r["controller"]: r["mae_mm"] for r in t41["rows"]}
+        # among the paper's six: NMPC, the model-based reference, is not in the paper
+        mae = {r["controller"]: r["mae_mm"] for r in t41["rows"]
+               if r["controller"] in ("jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj")}
         best = min(mae, key=lambda k: mae[k])
         add("Table 4.1", "AdapJ has the lowest MAE of the six controllers",
             f"lowest: {best} ({mae[best]:.2f} mm); AdapJ {mae['adapj']:.2f} mm", best == "adapj")

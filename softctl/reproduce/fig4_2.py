@@ -24,7 +24,10 @@ from scipy.stats import spearmanr
 
 from softctl.sweep import Case, run_sweep
 
-from .table4_1 import COLOURS, ORDER
+# the paper's six: a sweep builds its controllers on the default plant, where NMPC would plan on
+# the wrong parameters at every swept value (a study of model mismatch, not the paper's figure)
+from .table4_1 import COLOURS
+from .table4_1 import PAPER_ORDER as ORDER
 
 __all__ = ["reproduce_fig4_2", "RATIOS", "CLAIMS"]
 

@@ -24,11 +24,12 @@ from softctl.runner import run
 
 from .report import write_comparison
 
-__all__ = ["reproduce_table4_1", "PAPER", "ORDER", "COLOURS"]
+__all__ = ["reproduce_table4_1", "PAPER", "ORDER", "PAPER_ORDER", "COLOURS"]
 
 # the paper's six, then the model-based reference (not in the paper): NMPC on the plant's own
 # model, and on the model calibrated from the RNN's 5000 babbling samples
-ORDER = ["jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj", "nmpc", "nmpc-twin"]
+PAPER_ORDER = ["jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj"]
+ORDER = PAPER_ORDER + ["nmpc", "nmpc-twin"]
 SINE_END_S = 250.0   # sine_steps(): the sinusoid, then the holds
 # Fig. 4.1's colours.
 COLOURS = {"jacobian": "gold", "mpc": "magenta", "rnn": "tab:blue", "ifc": "tab:green",
