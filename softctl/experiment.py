@@ -215,7 +215,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
         "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
         "ifc": {"gain": 1e-3},
-        "nmpc": {"horizon": 10, "r_weight": 0.01, "disturbance": False},
+        "nmpc": {"horizon": 20, "r_weight": 0.01, "disturbance": True},
     },
     "pneumatic": {
         "adapj": {"rule": "lm", "trust_radius": 1e-5},
@@ -223,7 +223,7 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
         "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50},
         "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
         "ifc": {"gain": 3.38e-3},
-        "nmpc": {"horizon": 5, "r_weight": 1.0, "disturbance": False},
+        "nmpc": {"horizon": 10, "r_weight": 1.0, "disturbance": False},
     },
     "finger:paper": {
         "adapj": {"rule": "lm", "trust_radius": 3e-4},
