@@ -1,4 +1,5 @@
-"""Table 4.1 and Fig. 4.1: six controllers on the simulated finger's sine-steps task (Sec. 4.1.1).
+"""Table 4.1 and Fig. 4.1: six controllers on the simulated finger's sine-steps task (Sec. 4.1.1),
+and NMPC, the model-based reference (not in the paper).
 
     softctl reproduce table4.1 --out runs/table4.1
 
@@ -9,7 +10,9 @@ babbling samples; MPC, RNN and IFC: 5000; Jacobian: one increment per
 actuator) and runs with the hyperparameters the tuning procedure
 (:mod:`softctl.tuning`, on the tuning task) chose for the finger's reading
 (``softctl.experiment.TUNED``, applied by ``make_controller``). IFC uses the RNN's trained network, so its training time is the
-RNN's, as in the paper.
+RNN's, as in the paper. Then NMPC on the plant's own model (``nmpc``) and on the model
+``softctl calibrate`` estimates from the RNN's 5000 babbling samples (``nmpc-twin``): how far
+AdapJ, which knows nothing of the plant, stands from a controller that knows it.
 """
 
 from __future__ import annotations
