@@ -13,7 +13,9 @@ def test_table4_1_writes_the_comparison(tmp_path, capsys):
     rows = {r["controller"]: r for r in doc["rows"]}
     paper = {r["controller"]: r for r in doc["paper"]["rows"]}
     names = {"jacobian", "mpc", "rnn", "ifc", "rnn_100", "adapj"}
-    assert set(rows) == set(paper) == names
+    assert set(paper) == names and set(rows) == names | {"nmpc", "nmpc-twin"}   # and the model-based reference
+    assert rows["nmpc"]["n_fit_samples"] == 0 and rows["nmpc-twin"]["n_fit_samples"] == 5000
+    assert rows["nmpc"]["mae_mm"] < rows["adapj"]["mae_mm"]       # knowing the model is worth something
     assert {k: rows[k]["n_params"] for k in names} == {k: paper[k]["n_params"] for k in names}
     assert rows["adapj"]["n_fit_samples"] == rows["rnn_100"]["n_fit_samples"] == 100
     assert rows["rnn"]["n_fit_samples"] == rows["mpc"]["n_fit_samples"] == 5000
