@@ -37,6 +37,7 @@ import numpy as np
 
 from softctl._buffers import bind
 from softctl._checks import as_vector
+from softctl._checks import symmetric_matrix
 from softctl._jit import jit
 from softctl.models.plant import DiscreteModel, _inlined
 from softctl.solvers.shooting import defects
@@ -46,31 +47,6 @@ __all__ = ["EKF", "MHE"]
 # (model digest, dt, method, disturbance, compiled) -> the EKF's step function: built, and
 # compiled, once per process for each model.
 _FUNCTIONS: dict = {}
-
-
-def _covariance(value, n: int, what: str, *, definite: bool = False) -> np.ndarray:
-    """``value`` as an (n, n) covariance: a matrix, the vector of its diagonal, or a number (times
-    the identity). Raises ``ValueError`` unless it is finite, symmetric and positive semi-definite
-    (``definite``: positive definite)."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape == (n,):
-        arr = np.diag(arr)
-    if arr.shape != (n, n):
-        raise ValueError(f"{what} must be an ({n}, {n}) covariance, its ({n},) diagonal or a number, "
-                         f"got shape {np.shape(value)}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{what} must be finite, got {arr}")
-    scale = max(np.abs(arr).max(), np.finfo(float).tiny)
-    if np.abs(arr - arr.T).max() > 1e-12 * scale:
-        raise ValueError(f"{what} must be symmetric, got {arr}")
-    arr = 0.5 * (arr + arr.T)
-    smallest = np.linalg.eigvalsh(arr).min() if n else 0.0
-    if smallest < -1e-12 * scale or (definite and smallest <= 0):
-        kind = "positive definite" if definite else "positive semi-definite"
-        raise ValueError(f"{what} must be {kind}; its smallest eigenvalue is {smallest:g}")
-    return arr
 
 
 def _parameters(model: DiscreteModel, params) -> np.ndarray:
@@ -208,17 +184,17 @@ class EKF:
         nx, ny = model.nx, model.ny
         self.disturbance = bool(disturbance)
         self.n = nx + (ny if self.disturbance else 0)
-        self._R = _covariance(R, ny, "R", definite=True)
-        Q = _covariance(Q, nx, "Q")
+        self._R = symmetric_matrix(R, ny, "R", definite=True)
+        Q = symmetric_matrix(Q, nx, "Q")
         if self.disturbance:
             q_d = np.diag(self._R) / 9 if disturbance_q is None else disturbance_q
-            Q = np.block([[Q, np.zeros((nx, ny))], [np.zeros((ny, nx)), _covariance(q_d, ny, "disturbance_q")]])
+            Q = np.block([[Q, np.zeros((nx, ny))], [np.zeros((ny, nx)), symmetric_matrix(q_d, ny, "disturbance_q")]])
         elif disturbance_q is not None:
             raise ValueError("disturbance_q is given but disturbance=False")
         self._Q = np.asfortranarray(Q)
         self._params = _parameters(model, params)
         self._x0_default = self._initial_state(x0)
-        self._P0_default = self._Q.copy() if P0 is None else _covariance(P0, self.n, "P0")
+        self._P0_default = self._Q.copy() if P0 is None else symmetric_matrix(P0, self.n, "P0")
 
         # The state and every input and output live in arrays bound once to the functions'
         # buffers (softctl._buffers.bind): a step writes numbers and calls C.
@@ -271,7 +247,7 @@ class EKF:
         return self._e.copy()
 
     @property
-    def innovation_covariance(self) -> np.ndarray:
+    def innovationsymmetric_matrix(self) -> np.ndarray:
         return self._S.copy()
 
     @property
@@ -282,7 +258,7 @@ class EKF:
     def reset(self, x0=None, P0=None) -> None:
         """Start again from ``x0`` (nx,) and ``P0`` (default: the constructor's)."""
         z0 = self._x0_default if x0 is None else self._initial_state(x0)
-        P0 = self._P0_default if P0 is None else _covariance(P0, self.n, "P0")
+        P0 = self._P0_default if P0 is None else symmetric_matrix(P0, self.n, "P0")
         self._z[:], self._P[:] = z0, P0
         self._no_update()
 

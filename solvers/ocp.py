@@ -51,6 +51,7 @@ import casadi as ca
 import numpy as np
 
 from .._buffers import bind
+from .._checks import symmetric_matrix
 from .._jit import jit
 from .qp import ParametricQP
 from .shooting import defects
@@ -80,20 +81,6 @@ class OCPSolution:
     def y(self) -> np.ndarray:
         """The predicted outputs, (N + 1, ny)."""
         return np.asarray(self.output(self.x.T).full()).T  # type: ignore[operator]
-
-
-def _matrix(weight, n: int, what: str) -> np.ndarray:
-    """A weight as an (n, n) symmetric positive semi-definite matrix: a number, a diagonal or a matrix."""
-    W = np.asarray(weight, dtype=float)
-    if W.ndim == 0:
-        W = W * np.eye(n)
-    elif W.ndim == 1:
-        W = np.diag(W)
-    if W.shape != (n, n) or not np.isfinite(W).all():
-        raise ValueError(f"{what} must be a number, {n} numbers or ({n}, {n}), got shape {np.shape(weight)}")
-    if not np.allclose(W, W.T) or np.linalg.eigvalsh(0.5 * (W + W.T)).min() < -1e-12 * max(1.0, abs(W).max()):
-        raise ValueError(f"{what} must be symmetric positive semi-definite")
-    return 0.5 * (W + W.T)
 
 
 def _bounds(lower, upper, n: int, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +187,7 @@ class OCP:
         ``residual`` an expression of the OCP's symbols, ``weight`` a number, a diagonal or a
         matrix (symmetric positive semi-definite)."""
         r = ca.vec(self._check_expression(residual, terminal, "residual"))
-        self._least_squares.append((r, _matrix(weight, r.numel(), "weight"), terminal))
+        self._least_squares.append((r, symmetric_matrix(weight, r.numel(), "weight"), terminal))
 
     def cost(self, expression, *, terminal: bool = False) -> None:
         """Add a scalar cost expression to every stage (``terminal``: to the last node); its
