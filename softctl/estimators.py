@@ -36,8 +36,7 @@ import casadi as ca
 import numpy as np
 
 from softctl._buffers import bind
-from softctl._checks import as_vector
-from softctl._checks import symmetric_matrix
+from softctl._checks import as_vector, symmetric_matrix
 from softctl._jit import jit
 from softctl.models.plant import DiscreteModel, _inlined
 from softctl.solvers.shooting import defects
@@ -247,7 +246,7 @@ class EKF:
         return self._e.copy()
 
     @property
-    def innovationsymmetric_matrix(self) -> np.ndarray:
+    def innovation_covariance(self) -> np.ndarray:
         return self._S.copy()
 
     @property
