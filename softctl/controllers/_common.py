@@ -175,3 +175,17 @@ def fitted(controller, start: tuple[float, float], n_samples: int, *, s=None, mo
         gate.max_jump, gate.max_offset = moves if moves is not None else \
             (plausible_moves(s) if s is not None else (None, None))
     return controller
+
+
+def write_preview(rows: np.ndarray, reference, t: int, sd_next: np.ndarray) -> None:
+    """The targets ``sd_{t+1} .. sd_{t+N}`` of a :class:`softctl.protocols.Previewing`
+    controller's ``t``-th step into ``rows`` (N, ds), in place: the reference function's
+    (``reference(t, N)``), or ``sd_next`` held where there is none; the first row is always
+    ``sd_next``, the target ``act`` was given. Finiteness is the caller's to check (MPC and
+    NMPC's solvers refuse non-finite data)."""
+    if reference is None:
+        rows[...] = sd_next
+        return
+    given = np.asarray(reference(t, rows.shape[0]), dtype=float)
+    rows[...] = given if given.shape == rows.shape else given.reshape(rows.shape)
+    rows[0] = sd_next

@@ -38,6 +38,7 @@ from ._common import (
     fitted,
     read_start,
     row_blocks,
+    write_preview,
 )
 from .defaults import MPC_DEFAULTS
 
@@ -196,17 +197,10 @@ class IterativeMPC:
         self.qp.reset()          # no warm start carried over from the last run
 
     def _write_references(self, sd_next: np.ndarray) -> None:
-        """sd_{t+1} .. sd_{t+N} into the QP's parameters, (N, ds): the reference function's, its
-        first row ``sd_next``. Their finiteness is checked after a solve that failed
-        (:meth:`_check_references`): non-finite targets make non-finite QP data, which the QP
-        refuses before solving."""
-        sd = self._theta_sd
-        if self._reference is None:
-            sd[...] = sd_next
-            return
-        rows = np.asarray(self._reference(self._t, self.horizon), dtype=float)
-        sd[...] = rows if rows.shape == sd.shape else rows.reshape(sd.shape)
-        sd[0] = sd_next                 # the target act was given is the one it is asked to reach
+        """sd_{t+1} .. sd_{t+N} into the QP's parameters (:func:`write_preview`). Their
+        finiteness is checked after a solve that failed (:meth:`_check_references`): non-finite
+        targets make non-finite QP data, which the QP refuses before solving."""
+        write_preview(self._theta_sd, self._reference, self._t, sd_next)
 
     def _check_references(self) -> None:
         if not np.isfinite(self._theta_sd).all():

@@ -35,13 +35,14 @@ True
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from softctl.solvers import OCP
 
-from ._common import JumpGate, check_bounds, clipped, fit_clock, fitted, read_start
+from ._common import JumpGate, check_bounds, clipped, fit_clock, fitted, read_start, write_preview
 
 __all__ = ["NMPC", "ESTIMATORS"]
 
@@ -193,18 +194,15 @@ class NMPC:
         self._ref = np.zeros((self.horizon + 1, self.state_dim))
 
     def _references(self, sd_next: np.ndarray) -> np.ndarray:
-        """The OCP's reference (N + 1, ds): row k the target of x_k; row 0 (x_t's, which no
-        action changes) is ``sd_next`` too."""
+        """The OCP's reference (N + 1, ds): row k the target of x_k (:func:`write_preview` for
+        rows 1 .. N); row 0 (x_t's, which no action changes) is ``sd_next`` too. A non-finite
+        target from the reference function raises ``ValueError`` here, before the estimator
+        has taken the step's measurement."""
         ref = self._ref
-        if self._reference is None:
-            ref[:] = sd_next
-        else:
-            rows = np.asarray(self._reference(self._t, self.horizon), dtype=float).reshape(self.horizon, -1)
-            if not np.isfinite(rows).all():
-                raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
-            ref[1:] = rows
-            ref[1] = sd_next            # the target act was given is the one it is asked to reach
-            ref[0] = sd_next
+        write_preview(ref[1:], self._reference, self._t, sd_next)
+        ref[0] = sd_next
+        if not math.isfinite(float(ref.sum())):
+            raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
         return ref
 
     def act(self, s, sd_next) -> np.ndarray:
