@@ -173,9 +173,9 @@ def ekf_times(estimator, result) -> np.ndarray:
     return times * 1e-9
 
 
-# Where each plant's slice starts, s. The finger's sinusoid alone is tracked to 1e-7 mm by a
-# controller that knows the plant's model (the MAEs would compare rounding); from 280 s the
-# slice holds 26 mm and steps to -52 mm at 300 s, a transient whose error the MAE compares.
+# Where each plant's slice starts, s. A controller that knows the finger's model tracks its
+# sinusoid to rounding, where MAE ratios mean nothing; from 280 s the slice holds 26 mm and
+# steps to -52 mm at 300 s, a transient whose error the MAE compares.
 SLICE_START_S = {"finger": 280.0, "manipulator": 0.0}
 
 

@@ -218,9 +218,8 @@ def test_ekf_nis_lies_in_its_chi_square_band_on_the_manipulator():
 @pytest.mark.xfail(strict=True, reason=(
     "PneumaticManipulator.step kicks every chamber whose pressure is > 0, and a vented chamber's "
     "collocation solve leaves it at +-1e-22 about half the time: it takes kicks clipped at 0, a "
-    "rectified, biased noise no Gaussian Q describes (mean NIS 2.95 here, band 1.88-2.13; kicks on "
-    "open valves only, the test above: 2.04). Passes once the plant kicks only chambers whose valve "
-    "is open."))
+    "rectified, biased noise no Gaussian Q describes (with kicks on open valves only, the test "
+    "above, the NIS is in its band). Passes once the plant kicks only chambers whose valve is open."))
 def test_ekf_nis_on_the_manipulators_own_step():
     plant = PneumaticManipulator(noise_std=TRACKER_NOISE, pressure_noise=PRESSURE_NOISE, seed=0)
     ekf, rng = manipulator_ekf(plant), np.random.default_rng(0)

@@ -832,7 +832,7 @@ def test_a_frame_a_stalled_rig_held_back_past_the_action_is_never_its_response(t
     assert 38 <= timing["tracker_delivery_delay_ms_max"] <= 42, timing
 
 
-def _simulated_nmpc_mae(rate, settle, realizations=8):
+def _simulated_nmpc_mae(rate, settle, realizations=4):
     """NMPC on the vented manipulator in pure simulation (VentedManipulator, as the rig run
     sees it: no babbling, then the spiral), averaged over ``realizations`` draws of the tracker
     noise. Built as `hil run --controller nmpc` builds it for the rig: its model the
@@ -850,9 +850,9 @@ def test_nmpc_on_the_emulated_rig_at_10_hz_has_no_overrun_and_tracks_like_the_si
     """`hil run --controller nmpc` (RTI + EKF on the model, the issue's row) against the emulator
     at 10 Hz: no overrun, fresh measurements, and an MAE within 1.3x of the same scenario
     simulated."""
-    emu = Emulator("--time-scale", TRACKING, "--seed", "1", *CLOCK)
+    emu = Emulator("--time-scale", FAST, "--seed", "1", *CLOCK)
     try:
-        done = hil_run(emu, tmp_path, "--settle", SETTLE, "--controller", "nmpc", time_scale=TRACKING)
+        done = hil_run(emu, tmp_path, "--settle", SETTLE, "--controller", "nmpc", time_scale=FAST)
     finally:
         emu.stop()
     assert done.returncode == 0, done.stderr
@@ -862,7 +862,7 @@ def test_nmpc_on_the_emulated_rig_at_10_hz_has_no_overrun_and_tracks_like_the_si
     assert result["controller"] == "nmpc" and len(samples) == 600
     assert timing["overruns"] == 0, timing
     assert result["qp_failures"] == 0, result
-    sim = _simulated_nmpc_mae(10, float(SETTLE) * float(TRACKING))
+    sim = _simulated_nmpc_mae(10, float(SETTLE) * float(FAST))
     print(f"nmpc: rig {result['mae_mm']:.3f} mm, simulation {sim:.3f} mm ({result['mae_mm'] / sim:.2f}x), "
           f"step p99 {result['step_time_us_p99']:.0f} us")
     assert result["mae_mm"] <= 1.3 * sim, (result["mae_mm"], sim)

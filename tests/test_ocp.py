@@ -197,9 +197,9 @@ def test_nmpc_is_offset_free_under_a_20_percent_gain_mismatch():
 def test_nmpc_is_offset_free_on_the_manipulator_under_a_20_percent_pressure_gain_mismatch():
     """The issue's case: the controller's model has 0.8x the manipulator's pressure gain; held
     targets, noise-free (the steady error is the offset, not the tracker's noise): below
-    0.05 mm with the output disturbance. (Without it the error vanishes too, 5e-8 mm against
-    2e-8: the model's Bouc-Wen states are integrating modes, poles at 1, which the EKF moves
-    to absorb the offset. The finger, with none, shows the difference: the test above.)"""
+    0.05 mm with the output disturbance. (Without it the error vanishes too: the model's
+    Bouc-Wen states are integrating modes, poles at 1, which the EKF moves to absorb the
+    offset. The finger, with none, shows the difference: the test above.)"""
     plant = PneumaticManipulator(noise_std=0.0, pressure_noise=0.0)
     wrong = dict(plant.params, pressure_gain=0.8 * plant.params["pressure_gain"])
     targets = [[10.0, -5.0], [-15.0, 8.0], [5.0, 12.0]]
