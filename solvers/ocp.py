@@ -167,13 +167,10 @@ class OCP:
         self._extra_values[name] = np.broadcast_to(np.asarray(value, float), (int(size),)).copy()
         return symbol
 
-    def _stage_symbols(self, terminal: bool):
-        extra = list(self._extra.values())
-        return ([self.x, self.ref, self.p] if terminal else [self.x, self.u, self.u_prev, self.ref, self.p]) + extra
-
     def _check_expression(self, expr, terminal: bool, what: str) -> ca.SX:
         expr = expr if isinstance(expr, ca.SX) else ca.SX(expr)
-        allowed = ca.symvar(ca.vertcat(*[ca.vec(s) for s in self._stage_symbols(False)]))
+        stage = [self.x, self.u, self.u_prev, self.ref, self.p, *self._extra.values()]
+        allowed = ca.symvar(ca.vertcat(*[ca.vec(s) for s in stage]))
         for v in ca.symvar(expr):
             if not any(ca.is_equal(v, a) for a in allowed):
                 raise ValueError(f"{what} uses the symbol {v.name()!r}, which is not the OCP's (x, u, u_prev, y, ref, p, "

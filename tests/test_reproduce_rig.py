@@ -6,11 +6,14 @@ from softctl.reproduce import reproduce_fig4_4, reproduce_table4_2
 
 
 def test_table4_2_machinery_on_two_workers(tmp_path):
+    # the twin's calibration on 5000 samples is minutes here: nmpc-twin's rows come from
+    # `softctl reproduce table4.2`, and its calibration is Table 4.1's test's
     outcome = reproduce_table4_2(tmp_path, n_jobs=2, progress=False, trials=(1,),
-                                 scenarios=["10Hz", "Robot 3"], rnn_options={"max_epochs": 2})
+                                 scenarios=["10Hz", "Robot 3"], rnn_options={"max_epochs": 2},
+                                 controllers=["mpc", "rnn", "ifc", "adapj", "nmpc"])
     doc = json.loads((tmp_path / "table4.2.json").read_text())
     cells = {(r["scenario"], r["controller"]) for r in doc["rows"]}
-    assert len(cells) == 2 * 2 * 6 and ("star-Robot 3", "adapj") in cells and ("spiral-10Hz", "nmpc-twin") in cells
+    assert len(cells) == 2 * 2 * 5 and ("star-Robot 3", "adapj") in cells and ("spiral-10Hz", "nmpc") in cells
     assert len(doc["paper"]["rows"]) == 40
     samples = {"adapj": 100, "nmpc": 0}
     for row in doc["rows"]:
