@@ -165,26 +165,42 @@ class SymbolicModel:
             self._digest = hashlib.sha256(f.serialize().encode() + self.x0.tobytes()).hexdigest()
         return self._digest
 
-    def discrete(self, dt: float, method: str = "radau") -> DiscreteModel:
-        """The model over one control period ``dt`` (s): the plant's own step
-        (:class:`DiscreteModel`)."""
-        return DiscreteModel(self, dt, method)
+    def discrete(self, dt: float, method: str = "radau", newton_steps: int = 3) -> DiscreteModel:
+        """The model over one control period ``dt`` (s) (:class:`DiscreteModel`): the plant's
+        own step (``"radau"``), or the same equations by ``newton_steps`` Newton steps
+        (``"irk"``)."""
+        return DiscreteModel(self, dt, method, newton_steps)
+
+
+DISCRETE_METHODS = ("radau", "irk", "cvodes")
 
 
 class DiscreteModel:
     """A :class:`SymbolicModel` over one control period: ``x+ = F(x, a, p)``, ``s = h(x, p)``.
 
-    ``F`` is the simulator's own step (Radau IIA collocation by default, the same function
-    :class:`SimulatedPlant` runs, interpreted so that CasADi can differentiate it: its
-    Jacobians come by the implicit function theorem through the collocation's rootfinder).
     Everything built on the model rather than on the plant takes one: the linearisation
     (:func:`softctl.analysis.linearise`), the estimators (:mod:`softctl.estimators`), the OCP
     layer (:class:`softctl.solvers.OCP`) and NMPC.
+
+    Methods (``method``), all 3-stage Radau IIA collocation but ``"cvodes"``:
+
+    - ``"radau"`` (default): the simulator's own step, the function :class:`SimulatedPlant`
+      runs (CasADi's rootfinder, to 1e-9 on the residuals), interpreted so that CasADi can
+      differentiate it: its Jacobians come by the implicit function theorem through the
+      rootfinder;
+    - ``"irk"``: the same equations solved by ``newton_steps`` exact Newton steps from an
+      explicit guess, its Jacobians from the last Newton matrix
+      (:func:`softctl.models.irk.radau_newton`): a few times faster to linearise, what the
+      real-time solvers use; with 3 steps ``F`` agrees with ``"radau"`` to 1e-12 on the plants;
+    - ``"cvodes"``: variable-step BDF, the accurate reference.
 
     Attributes
     ----------
     F : casadi.Function
         ``F(x, a, p) -> x_next``, (nx,), (da,), (np,) -> (nx,).
+    linearisation : casadi.Function
+        ``(x, a, p) -> (x_next, A, B)``: ``F`` with ``A = dF/dx`` (nx, nx) and ``B = dF/da``
+        (nx, da), dense, in one evaluation.
     h : casadi.Function
         ``h(x, p) -> s``, (nx,), (np,) -> (ds,) in mm.
     dt : float
@@ -193,16 +209,27 @@ class DiscreteModel:
     nx, na, ny, n_params : int
     """
 
-    def __init__(self, model: SymbolicModel, dt: float, method: str = "radau"):
+    def __init__(self, model: SymbolicModel, dt: float, method: str = "radau", newton_steps: int = 3):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if method not in DISCRETE_METHODS:
+            raise ValueError(f"method must be one of {DISCRETE_METHODS}, got {method!r}")
         self.model, self.dt, self.method = model, float(dt), method
-        step = _cached_step(model, method, jit=False)
+        self.newton_steps = int(newton_steps) if method == "irk" else None
         self.nx, self.na, self.ny = model.x.numel(), model.a.numel(), model.output.numel()
         self.n_params = model.p.numel()
-        x, a, p = ca.MX.sym("x", self.nx), ca.MX.sym("a", self.na), ca.MX.sym("p", self.n_params)
-        x_next = _inlined(step, [x, a, p, ca.MX(self.dt)], [x, a, p])[0][: self.nx]
-        self.F = ca.Function("F", [x, a, p], [x_next], ["x", "a", "p"], ["x_next"])
+        if method == "irk":
+            from .irk import radau_newton
+            self.F, self.linearisation = radau_newton(model, self.dt, newton_steps)
+        else:
+            step = _cached_step(model, method, jit=False)
+            x, a, p = ca.MX.sym("x", self.nx), ca.MX.sym("a", self.na), ca.MX.sym("p", self.n_params)
+            x_next = _inlined(step, [x, a, p, ca.MX(self.dt)], [x, a, p])[0][: self.nx]
+            self.F = ca.Function("F", [x, a, p], [x_next], ["x", "a", "p"], ["x_next"])
+            # one Jacobian in (x, a): two would each solve the collocation again
+            J = ca.densify(ca.jacobian(x_next, ca.vertcat(x, a)))
+            self.linearisation = ca.Function("linearisation", [x, a, p], [x_next, J[:, : self.nx], J[:, self.nx:]],
+                                             ["x", "a", "p"], ["x_next", "A", "B"])
         self.h = ca.Function("h", [model.x, model.p], [model.output], ["x", "p"], ["s"])
 
     @property
@@ -219,7 +246,9 @@ class DiscreteModel:
         return np.array(list(p.values()), dtype=float)
 
     def __repr__(self) -> str:
-        return f"DiscreteModel(nx={self.nx}, na={self.na}, ny={self.ny}, dt={self.dt:g}, method={self.method!r})"
+        steps = f", newton_steps={self.newton_steps}" if self.method == "irk" else ""
+        return (f"DiscreteModel(nx={self.nx}, na={self.na}, ny={self.ny}, dt={self.dt:g}, "
+                f"method={self.method!r}{steps})")
 
 
 def _inlined(f: ca.Function, args: list, symbols: list) -> list:
@@ -318,10 +347,11 @@ class SimulatedPlant:
     def _discretise(self, method: str) -> ca.Function:
         return _cached_step(self.model, method, self.jit)
 
-    def discrete(self, dt: float | None = None) -> DiscreteModel:
+    def discrete(self, dt: float | None = None, method: str | None = None, newton_steps: int = 3) -> DiscreteModel:
         """The plant's model over ``dt`` (default: the plant's period) with the plant's
-        integrator: :class:`DiscreteModel`. Its parameter vector is :attr:`param_vector`."""
-        return self.model.discrete(self.dt if dt is None else dt, self.method)
+        integrator, or ``method`` (:class:`DiscreteModel`). Its parameter vector is
+        :attr:`param_vector`."""
+        return self.model.discrete(self.dt if dt is None else dt, method or self.method, newton_steps)
 
     @property
     def dt(self) -> float:

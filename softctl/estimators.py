@@ -81,16 +81,19 @@ def _ekf_function(model: DiscreteModel, disturbance: bool, compiled: bool) -> ca
     ``check`` is the sum of the state's and the covariance's entries and the NIS: finite if
     and only if they all are, one number for Python to test. Built once per process for each
     model; ``compiled`` JIT-compiles it to C (:func:`softctl._jit.jit`, with its fallback)."""
-    key = (model.model.digest, model.dt, model.method, disturbance, compiled)
+    key = (model.model.digest, model.dt, model.method, model.newton_steps, disturbance, compiled)
     if key in _FUNCTIONS:
         return _FUNCTIONS[key]
-    z, a, p, z_next, s = _augmented(model, disturbance)
+    z, a, p, _, s = _augmented(model, disturbance)
     n, ny = z.numel(), model.ny
     P, Q, R, y = ca.MX.sym("P", n, n), ca.MX.sym("Q", n, n), ca.MX.sym("R", ny, ny), ca.MX.sym("y", ny)
     flags = ca.MX.sym("flags", 2)
     predicted, measured = flags[0], flags[1]
 
-    A = ca.densify(ca.jacobian(z_next, z))
+    # F and dF/dx by the model's own linearisation (for "irk", from its last Newton matrix)
+    x_next, A_x, _ = model.linearisation(z[: model.nx], a, p)
+    z_next = ca.vertcat(x_next, z[model.nx:])
+    A = ca.diagcat(A_x, ca.MX.eye(n - model.nx)) if n > model.nx else A_x
     z_prior = ca.if_else(predicted, z_next, z)
     P_prior = ca.if_else(predicted, A @ P @ A.T + Q, P)
 

@@ -114,6 +114,8 @@ class OCP:
 
     def __init__(self, model=None, horizon: int = 10, *, F: ca.Function | None = None,
                  h: ca.Function | None = None, parameter_values=None):
+        # the model's own linearisation (x, u, p) -> (x_next, A, B), where it has one
+        self.linearisation: ca.Function | None = getattr(model, "linearisation", None)
         if model is not None:
             F, h = model.F, model.h
             names = list(model.parameter_names)
@@ -468,7 +470,7 @@ class GaussNewtonSQP(OCPSolver):
         # A step that expands to SX (no rootfinder inside: an explicit or discrete-time model) is
         # linearised inside the QP's own data function; another (the plants' Radau step) by a
         # function of its own, which writes into the QP's parameters.
-        F_sx = _expanded(ocp.F)
+        F_sx = _expanded(ocp.F) if ocp.linearisation is None else None
         self.symbolic = F_sx is not None
         # theta: the linearisation point, the sample's numbers, then what the linearisation writes
         sizes = {"X": nx * (N + 1), "U": nu * N, "x0": nx, "u_prev": nu, "ref": ny * (N + 1), "p": npar, "e": ne}
@@ -568,11 +570,13 @@ class GaussNewtonSQP(OCPSolver):
         """The linearisation: F and its Jacobians at the first N nodes, written into theta's Fk,
         Ak and Bk (compiled where a compiler works)."""
         ocp, nx, nu, N, npar = self.ocp, self.ocp.nx, self.ocp.nu, self.N, self.ocp.n_params
-        x, u, pm = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", npar)
-        x_next = ocp.F(x, u, pm)
-        # one Jacobian in (x, u): two would each evaluate the step (a rootfinder) again
-        J = ca.jacobian(x_next, ca.vertcat(x, u))
-        stage_lin = ca.Function("linearise", [x, u, pm], [x_next, ca.vec(J[:, :nx]), ca.vec(J[:, nx:])])
+        stage_lin = ocp.linearisation
+        if stage_lin is None:
+            x, u, pm = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", npar)
+            x_next = ocp.F(x, u, pm)
+            # one Jacobian in (x, u): two would each evaluate the step (a rootfinder) again
+            J = ca.jacobian(x_next, ca.vertcat(x, u))
+            stage_lin = ca.Function("linearise", [x, u, pm], [x_next, J[:, :nx], J[:, nx:]])
         Xs, Us, P = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N), ca.MX.sym("p", npar)
         lin = stage_lin.map(N)(Xs, Us, ca.repmat(P, 1, N))
         # dense: a bound output buffer holds the nonzeros alone, and a Jacobian has structural zeros

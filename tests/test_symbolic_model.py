@@ -76,3 +76,48 @@ def test_names_and_units():
         SymbolicModel(x=ca.SX.sym("x", 2), a=ca.SX.sym("a"), p=ca.SX.sym("k"), ode=ca.SX.zeros(2),
                       xdot=ca.SX.zeros(2), output=ca.SX(0), parameters={"k": 1.0}, x0=np.zeros(2),
                       state_names=["only one"])
+
+
+def pendulum_dae() -> SymbolicModel:
+    """A damped pendulum in semi-explicit DAE form (its angular acceleration algebraic), driven
+    by a torque ``2 a``, with a stiff first-order actuator lag: written here, not in softctl."""
+    q, w, u = ca.SX.sym("q"), ca.SX.sym("w"), ca.SX.sym("u")
+    acc, a, g = ca.SX.sym("acc"), ca.SX.sym("a"), ca.SX.sym("g")
+    x = ca.vertcat(q, w, u)
+    udot = (a - u) / 0.005                        # 5 ms against a 0.1 s step: stiff
+    forces = 2 * u - 9.81 * g * ca.sin(q) - 0.4 * w
+    return SymbolicModel(x=x, a=a, p=g, z=acc, ode=ca.vertcat(w, acc, udot), alg=1.3 * acc - forces,
+                         xdot=ca.vertcat(w, forces / 1.3, udot), output=100 * ca.sin(q),
+                         parameters={"g": 1.0}, x0=np.zeros(3))
+
+
+@pytest.mark.parametrize("which", ["finger", "manipulator", "pendulum DAE"])
+def test_irk_is_the_radau_step_and_its_jacobians(which):
+    """method="irk" (fixed Newton steps, Jacobians from the last Newton matrix) against the
+    simulator's rootfinder and against finite differences, over random states and actions."""
+    model = {"finger": lambda: PseudoRigidFinger().model, "manipulator": lambda: PneumaticManipulator().model,
+             "pendulum DAE": pendulum_dae}[which]()
+    radau, irk = model.discrete(0.1), model.discrete(0.1, method="irk", newton_steps=4)
+    p = radau.params()
+    rng = np.random.default_rng(7)
+    x = model.x0.copy()
+    for _ in range(40):
+        a = rng.uniform(-1, 1, radau.na)
+        x_r, A_r, B_r = (np.array(v) for v in radau.linearisation(x, a, p))
+        x_i, A_i, B_i = (np.array(v) for v in irk.linearisation(x, a, p))
+        scale = 1 + np.abs(x_r).max()
+        assert np.abs(x_i - x_r).max() < 1e-8 * scale
+        assert np.allclose(np.array(irk.F(x, a, p)), x_i, rtol=0, atol=1e-14)
+        assert np.abs(A_i - A_r).max() < 1e-6 * (1 + np.abs(A_r).max())
+        assert np.abs(B_i - B_r).max() < 1e-6 * (1 + np.abs(B_r).max())
+        h = 1e-6
+        column = (np.array(irk.F(x, a + h * np.eye(radau.na)[0], p)) - np.array(irk.F(x, a - h * np.eye(radau.na)[0], p))) / (2 * h)
+        assert np.allclose(column.ravel(), B_i[:, 0], atol=1e-5 * (1 + np.abs(B_i).max()))
+        x = x_r.ravel()
+
+
+def test_irk_refuses_what_it_cannot_do():
+    with pytest.raises(ValueError, match="newton_steps"):
+        pendulum_dae().discrete(0.1, method="irk", newton_steps=0)
+    with pytest.raises(ValueError, match="method must be one of"):
+        pendulum_dae().discrete(0.1, method="euler")

@@ -57,6 +57,16 @@ class NMPC:
     model : SimulatedPlant or DiscreteModel
         A plant gives its model over its own period and, unless ``params`` says otherwise,
         its current parameters (the plant's own model: the model-based reference).
+    integrator : {"irk", "radau"}, optional
+        With a plant: how its model is discretised (:class:`~softctl.models.DiscreteModel`).
+        ``"irk"`` solves the plant's own Radau IIA equations by a fixed number of Newton steps,
+        with Jacobians from the last Newton matrix: the same step to the rootfinder's tolerance,
+        a few times faster to linearise (the default of ``"rti"`` and ``"sqp"``); ``"radau"`` is
+        the simulator's own rootfinder (the default of ``"ipopt"``, whose exact Hessian
+        differentiates the step twice: through the rootfinder by the implicit function theorem,
+        where through Newton steps it would differentiate each solve).
+    newton_steps : int
+        ``"irk"``'s Newton steps per period.
     horizon : int
         N, steps.
     q_weight : float
@@ -103,12 +113,16 @@ class NMPC:
                  measurement_noise: float = 0.1, process_noise=1e-3, disturbance: bool = True,
                  disturbance_noise: float | None = None, action_bounds=(-1.0, 1.0), rate_limit: float | None = None,
                  output_bounds=None, penalty: float = 1e3, mhe_horizon: int = 10,
-                 max_jump: float | None = None, max_offset: float | None = None, solver_options: dict | None = None):
+                 max_jump: float | None = None, max_offset: float | None = None, solver_options: dict | None = None,
+                 integrator: str | None = None, newton_steps: int = 3):
         from softctl.estimators import EKF, MHE
         from softctl.models.plant import DiscreteModel, SimulatedPlant
         start = fit_clock()
         if isinstance(model, SimulatedPlant):
-            discrete = model.discrete()
+            integrator = integrator or ("radau" if solver == "ipopt" else "irk")
+            if integrator not in ("irk", "radau"):
+                raise ValueError(f"integrator must be 'irk' or 'radau', got {integrator!r}")
+            discrete = model.discrete(method=integrator, newton_steps=newton_steps)
             # a dict names what differs from the plant's current values
             params = model.param_vector if params is None else \
                 {**model.params, **params} if isinstance(params, dict) else params

@@ -1,0 +1,82 @@
+"""Radau IIA over one period with a fixed number of Newton steps: a step made for optimisers.
+
+The simulator's step (:func:`softctl.models.plant._step_function`) solves the same collocation
+equations with CasADi's rootfinder, to a tolerance, and an optimiser differentiates it through
+that rootfinder. Here the equations are written out and solved by a fixed number of exact
+Newton steps from an explicit guess, as acados's IRK integrator does
+(``sim_method_newton_iter``), and the step's Jacobians come by the implicit function theorem
+from the last Newton matrix: a plain function of linear solves (CasADi's sparse QR, which
+compiles to C), the same numbers as the rootfinder's to the Newton steps' accuracy.
+
+The equations, with the 3-stage Radau IIA tableau ``(A, c)`` (Hairer & Wanner, Table IV.5.6;
+``b`` is ``A``'s last row: stiffly accurate) and the model in semi-explicit DAE form
+``xdot = ode(x, z)``, ``0 = alg(x, z)``::
+
+    X_i = x + dt * sum_j A_ij K_j                                   i = 1, 2, 3
+    r(w) = [K_i - ode(X_i, Z_i, a, p);  alg(X_i, Z_i, a, p)]_i = 0, w = [K_1 K_2 K_3  Z_1 Z_2 Z_3]
+    x+ = X_3 = x + dt * sum_j A_3j K_j
+
+from ``K_i = xdot(x, a, p)``, ``Z_i = 0``. Each Newton step solves ``dr/dw dw = -r``. The last
+one solves the Jacobian's system with ``dr/d(x, a)`` beside ``r``, so that one factorisation
+gives both the last step and the sensitivities ``dw/d(x, a) = -(dr/dw)^-1 dr/d(x, a)``
+(evaluated one Newton step before the end: their error is of the order of that step's,
+1e-7 relative on the plants here, against 1e-13 for ``x+`` itself).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["RADAU_A", "radau_newton"]
+
+_S6 = np.sqrt(6.0)
+#: The 3-stage Radau IIA matrix: order 5, L-stable; its last row is ``b``.
+RADAU_A = np.array([[(88 - 7 * _S6) / 360, (296 - 169 * _S6) / 1800, (-2 + 3 * _S6) / 225],
+                    [(296 + 169 * _S6) / 1800, (88 + 7 * _S6) / 360, (-2 - 3 * _S6) / 225],
+                    [(16 - _S6) / 36, (16 + _S6) / 36, 1 / 9]])
+
+
+def radau_newton(model, dt: float, newton_steps: int = 4) -> tuple[ca.Function, ca.Function]:
+    """``(F, linearisation)`` of ``model`` (a :class:`~softctl.models.SymbolicModel`) over ``dt``
+    (s) by ``newton_steps`` Newton steps (module docstring).
+
+    ``F(x, a, p) -> x_next`` and ``linearisation(x, a, p) -> (x_next, A, B)``, ``A = dx+/dx``
+    (nx, nx) and ``B = dx+/da`` (nx, na), dense. Both are MX functions of SX pieces and
+    ``qr`` solves: no rootfinder, so they compile to C whole (:func:`softctl._jit.jit`).
+    """
+    if int(newton_steps) != newton_steps or newton_steps < 1:
+        raise ValueError(f"newton_steps must be a whole number >= 1, got {newton_steps!r}")
+    nx, nz, na, n_p = model.x.numel(), model.z.numel(), model.a.numel(), model.p.numel()
+    x, a, p = ca.SX.sym("x", nx), ca.SX.sym("a", na), ca.SX.sym("p", n_p)
+    dae = ca.Function("dae", [model.x, model.z, model.a, model.p], [model.ode, model.alg])
+    K, Z = ca.SX.sym("K", nx, 3), ca.SX.sym("Z", nz, 3)
+    rows_k, rows_z = [], []
+    for i in range(3):
+        ode, alg = dae(x + dt * ca.mtimes(K, ca.DM(RADAU_A[i])), Z[:, i], a, p)
+        rows_k.append(K[:, i] - ode)
+        rows_z.append(alg)
+    r = ca.vertcat(*rows_k, *rows_z)
+    w = ca.vertcat(ca.vec(K), ca.vec(Z))
+    residual = ca.Function("irk_residual", [w, x, a, p], [r, ca.jacobian(r, w), ca.jacobian(r, ca.vertcat(x, a))])
+    explicit = ca.Function("xdot", [model.x, model.a, model.p], [model.xdot])
+    guess = ca.Function("irk_guess", [x, a, p], [ca.vertcat(ca.repmat(explicit(x, a, p), 3, 1), ca.SX.zeros(3 * nz))])
+    last = ca.horzcat(ca.DM(np.kron(RADAU_A[2], np.eye(nx))), ca.DM.zeros(nx, 3 * nz))   # x+ = x + dt last @ w
+
+    xm, am, pm = ca.MX.sym("x", nx), ca.MX.sym("a", na), ca.MX.sym("p", n_p)
+    wk = guess(xm, am, pm)
+    for _ in range(int(newton_steps) - 1):
+        rk, Jk, _ = residual(wk, xm, am, pm)
+        wk = wk - ca.solve(Jk, rk, "qr")
+    rk, Jk, D = residual(wk, xm, am, pm)
+    # F alone takes the last step by itself; the linearisation solves for the step and
+    # dw/d(x, a) together, by one factorisation
+    F = ca.Function("F", [xm, am, pm], [xm + dt * ca.mtimes(last, wk - ca.solve(Jk, rk, "qr"))],
+                    ["x", "a", "p"], ["x_next"])
+    solved = ca.solve(Jk, ca.horzcat(rk, D), "qr")
+    x_next = xm + dt * ca.mtimes(last, wk - solved[:, 0])
+    J = ca.horzcat(ca.DM.eye(nx), ca.DM.zeros(nx, na)) - dt * ca.mtimes(last, solved[:, 1:])
+    linearisation = ca.Function("linearisation", [xm, am, pm],
+                                [x_next, ca.densify(J[:, :nx]), ca.densify(J[:, nx:])],
+                                ["x", "a", "p"], ["x_next", "A", "B"])
+    return F, linearisation
