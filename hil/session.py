@@ -13,6 +13,7 @@ from softctl.dataset import babble
 from softctl.experiment import CONTROLLERS, make_controller, make_task
 from softctl.experiment import babble_kind as default_babble_kind
 from softctl.runner import run
+from softctl.tasks import Task
 
 from .realtime import enable_realtime, normal_priority
 from .rig import MAX_SPEED_MM_S, RigPlant, vent_on_signals
@@ -22,7 +23,7 @@ from .valves import ValveBoard
 __all__ = ["hil_run"]
 
 
-def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, out, *,
+def hil_run(serial: str, tracker: str, controller: str, task, rate: float, out, *,
             babble_samples: int | None = None, seed: int = 0, settle: float = 1.0,
             progress: bool = True, slew_limit: float = 2.0, max_dropouts: int = 5,
             time_scale: float = 1.0, pacing: str = "auto", realtime: bool = False,
@@ -36,7 +37,15 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
     saved by ``softctl fit --save``, run instead of one fitted on fresh babbling
     (the rig still rests and settles first). ``setpoint_limit``: the valve board's own
     set-point limit, a fraction of full scale (:meth:`ValveBoard.set_limit`; None leaves the
-    board's). ``max_speed``: the rig's plausibility limit, mm/s (:class:`RigPlant`)."""
+    board's). ``max_speed``: the rig's plausibility limit, mm/s (:class:`RigPlant`). ``task``: a
+    task's name (``softctl.experiment.TASKS``) or a :class:`~softctl.tasks.Task` sampled at
+    ``rate`` (a task file's)."""
+    if not (rate > 0):
+        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    task = task if isinstance(task, Task) else make_task(task, 1.0 / rate)
+    if abs(task.dt * rate - 1.0) > 1e-9:
+        raise ValueError(f"the task {task.name!r} is sampled every {task.dt:g} s, the rate {rate:g} Hz "
+                         f"is every {1 / rate:g} s")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     loaded = None
@@ -57,7 +66,7 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
     rig = RigPlant(valves, source, dt=1.0 / rate, time_scale=time_scale, settle=settle,
                    slew_limit=slew_limit, pacing=pacing, max_speed=max_speed,
                    max_dropouts=max_dropouts, log=out / "log.jsonl",
-                   log_header={"controller": controller, "task": task, "serial": serial,
+                   log_header={"controller": controller, "task": task.name, "serial": serial,
                                "tracker": tracker, "firmware": list(valves.hello.version) if valves.hello else None})
     vent_on_signals(rig)
     if realtime:        # after the set-up; the fit below runs at normal priority (hil.realtime)
@@ -83,12 +92,12 @@ def hil_run(serial: str, tracker: str, controller: str, task: str, rate: float, 
                                     tuned_for=tuned_for)
             rig.phase = "run"
             # the runner gives the rig's log each step's target and parameters (RigPlant.annotate)
-            result = run(rig, ctrl, make_task(task, rig.dt), seed=seed, progress=progress)
+            result = run(rig, ctrl, task, seed=seed, progress=progress)
             timing = rig.timing()
     finally:
         source.close()
     result.save(out)
     from softctl.plots import tracking_figure
-    tracking_figure(result, out / "tracking.png", title=f"{controller} on the rig, task {task}")
+    tracking_figure(result, out / "tracking.png", title=f"{controller} on the rig, task {task.name}")
     (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return {"result": result, "timing": timing}

@@ -104,6 +104,40 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
     return y + offset, np.array(xs)
 
 
+# An estimate this close to a bound, relative to the bound's distance from the start (scaled
+# parameters: the start is 1), is reported as on it: IPOPT's interior point stops a hair inside.
+AT_BOUND_TOLERANCE = 1e-3
+
+
+def _uncertainty(J: np.ndarray, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Standard errors and the correlation matrix of the Gauss-Newton covariance
+    ``sigma2 (J^T J)^-1``; NaN where ``J^T J`` is singular (parameters the data cannot tell
+    apart show as correlations near +-1 before that)."""
+    k = J.shape[1]
+    try:
+        cov = sigma2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full(k, np.nan), np.full((k, k), np.nan)
+    stderr = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = cov / np.outer(stderr, stderr)
+    return stderr, correlation
+
+
+def _at_bound(params: list, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray) -> list[dict]:
+    """The estimates on a bound (``theta`` scaled by the starts), each with the bound and what to
+    try: an estimate on its bound is the bound's value, not the data's, and its standard error
+    means nothing."""
+    found = []
+    for name, value, low, high, unit in zip(params, theta, lo, hi, scale):
+        for side, bound in (("lower", low), ("upper", high)):
+            if np.isfinite(bound) and abs(value - bound) <= AT_BOUND_TOLERANCE * max(abs(bound - 1.0), 1e-12):
+                found.append({"param": name, "bound": side, "value": float(bound * unit),
+                              "try": f"widen its bound (--{side} {name}=...), check its units and the data's "
+                                     f"excitation, or hold it fixed (leave it out of --params)"})
+    return found
+
+
 def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool = True,
               start: dict | None = None, lower: dict | None = None, upper: dict | None = None,
               starts: int = 1, seed: int = 0, max_iter: int = 100, hessian: str = "exact",
@@ -144,7 +178,9 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     Returns
     -------
     dict
-        ``params``, ``stderr`` (Gauss-Newton), ``frame``, ``fit_percent_train``,
+        ``params``, ``stderr`` (Gauss-Newton), ``correlation`` (``{"params", "matrix"}``: the
+        estimates' correlations, near +-1 for parameters the data cannot tell apart),
+        ``at_bound`` (``[{"param", "bound", "value", "try"}]``, the estimates on a bound), ``frame``, ``fit_percent_train``,
         ``fit_percent_free_run`` (held out), ``arx_fit_percent_free_run`` (the best ARX of
         orders 1-3 on the same split), ``solver`` (the winning start's IPOPT status), ``starts``
         (each start's cost), and ``_arrays`` (measured and simulated, for plots).
@@ -176,8 +212,17 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     scale = np.array([float((start or {}).get(p, nominal[i])) for p, i in zip(params, idx)])
     if not (np.isfinite(scale).all() and (scale != 0).all()):
         raise ValueError(f"starting values must be finite and non-zero, got {dict(zip(params, scale))}")
+    for label, given in (("start", start), ("lower", lower), ("upper", upper)):
+        stray = sorted(set(given or {}) - set(params))
+        if stray:
+            raise ValueError(f"{label} names {stray}, which are not estimated; the estimated are {params}")
     lo = np.array([float((lower or {}).get(p, 0.2 * v)) for p, v in zip(params, scale)]) / scale
     hi = np.array([float((upper or {}).get(p, 5.0 * v)) for p, v in zip(params, scale)]) / scale
+    # scaled by the starts (which may be negative): each bound pair in its order, around the start
+    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    if not ((lo <= 1) & (1 <= hi)).all():
+        bad = [p for p, l, h in zip(params, lo, hi) if not l <= 1 <= h]
+        raise ValueError(f"the start of {bad} lies outside its bounds")
     x0 = np.asarray(plant.model.x0, dtype=float)
     nx = x0.size
     began = time.perf_counter()
@@ -298,10 +343,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         columns.append((run(up, N)[known] - run(down, N)[known]) / (2 * h))
     J = np.column_stack(columns)
     sigma2 = float(residual_train @ residual_train) / max(residual_train.size - len(params), 1)
-    try:
-        stderr = np.sqrt(np.clip(np.diag(sigma2 * np.linalg.inv(J.T @ J)), 0, None))
-    except np.linalg.LinAlgError:
-        stderr = np.full(len(params), np.nan)
+    stderr, correlation = _uncertainty(J, sigma2)
+    at_bound = _at_bound(params, estimate / scale, lo, hi, scale)
     try:
         arx_report = identify(dataset, (1, 2, 3), holdout)
         arx = arx_report["fit_percent_free_run"]
@@ -310,6 +353,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         arx, arx_sim = None, None
     return {"plant": type(plant).__name__, "samples": n, "train_samples": N, "holdout": holdout,
             "params": dict(zip(params, estimate.tolist())), "stderr": dict(zip(params, stderr.tolist())),
+            "correlation": {"params": params, "matrix": correlation.tolist()},
+            "at_bound": at_bound,
             "start": dict(zip(params, scale.tolist())),
             "frame": {"offset_mm": offset.tolist(), "rotation_rad": rotation},
             "fit_percent_train": fit_percent(meas, predicted[: N + 1]).tolist(),

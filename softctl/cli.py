@@ -50,8 +50,7 @@ def _cmd_run(args) -> int:
         options.update(params)
         preset = preset or recorded_preset
     plant = make_plant(args.plant, preset=preset, dt=args.dt, seed=args.seed, **options)
-    task_name = args.task or DEFAULT_TASKS[args.plant]
-    task = make_task(task_name, plant.dt)
+    task = _task(args, plant.dt, DEFAULT_TASKS[args.plant])
     data = None
     if args.controller_file is not None:
         from .controller_files import load_controller
@@ -103,6 +102,40 @@ def _cmd_run(args) -> int:
             mats = summary[f"matrices_{when}"]
             text = ", ".join(f"{k}={np.array2string(np.asarray(v), precision=4)}" for k, v in mats.items())
             print(f"{when:>7}: {text}")
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    from .controller_files import controller_period, load_controller
+    from .validation import read_closed_loop, validate, write_validation
+
+    recording = read_closed_loop(args.recording, s_columns=args.s_columns, a_columns=args.a_columns,
+                                 sd_columns=args.sd_columns, time_column=args.time_column, dt=args.dt)
+    fitted_at = controller_period(args.controller_file)
+    if fitted_at is not None and abs(fitted_at - recording.dt) > 1e-9 * recording.dt:
+        raise ValueError(f"the controller file {args.controller_file} was fitted at {fitted_at:g} s, "
+                         f"the recording {args.recording} runs at {recording.dt:g} s")
+    options, preset = {}, args.preset
+    if args.plant_params is not None:
+        params, recorded_preset = _plant_params(args.plant_params)
+        options.update(params)
+        preset = preset or recorded_preset
+    twin = lambda seed: make_plant(args.plant, preset=preset, dt=recording.dt, seed=seed, **options)
+    print(f"replaying {len(recording.a)} steps of {args.recording} ({recording.dt:g} s) with "
+          f"{args.controller_file} on the {args.plant} twin"
+          + (f" ({args.plant_params})" if args.plant_params else f" (preset {preset or 'default'})")
+          + f", {args.seeds} seeds", file=sys.stderr, flush=True)
+    report = validate(recording, twin, lambda: load_controller(args.controller_file), seeds=args.seeds,
+                      progress=None if args.quiet else (lambda line: print("  " + line, file=sys.stderr, flush=True)))
+    files = write_validation(report, recording, args.out, plant=args.plant, preset=preset,
+                             plant_params=None if args.plant_params is None else str(args.plant_params),
+                             recording_file=str(args.recording), controller_file=str(args.controller_file))
+    print(_table([{"measured MAE (mm)": f"{report['measured_mae_mm']:.3f}",
+                   "predicted MAE (mm)": f"{report['predicted_mae_mm']:.3f} ± {report['predicted_mae_std_mm']:.3f}",
+                   "ratio": f"{report['ratio']:.3f}",
+                   "path fit (%)": ", ".join(f"{v:.1f}" for v in report["fit_percent"]),
+                   "action rms diff": ", ".join(f"{v:.3f}" for v in report["action_rms_difference"])}]))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
@@ -163,6 +196,35 @@ def _add_data_options(parser, required: bool = True) -> None:
                              "'none', or x,y to subtract")
     parser.add_argument("--phase", default="babble", choices=("babble", "run"),
                         help="log.jsonl: which phase of the rig run")
+
+
+def _add_task_file_options(parser) -> None:
+    parser.add_argument("--task-file", type=Path, default=None,
+                        help="a CSV file of targets instead of --task: row t (after the header) is sd_t, mm")
+    parser.add_argument("--task-columns", default=None, help="--task-file's target columns, e.g. x,y")
+    parser.add_argument("--task-time-column", default=None,
+                        help="--task-file's time column, s (default: the rows are the plant's periods)")
+
+
+def _task(args, dt: float, default: str):
+    """The run's task: ``--task-file`` (its columns, its time or the plant's ``dt``) or the named
+    ``--task`` (default ``default``)."""
+    if args.task_file is None:
+        if args.task_columns or args.task_time_column:
+            raise ValueError("--task-columns and --task-time-column go with --task-file")
+        return make_task(args.task or default, dt)
+    if args.task is not None:
+        raise ValueError("give --task or --task-file, not both")
+    if not args.task_columns:
+        raise ValueError("--task-file needs --task-columns (the target columns, e.g. x,y)")
+    if not args.task_file.is_file():
+        raise ValueError(f"--task-file {args.task_file}: no such file")
+    from .recordings import read_targets
+    task = read_targets(args.task_file, args.task_columns, time_column=args.task_time_column,
+                        dt=None if args.task_time_column else dt)
+    if abs(task.dt - dt) > 1e-9 * dt:
+        raise ValueError(f"--task-file {args.task_file}: its rows are {task.dt:g} s apart, the plant's period is {dt:g} s")
+    return task
 
 
 def _load_data(args):
@@ -231,6 +293,28 @@ def _cmd_identify(args) -> int:
     return 0
 
 
+def _named_values(text: str | None, option: str) -> dict | None:
+    """``"a=1,b=2.5"`` -> ``{"a": 1.0, "b": 2.5}``; a malformed item is a usage error naming it."""
+    if not text:
+        return None
+    values = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            values[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"{option} takes NAME=VALUE,..., got {item!r}") from None
+    return values
+
+
+def _strong_correlations(correlation: dict, limit: float = 0.95) -> list[str]:
+    names, matrix = correlation["params"], np.asarray(correlation["matrix"], dtype=float)
+    return [f"{names[i]} ~ {names[j]} ({matrix[i, j]:+.3f})" for i in range(len(names)) for j in range(i + 1, len(names))
+            if np.isfinite(matrix[i, j]) and abs(matrix[i, j]) > limit]
+
+
 def _cmd_calibrate(args) -> int:
     from .models import calibrate
     from .report_calibration import write_calibration
@@ -242,6 +326,7 @@ def _cmd_calibrate(args) -> int:
           f"{args.data}, {args.holdout:.0%} held out", file=sys.stderr, flush=True)
     report = calibrate(plant, data, params, holdout=args.holdout, frame=not args.no_frame,
                        starts=args.starts, max_iter=args.max_iter,
+                       lower=_named_values(args.lower, "--lower"), upper=_named_values(args.upper, "--upper"),
                        progress=lambda line: print("  " + line, file=sys.stderr, flush=True))
     files = write_calibration(report, args.out, preset=getattr(plant, "preset", None),
                               data=str(args.data), dt_s=data.dt)
@@ -255,6 +340,13 @@ def _cmd_calibrate(args) -> int:
     print("free-run fit (%): train " + ", ".join(f"{v:.1f}" for v in report["fit_percent_train"])
           + "; held out " + ", ".join(f"{v:.1f}" for v in report["fit_percent_free_run"])
           + ("; best ARX held out " + ", ".join(f"{v:.1f}" for v in arx) if arx else ""))
+    for hit in report["at_bound"]:
+        print(f"warning: {hit['param']} ended on its {hit['bound']} bound ({hit['value']:.6g}): the bound's "
+              f"value, not the data's, and its standard error means nothing; {hit['try']}", file=sys.stderr)
+    correlated = _strong_correlations(report["correlation"])
+    if correlated:
+        print("strongly correlated estimates (|r| > 0.95, the data hardly tell them apart): "
+              + ", ".join(correlated), file=sys.stderr)
     solver = report["solver"]
     print(f"IPOPT: {solver['status']}, {solver['iterations']} iterations, {solver['seconds']:.1f} s")
     print("wrote " + ", ".join(str(f) for f in files)
@@ -451,7 +543,10 @@ def _cmd_hil_emulate(args) -> int:
 def _cmd_hil_run(args) -> int:
     from .hil.session import hil_run
 
-    outcome = hil_run(args.serial, args.tracker, args.controller, args.task, args.rate, args.out,
+    if not (np.isfinite(args.rate) and args.rate > 0):
+        raise ValueError(f"--rate must be a positive number of Hz, got {args.rate:g}")
+    task = _task(args, 1.0 / args.rate, "spiral")
+    outcome = hil_run(args.serial, args.tracker, args.controller, task, args.rate, args.out,
                       babble_samples=args.babble, seed=args.seed, settle=args.settle,
                       progress=not args.no_progress, time_scale=args.time_scale,
                       slew_limit=args.slew_limit, pacing=args.pacing, realtime=args.realtime,
@@ -512,6 +607,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS), help="controller")
     run.add_argument("--task", default=None, choices=sorted(TASKS),
                      help="reference trajectory (default: sine-steps on the finger, spiral on the pneumatic plant)")
+    _add_task_file_options(run)
     run.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder")
     run.add_argument("--seed", type=int, default=0, help="seeds babbling and measurement noise")
     run.add_argument("--dt", type=float, default=None,
@@ -583,9 +679,39 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
     cal.add_argument("--starts", type=int, default=1, help="IPOPT starts (the others random within bounds)")
     cal.add_argument("--max-iter", type=int, default=100, help="IPOPT iterations per start")
+    cal.add_argument("--lower", default=None, metavar="NAME=VALUE,...",
+                     help="lower bounds by name (default: 0.2x each start)")
+    cal.add_argument("--upper", default=None, metavar="NAME=VALUE,...",
+                     help="upper bounds by name (default: 5x each start)")
     cal.add_argument("--no-frame", action="store_true", help="do not estimate the tracker frame")
     cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
     cal.set_defaults(handler=_cmd_calibrate)
+
+    val = sub.add_parser(
+        "validate", help="replay a recorded closed-loop run on a twin: does it predict the rig's error?",
+        description="Run the recorded run's controller (a controller file) on the twin towards the "
+                    "same targets over --seeds noise draws, and compare with the recording: "
+                    "measured and predicted MAE, their ratio, the paths' fit and the actions' rms "
+                    "difference. Write OUT/validation.json and OUT/validation.png. The recording "
+                    "is a rig run's log.jsonl (its run phase) or a CSV file whose row t holds s_t, "
+                    "a_t (chosen for the next row's target) and sd_t.",
+        formatter_class=_DefaultsHelp)
+    val.add_argument("--plant", default="pneumatic", choices=sorted(PLANTS), help="the twin's model")
+    val.add_argument("--preset", default=None, help=_PRESET_HELP)
+    val.add_argument("--plant-params", type=Path, default=None,
+                     help="the twin's parameters: a calibration.json ({\"params\": {...}})")
+    val.add_argument("--run", dest="recording", type=Path, required=True, help="the recorded run: log.jsonl or CSV")
+    val.add_argument("--s-columns", default=None, help="CSV: the measurement columns, mm")
+    val.add_argument("--a-columns", default=None, help="CSV: the action columns, in [-1, 1]")
+    val.add_argument("--sd-columns", default=None, help="CSV: the target columns, mm")
+    val.add_argument("--time-column", default=None, help="CSV: a regular time column, s (gives dt)")
+    val.add_argument("--dt", type=float, default=None, help="CSV: control period, s")
+    val.add_argument("--controller-file", type=Path, required=True,
+                     help="the controller the run used (softctl fit --save)")
+    val.add_argument("--seeds", type=_positive_int, default=5, help="noise draws of the twin")
+    val.add_argument("--quiet", action="store_true", help="no line per seed")
+    val.add_argument("--out", type=Path, default=Path("runs/validate"), help="output folder")
+    val.set_defaults(handler=_cmd_validate)
 
     from .reproduce import REPRODUCTIONS
     reproduce = sub.add_parser(
@@ -685,8 +811,9 @@ def _parser() -> argparse.ArgumentParser:
                                 help="whose tuned options the controller takes (default: pneumatic, "
                                      "the manipulator's rig reading; pneumatic:smooth for an "
                                      "emulator on --preset smooth)")
-    hil_run_parser.add_argument("--task", default="spiral", choices=sorted(TASKS),
-                                help="reference trajectory, sampled at --rate")
+    hil_run_parser.add_argument("--task", default=None, choices=sorted(TASKS),
+                                help="reference trajectory, sampled at --rate (default: spiral)")
+    _add_task_file_options(hil_run_parser)
     hil_run_parser.add_argument("--rate", type=float, default=10.0, help="control rate, Hz (of plant time)")
     hil_run_parser.add_argument("--time-scale", type=float, default=1.0,
                                 help="plant seconds per wall second: 1 on the rig; match an emulator's")
@@ -769,7 +896,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # Paths a command reads: the argument's name -> what it must be.
-_INPUTS = {"config": "file", "log": "file", "run_dir": "folder"}
+_INPUTS = {"config": "file", "log": "file", "run_dir": "folder", "recording": "file", "controller_file": "file",
+           "plant_params": "file", "task_file": "file"}
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"a whole number >= 1, got {value}")
+    return value
 
 
 def _check_paths(args) -> None:

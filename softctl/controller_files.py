@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["save_controller", "load_controller", "controller_record", "SAVABLE"]
+__all__ = ["save_controller", "load_controller", "controller_period", "controller_record", "SAVABLE"]
 
 SAVABLE = ("adapj", "mpc", "jacobian")
 
@@ -111,3 +111,12 @@ def load_controller(path):
     controller.n_fit_samples = int(record.get("n_fit_samples") or 0)
     controller.fit_time_ms = float(record.get("fit_time_ms") or 0.0)
     return controller
+
+
+def controller_period(path) -> float | None:
+    """The control period (s) a controller file was fitted at (its ``dt_s``), or None where it
+    does not say; ValueError naming the file when it is not one."""
+    load_controller(path)                  # the file's own errors first
+    dt = json.loads(Path(path).read_text(encoding="utf-8")).get("dt_s")
+    return None if dt is None else float(dt)
+

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_csv", "write_csv", "read_rig_log", "load_dataset", "PHASES"]
+__all__ = ["read_csv", "read_targets", "write_csv", "read_rig_log", "load_dataset", "PHASES"]
 
 PHASES = ("babble", "run")
 
@@ -77,6 +77,71 @@ def _origin(s: np.ndarray, s_origin, path) -> np.ndarray:
     return origin
 
 
+def _rows(path: Path, wanted: list[str], least: int) -> tuple[dict, list]:
+    """The header's index of each ``wanted`` column and the non-blank data rows as
+    ``(line number, cells)``; at least ``least`` of them."""
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        try:
+            rows = list(csv.reader(f))
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable CSV file ({exc})") from None
+    if not rows:
+        raise ValueError(f"{path}: empty file (a header row is needed)")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in wanted if c not in header]
+    if missing:
+        raise ValueError(f"{path}: line 1: no column {missing} in the header {header}")
+    body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(cell.strip() for cell in r)]
+    if len(body) < least:
+        raise ValueError(f"{path}: {len(body)} data row(s): at least {least} are needed")
+    return {name: header.index(name) for name in wanted}, body
+
+
+def _number(path: Path, index: dict, line: int, row: list, name: str, *, blank_is_nan: bool, what: str = "value"):
+    col = index[name]
+    cell = row[col].strip() if col < len(row) else ""
+    if cell == "" or cell.lower() == "nan":
+        if blank_is_nan:
+            return math.nan
+        raise ValueError(f"{path}: line {line}, column {name!r}: the {what} is missing")
+    try:
+        value = float(cell)
+    except ValueError:
+        raise ValueError(f"{path}: line {line}, column {name!r}: {cell!r} is not a number") from None
+    if math.isinf(value):
+        raise ValueError(f"{path}: line {line}, column {name!r}: {cell!r} is not finite")
+    return value
+
+
+def _period(path: Path, index: dict, body: list, time_column: str | None, dt: float | None) -> float:
+    """``dt`` (s): given, or read from a regular, increasing time column (both: they must agree)."""
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{path}: dt must be a positive number of seconds, got {dt:g}")
+    if time_column:
+        times = np.array([_number(path, index, line, row, time_column, blank_is_nan=False, what="time")
+                          for line, row in body])
+        steps = np.diff(times)
+        if not (steps > 0).all():
+            worst = int(np.argmin(steps))
+            raise ValueError(f"{path}: line {body[worst + 1][0]}, column {time_column!r}: time does not "
+                             f"increase ({times[worst]:g} s, then {times[worst + 1]:g} s)")
+        measured = float(np.median(steps))
+        if np.max(np.abs(steps - measured)) > 0.01 * measured:
+            worst = int(np.argmax(np.abs(steps - measured)))
+            raise ValueError(f"{path}: line {body[worst + 1][0]}, column {time_column!r}: the time "
+                             f"column is irregular (a step of {steps[worst]:g} against the median "
+                             f"{measured:g}); resample the recording or give dt")
+        if dt is not None and abs(dt - measured) > 0.01 * dt:
+            raise ValueError(f"{path}: dt {dt:g} s disagrees with the time column's {measured:g} s")
+        # the mean step, to 12 digits: times written as t * dt carry the last bits of each
+        # product (0.30000000000000004), and a closed loop replayed at 0.09999999999999964 s
+        # instead of 0.1 s drifts from its recording by a few per cent
+        dt = float(f"{(times[-1] - times[0]) / (len(times) - 1):.12g}") if dt is None else dt
+    if dt is None:
+        raise ValueError(f"{path}: give dt (s) or a time_column to read it from")
+    return float(dt)
+
+
 def read_csv(path, s_columns, a_columns, *, dt: float | None = None, time_column: str | None = None,
              action_scale: float = 1.0, action_offset: float = 0.0, s_origin="first"):
     """A :class:`~softctl.Dataset` from a CSV file with a header row (module docstring)."""
@@ -87,63 +152,35 @@ def read_csv(path, s_columns, a_columns, *, dt: float | None = None, time_column
     if not (math.isfinite(action_scale) and action_scale != 0 and math.isfinite(action_offset)):
         raise ValueError(f"action_scale must be finite and non-zero and action_offset finite, "
                          f"got {action_scale}, {action_offset}")
-    with open(path, newline="", encoding="utf-8-sig") as f:
-        try:
-            rows = list(csv.reader(f))
-        except (csv.Error, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: not a readable CSV file ({exc})") from None
-    if not rows:
-        raise ValueError(f"{path}: empty file (a header row is needed)")
-    header = [h.strip() for h in rows[0]]
-    wanted = s_names + a_names + ([time_column] if time_column else [])
-    missing = [c for c in wanted if c not in header]
-    if missing:
-        raise ValueError(f"{path}: line 1: no column {missing} in the header {header}")
-    index = {name: header.index(name) for name in wanted}
-    body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(cell.strip() for cell in r)]
-    if len(body) < 2:
-        raise ValueError(f"{path}: {len(body)} data row(s): at least 2 are needed (s_0, a_0, s_1)")
-
-    def number(line, row, name, *, blank_is_nan):
-        col = index[name]
-        cell = row[col].strip() if col < len(row) else ""
-        if cell == "" or cell.lower() == "nan":
-            if blank_is_nan:
-                return math.nan
-            raise ValueError(f"{path}: line {line}, column {name!r}: the action is missing")
-        try:
-            value = float(cell)
-        except ValueError:
-            raise ValueError(f"{path}: line {line}, column {name!r}: {cell!r} is not a number") from None
-        if math.isinf(value):
-            raise ValueError(f"{path}: line {line}, column {name!r}: {cell!r} is not finite")
-        return value
-
-    s = np.array([[number(line, row, n, blank_is_nan=True) for n in s_names] for line, row in body])
+    index, body = _rows(path, s_names + a_names + ([time_column] if time_column else []), least=2)
+    s = np.array([[_number(path, index, line, row, n, blank_is_nan=True) for n in s_names] for line, row in body])
     a = np.empty((len(body) - 1, len(a_names)))
     for k, (line, row) in enumerate(body[:-1]):
         for j, name in enumerate(a_names):
-            value = (number(line, row, name, blank_is_nan=False) - action_offset) / action_scale
+            value = (_number(path, index, line, row, name, blank_is_nan=False, what="action")
+                     - action_offset) / action_scale
             if abs(value) > 1 + 1e-9:
                 raise ValueError(f"{path}: line {line}, column {name!r}: the action is {value:g} "
                                  f"after scaling (offset {action_offset:g}, scale {action_scale:g}); "
                                  "actions must lie in [-1, 1]: check --action-scale")
             a[k, j] = min(1.0, max(-1.0, value))
-    if time_column:
-        times = np.array([number(line, row, time_column, blank_is_nan=False) for line, row in body])
-        steps = np.diff(times)
-        measured = float(np.median(steps))
-        if not measured > 0 or np.max(np.abs(steps - measured)) > 0.01 * measured:
-            worst = int(np.argmax(np.abs(steps - measured)))
-            raise ValueError(f"{path}: line {body[worst + 1][0]}, column {time_column!r}: the time "
-                             f"column is irregular (a step of {steps[worst]:g} against the median "
-                             f"{measured:g}); resample the recording or give dt")
-        if dt is not None and abs(dt - measured) > 0.01 * dt:
-            raise ValueError(f"{path}: dt {dt:g} s disagrees with the time column's {measured:g} s")
-        dt = measured if dt is None else dt
-    if dt is None or not dt > 0:
-        raise ValueError(f"{path}: give dt (s) or a time_column to read it from")
-    return Dataset(s - _origin(s, s_origin, path), a, float(dt))
+    dt = _period(path, index, body, time_column, dt)
+    return Dataset(s - _origin(s, s_origin, path), a, dt)
+
+
+def read_targets(path, columns, *, dt: float | None = None, time_column: str | None = None, name: str | None = None):
+    """A :class:`~softctl.tasks.Task` from a CSV file: row ``t`` (after the header) is the
+    target ``sd_t`` in mm, ``columns`` its entries; ``dt`` given or read from
+    ``time_column``. Every cell must be a finite number (a target cannot be missing); the
+    errors are :func:`read_csv`'s, naming the file, line and column."""
+    from .tasks import Task
+
+    path = Path(path)
+    names = _names(columns, "columns")
+    index, body = _rows(path, names + ([time_column] if time_column else []), least=2)
+    sd = np.array([[_number(path, index, line, row, n, blank_is_nan=False, what="target") for n in names]
+                   for line, row in body])
+    return Task(name or path.stem, sd, _period(path, index, body, time_column, dt))
 
 
 def write_csv(dataset, path, *, s_columns=None, a_columns=None, time_column: str = "t") -> Path:

@@ -84,3 +84,27 @@ def test_cli_calibrate_writes_calibration_json_that_run_takes(tmp_path):
     assert run.returncode == 0, run.stderr
     result = json.loads((tmp_path / "twin" / "result.json").read_text())
     assert np.isfinite(result["mae_mm"])
+
+
+def test_an_estimate_held_on_its_bound_is_named_and_correlations_are_reported():
+    """Issue 34: an upper bound below the truth holds the estimate on it; the report says so
+    (``at_bound``) instead of passing the bound off as the data's value."""
+    from softctl.models import PseudoRigidFinger
+    truth = PseudoRigidFinger(seed=0, noise_std=0.05)
+    data = softctl.babble(truth, 200, seed=0, kind="walk")
+    damping = truth.params["damping"]
+    report = calibrate(PseudoRigidFinger(), data, ["actuation_gain", "damping"],
+                       upper={"damping": 0.7 * damping}, frame=False)
+    hits = {(hit["param"], hit["bound"]) for hit in report["at_bound"]}
+    assert hits == {("damping", "upper")}, report["at_bound"]
+    assert report["params"]["damping"] == pytest.approx(0.7 * damping, rel=1e-3)
+    corr = np.array(report["correlation"]["matrix"])
+    assert report["correlation"]["params"] == ["actuation_gain", "damping"]
+    assert corr.shape == (2, 2) and np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
+    assert np.all(np.abs(corr) <= 1 + 1e-9)
+    free = calibrate(PseudoRigidFinger(), data, ["actuation_gain", "damping"], frame=False)
+    assert free["at_bound"] == [], free["at_bound"]
+    with pytest.raises(ValueError, match="not estimated"):
+        calibrate(PseudoRigidFinger(), data, ["damping"], upper={"mass": 1.0})
+    with pytest.raises(ValueError, match="outside its bounds"):
+        calibrate(PseudoRigidFinger(), data, ["damping"], lower={"damping": 2 * damping})

@@ -1,0 +1,123 @@
+"""Issue 34: task files, and `softctl validate` (a recorded closed loop replayed on a twin)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import softctl
+from softctl.controller_files import save_controller
+from softctl.controllers import AdapJ
+from softctl.hil.log import SampleLog
+from softctl.models import PneumaticManipulator
+from softctl.recordings import read_targets
+from softctl.runner import run
+from softctl.validation import read_closed_loop, validate
+
+
+def _csv(path, header, rows):
+    path.write_text(",".join(header) + "\n" + "\n".join(",".join(str(v) for v in row) for row in rows) + "\n")
+    return path
+
+
+def test_a_task_file_is_its_rows_with_its_own_time_or_the_plants(tmp_path):
+    rows = [(0.2 * k, 10 * np.sin(k / 5), -3.0 * k) for k in range(40)]
+    path = _csv(tmp_path / "targets.csv", ["time", "x", "y"], rows)
+    task = read_targets(path, "x,y", time_column="time")
+    assert task.dt == pytest.approx(0.2) and task.sd.shape == (40, 2)
+    assert np.allclose(task.sd, np.array(rows)[:, 1:])
+    assert read_targets(path, ["y"], dt=0.5).dt == 0.5
+    with pytest.raises(ValueError, match=r"no column \['z'\]"):
+        read_targets(path, "x,z", dt=0.1)
+    _csv(tmp_path / "bad.csv", ["x"], [[1.0], ["north"], [2.0]])
+    with pytest.raises(ValueError, match=r"bad.csv: line 3, column 'x': 'north' is not a number"):
+        read_targets(tmp_path / "bad.csv", "x", dt=0.1)
+    _csv(tmp_path / "gap.csv", ["x", "y"], [[1.0, 0.0], ["", 1.0], [2.0, 0.0]])
+    with pytest.raises(ValueError, match="line 3, column 'x': the target is missing"):
+        read_targets(tmp_path / "gap.csv", "x,y", dt=0.1)
+    _csv(tmp_path / "back.csv", ["t", "x"], [[0.3, 1.0], [0.2, 1.0], [0.1, 2.0]])
+    with pytest.raises(ValueError, match="time does not increase"):
+        read_targets(tmp_path / "back.csv", "x", time_column="t")
+
+
+def test_run_takes_a_task_file_and_refuses_one_at_another_rate(tmp_path):
+    rows = [(0.1 * k, 40 * np.sin(k / 10)) for k in range(61)]
+    path = _csv(tmp_path / "targets.csv", ["t", "tip"], rows)
+    cli = [sys.executable, "-m", "softctl.cli", "run", "--plant", "finger", "--controller", "jacobian",
+           "--task-file", str(path), "--task-columns", "tip", "--no-progress"]
+    done = subprocess.run(cli + ["--task-time-column", "t", "--out", str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    saved = np.load(tmp_path / "r" / "result.npz")
+    assert np.allclose(saved["sd"][:, 0], np.array(rows)[:, 1])
+    assert json.loads((tmp_path / "r" / "result.json").read_text())["task"] == "targets"
+    slow = subprocess.run(cli + ["--task-time-column", "t", "--dt", "0.2", "--out", str(tmp_path / "s")],
+                          capture_output=True, text=True, timeout=300)
+    assert slow.returncode == 2 and "0.1 s apart, the plant's period is 0.2 s" in slow.stderr, slow.stderr
+    both = subprocess.run(cli + ["--task", "sine-steps", "--out", str(tmp_path / "b")],
+                          capture_output=True, text=True, timeout=300)
+    assert both.returncode == 2 and "not both" in both.stderr
+
+
+def _recorded_run(truth_seed=100):
+    """A fixed AdapJ (learning off) closed around the manipulator, recorded: the truth."""
+    truth = PneumaticManipulator(seed=truth_seed)
+    data = softctl.babble(truth, 100, seed=3, kind="walk")
+    controller = AdapJ.fit(data, learn=False)
+    task = softctl.tasks.spiral(duration=20.0)
+    return truth, controller, run(truth, controller, task, seed=truth_seed)
+
+
+def test_validate_on_the_truth_itself_predicts_its_error_and_a_wrong_twin_does_not(tmp_path):
+    truth, controller, recorded = _recorded_run()
+    path = tmp_path / "controller.json"
+    save_controller(controller, path, truth.dt)
+    from softctl.controller_files import load_controller
+    same = validate(recorded, lambda seed: PneumaticManipulator(seed=seed), lambda: load_controller(path), seeds=4)
+    assert same["measured_mae_mm"] == pytest.approx(recorded.mae)
+    assert 0.85 < same["ratio"] < 1.15, same
+    assert len(same["predicted_mae_by_seed_mm"]) == 4
+    stiff = validate(recorded, lambda seed: PneumaticManipulator(3, seed=seed), lambda: load_controller(path), seeds=2)
+    assert abs(stiff["ratio"] - 1) > abs(same["ratio"] - 1), (stiff["ratio"], same["ratio"])
+    assert min(same["fit_percent"]) > max(stiff["fit_percent"]), (same["fit_percent"], stiff["fit_percent"])
+    with pytest.raises(ValueError, match="period is 0.1 s, the twin's 0.2 s"):
+        validate(recorded, lambda seed: PneumaticManipulator(seed=seed, dt=0.2), lambda: load_controller(path))
+
+
+def test_cli_validate_reads_a_csv_and_a_rig_log_alike(tmp_path):
+    truth, controller, recorded = _recorded_run()
+    save_controller(controller, tmp_path / "c.json", truth.dt)
+    T = len(recorded.a)
+    rows = [(t * truth.dt, *recorded.s[t], *(recorded.a[t] if t < T else ("", "")), *recorded.sd[t]) for t in range(T + 1)]
+    _csv(tmp_path / "rec.csv", ["t", "x", "y", "a_h", "a_v", "x_d", "y_d"], rows)
+    log = SampleLog(tmp_path / "log.jsonl", {"dt_s": truth.dt, "controller": "adapj"})
+    log.write({"kind": "reset", "reset": 1, "phase": "run", "s0": recorded.s[0]})
+    for t in range(T):
+        log.sample(t=t, phase="run", reset=1, time_s=t * truth.dt, sd=recorded.sd[t + 1], a=recorded.a[t],
+                   s=recorded.s[t + 1])
+    log.close({"steps": T})
+    assert read_closed_loop(tmp_path / "log.jsonl").mae == pytest.approx(recorded.mae)
+    reports = []
+    for name, extra in (("csv", ["--run", str(tmp_path / "rec.csv"), "--s-columns", "x,y", "--a-columns", "a_h,a_v",
+                                 "--sd-columns", "x_d,y_d", "--time-column", "t"]),
+                        ("log", ["--run", str(tmp_path / "log.jsonl")])):
+        done = subprocess.run([sys.executable, "-m", "softctl.cli", "validate", "--plant", "pneumatic",
+                               "--controller-file", str(tmp_path / "c.json"), "--seeds", "2", "--quiet",
+                               "--out", str(tmp_path / name), *extra], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        reports.append(json.loads((tmp_path / name / "validation.json").read_text()))
+        assert (tmp_path / name / "validation.png").stat().st_size > 20_000
+    for key in ("measured_mae_mm", "predicted_mae_mm", "predicted_mae_std_mm", "ratio", "fit_percent",
+                "action_rms_difference"):
+        assert reports[0][key] == pytest.approx(reports[1][key]), key
+    assert reports[0]["measured_mae_mm"] == pytest.approx(recorded.mae)
+    wrong = subprocess.run([sys.executable, "-m", "softctl.cli", "validate", "--plant", "finger",
+                            "--controller-file", str(tmp_path / "c.json"), "--run", str(tmp_path / "log.jsonl"),
+                            "--out", str(tmp_path / "w")], capture_output=True, text=True, timeout=300)
+    assert wrong.returncode == 2 and "2-D with 2 actions, the twin 1-D with 1" in wrong.stderr, wrong.stderr
+    missing = subprocess.run([sys.executable, "-m", "softctl.cli", "validate", "--controller-file",
+                              str(tmp_path / "c.json"), "--run", str(tmp_path / "rec.csv"), "--out", str(tmp_path / "m")],
+                             capture_output=True, text=True, timeout=300)
+    assert missing.returncode == 2 and "--sd-columns" in missing.stderr
