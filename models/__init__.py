@@ -13,7 +13,9 @@ numbers), discretised by a CasADi integrator at the plant's ``dt``.
 
 from .calibration import calibrate
 from .finger import PseudoRigidFinger
+from .noise import estimate_noise
 from .plant import DiscreteModel, SimulatedPlant, SymbolicModel
 from .pneumatic import PneumaticManipulator
 
-__all__ = ["SimulatedPlant", "SymbolicModel", "DiscreteModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate"]
+__all__ = ["SimulatedPlant", "SymbolicModel", "DiscreteModel", "PseudoRigidFinger", "PneumaticManipulator", "calibrate",
+           "estimate_noise"]

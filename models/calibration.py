@@ -109,6 +109,22 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
 AT_BOUND_TOLERANCE = 1e-3
 
 
+def _noise(plant, p: np.ndarray, s: np.ndarray, a: np.ndarray, dt: float, x0, offset, rotation: float) -> dict:
+    """:func:`~softctl.models.estimate_noise` on the measurements taken back into the model's
+    frame (the estimated offset and rotation undone), and the plant options that give it."""
+    from softctl.dataset import Dataset
+
+    from .noise import estimate_noise
+    y = s - offset
+    if s.shape[1] == 2:
+        c, sn = np.cos(rotation), np.sin(rotation)
+        y = y @ np.array([[c, -sn], [sn, c]])          # R^T applied to each row
+    found = estimate_noise(plant.model.discrete(dt, method="irk"), p, Dataset(y, a, dt),
+                           shape=plant.process_noise_shape, x0=x0)
+    found["plant_options"] = plant.noise_options(found["measurement_noise_std_mm"], found["process_noise_std"])
+    return found
+
+
 def _uncertainty(J: np.ndarray, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
     """Standard errors and the correlation matrix of the Gauss-Newton covariance
     ``sigma2 (J^T J)^-1``; NaN where ``J^T J`` is singular (parameters the data cannot tell
@@ -141,7 +157,7 @@ def _at_bound(params: list, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, s
 def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool = True,
               start: dict | None = None, lower: dict | None = None, upper: dict | None = None,
               starts: int = 1, seed: int = 0, max_iter: int = 100, hessian: str = "exact",
-              compiled: bool | None = None, progress=None) -> dict:
+              compiled: bool | None = None, noise: bool = True, progress=None) -> dict:
     """Estimate ``params`` and, with ``frame``, the tracker frame from ``dataset``.
 
     Parameters
@@ -172,6 +188,10 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         iterations about 4x faster; with the cache on, the objects are kept and later
         processes load them). Default: when there is a compiler and the recording's training
         part is longer than 300 samples with the cache on, 1000 with it off.
+    noise : bool
+        Also estimate the measurement-noise std and the plant's process-noise std at the
+        estimates, by the prediction-error method on the training part
+        (:func:`softctl.models.estimate_noise`; a few seconds to tens of seconds).
     progress : callable, optional
         Called with one line of text after each start.
 
@@ -180,7 +200,9 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     dict
         ``params``, ``stderr`` (Gauss-Newton), ``correlation`` (``{"params", "matrix"}``: the
         estimates' correlations, near +-1 for parameters the data cannot tell apart),
-        ``at_bound`` (``[{"param", "bound", "value", "try"}]``, the estimates on a bound), ``frame``, ``fit_percent_train``,
+        ``at_bound`` (``[{"param", "bound", "value", "try"}]``, the estimates on a bound),
+        ``noise`` (:func:`~softctl.models.estimate_noise`'s report with ``plant_options``, the
+        plant's noise options that give it; None without ``noise``), ``frame``, ``fit_percent_train``,
         ``fit_percent_free_run`` (held out), ``arx_fit_percent_free_run`` (the best ARX of
         orders 1-3 on the same split), ``solver`` (the winning start's IPOPT status), ``starts``
         (each start's cost), and ``_arrays`` (measured and simulated, for plots).
@@ -327,10 +349,13 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     x_start = node0[:nx]
     seconds = time.perf_counter() - began
 
-    def run(values, steps):
+    def p_of(values):
         p = nominal.copy()
         p[idx] = values
-        return _free_run(plant, p, a[:steps], dt, x_start, offset, rotation)[0]
+        return p
+
+    def run(values, steps):
+        return _free_run(plant, p_of(values), a[:steps], dt, x_start, offset, rotation)[0]
 
     predicted = run(estimate, n)
     residual_train = (meas - predicted[: N + 1])[known]
@@ -345,6 +370,12 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     sigma2 = float(residual_train @ residual_train) / max(residual_train.size - len(params), 1)
     stderr, correlation = _uncertainty(J, sigma2)
     at_bound = _at_bound(params, estimate / scale, lo, hi, scale)
+    noise_report = _noise(plant, p_of(estimate), meas, a[:N], dt, x_start, offset, rotation) if noise else None
+    if progress and noise_report:
+        progress(f"noise by prediction error: measurement {noise_report['measurement_noise_std_mm']:.3g} mm"
+                 + ("" if noise_report["process_noise_std"] is None else
+                    f", process {noise_report['process_noise_std']:.3g} per period")
+                 + f" ({noise_report['evaluations']} EKF passes)")
     try:
         arx_report = identify(dataset, (1, 2, 3), holdout)
         arx = arx_report["fit_percent_free_run"]
@@ -355,6 +386,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
             "params": dict(zip(params, estimate.tolist())), "stderr": dict(zip(params, stderr.tolist())),
             "correlation": {"params": params, "matrix": correlation.tolist()},
             "at_bound": at_bound,
+            "noise": noise_report,
             "start": dict(zip(params, scale.tolist())),
             "frame": {"offset_mm": offset.tolist(), "rotation_rad": rotation},
             "fit_percent_train": fit_percent(meas, predicted[: N + 1]).tolist(),

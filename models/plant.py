@@ -347,6 +347,17 @@ class SimulatedPlant:
     def _discretise(self, method: str) -> ca.Function:
         return _cached_step(self.model, method, self.jit)
 
+    # -- noise ----------------------------------------------------------------------
+    #: Which states the plant's process noise drives (nx,), for :func:`softctl.models.estimate_noise`;
+    #: None: the plant has only measurement noise.
+    process_noise_shape: np.ndarray | None = None
+
+    def noise_options(self, measurement_std: float, process_std: float | None = None) -> dict:
+        """The constructor's noise options (``noise_std``, mm, and a plant's own) that give a
+        measurement-noise std of ``measurement_std`` mm and, on a plant with process noise, a
+        process-noise std of ``process_std`` per period (:attr:`process_noise_shape`'s units)."""
+        return {"noise_std": float(measurement_std)}
+
     def discrete(self, dt: float | None = None, method: str | None = None, newton_steps: int = 3) -> DiscreteModel:
         """The plant's model over ``dt`` (default: the plant's period) with the plant's
         integrator, or ``method`` (:class:`DiscreteModel`). Its parameter vector is

@@ -267,6 +267,17 @@ class PneumaticManipulator(SimulatedPlant):
             self._x[:4] = np.clip(self._x[:4] + kick * (self._x[:4] > 0), 0.0, 1.0)
         return super().step(a)
 
+    #: The pressure fluctuations drive the four chamber pressures alike.
+    process_noise_shape = np.array([1.0, 1, 1, 1, 0, 0, 0, 0])
+
+    def noise_options(self, measurement_std: float, process_std: float | None = None) -> dict:
+        """``noise_std`` and ``pressure_noise`` (the kicks' rms at 0.1 s, :meth:`step`) for a
+        process-noise std ``process_std`` per period on the pressures."""
+        options = {"noise_std": float(measurement_std)}
+        if process_std is not None:
+            options["pressure_noise"] = float(process_std / np.sqrt(self.dt / 0.1))
+        return options
+
     @property
     def chamber_function(self) -> ca.Function:
         """Eq. 3.2: ``[a_h, a_v] -> [a_I, a_II, a_III, a_IV]``."""

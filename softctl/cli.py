@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -43,12 +44,13 @@ def _table(rows: list[dict]) -> str:
 
 
 def _cmd_run(args) -> int:
-    options = {} if args.noise_std is None else {"noise_std": args.noise_std}
-    preset = args.preset
+    options, preset = {}, args.preset
     if args.plant_params is not None:
         params, recorded_preset = _plant_params(args.plant_params)
         options.update(params)
         preset = preset or recorded_preset
+    if args.noise_std is not None:          # over a calibration's
+        options["noise_std"] = args.noise_std
     plant = make_plant(args.plant, preset=preset, dt=args.dt, seed=args.seed, **options)
     task = _task(args, plant.dt, DEFAULT_TASKS[args.plant])
     data = None
@@ -159,6 +161,13 @@ def _plant_params(path: Path) -> tuple[dict, str | None]:
     if not isinstance(params, dict) or not all(isinstance(v, (int, float)) for v in params.values()):
         raise ValueError(f"--plant-params {path}: expected {{\"params\": {{name: number}}}}")
     preset = record.get("preset") if "params" in record else None
+    # a stochastic calibration's noise: the plant's own options for it (noise_std, pressure_noise)
+    noise = record.get("noise") if "params" in record else None
+    if isinstance(noise, dict) and isinstance(noise.get("plant_options"), dict):
+        options = noise["plant_options"]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in options.values()):
+            raise ValueError(f"--plant-params {path}: its noise options must be numbers >= 0, got {options}")
+        params = {**params, **options}
     return params, preset if isinstance(preset, str) else None
 
 
@@ -327,6 +336,7 @@ def _cmd_calibrate(args) -> int:
     report = calibrate(plant, data, params, holdout=args.holdout, frame=not args.no_frame,
                        starts=args.starts, max_iter=args.max_iter,
                        lower=_named_values(args.lower, "--lower"), upper=_named_values(args.upper, "--upper"),
+                       noise=not args.no_noise,
                        progress=lambda line: print("  " + line, file=sys.stderr, flush=True))
     files = write_calibration(report, args.out, preset=getattr(plant, "preset", None),
                               data=str(args.data), dt_s=data.dt)
@@ -340,6 +350,11 @@ def _cmd_calibrate(args) -> int:
     print("free-run fit (%): train " + ", ".join(f"{v:.1f}" for v in report["fit_percent_train"])
           + "; held out " + ", ".join(f"{v:.1f}" for v in report["fit_percent_free_run"])
           + ("; best ARX held out " + ", ".join(f"{v:.1f}" for v in arx) if arx else ""))
+    if report["noise"]:
+        found = report["noise"]
+        print("noise (prediction error): measurement " + f"{found['measurement_noise_std_mm']:.3g} mm"
+              + ("" if found["process_noise_std"] is None else f", process {found['process_noise_std']:.3g} per period")
+              + "; the twin's options " + ", ".join(f"{k}={v:.3g}" for k, v in found["plant_options"].items()))
     for hit in report["at_bound"]:
         print(f"warning: {hit['param']} ended on its {hit['bound']} bound ({hit['value']:.6g}): the bound's "
               f"value, not the data's, and its standard error means nothing; {hit['try']}", file=sys.stderr)
@@ -684,6 +699,8 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--upper", default=None, metavar="NAME=VALUE,...",
                      help="upper bounds by name (default: 5x each start)")
     cal.add_argument("--no-frame", action="store_true", help="do not estimate the tracker frame")
+    cal.add_argument("--no-noise", action="store_true",
+                     help="do not estimate the noise (measurement and process, by the EKF's prediction error)")
     cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")
     cal.set_defaults(handler=_cmd_calibrate)
 

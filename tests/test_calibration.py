@@ -77,6 +77,11 @@ def test_cli_calibrate_writes_calibration_json_that_run_takes(tmp_path):
         assert key in record
     assert record["preset"] == "smooth" and len(record["fit_percent_free_run"]) == 2
     assert record["params"]["damping"] == pytest.approx(0.008, rel=0.05)
+    # the noise by prediction error (issue 34): the smooth reading's 0.1 mm tracker noise, and
+    # no pressure fluctuations; the twin below takes them
+    twin_noise = record["noise"]["plant_options"]
+    assert twin_noise["noise_std"] == pytest.approx(0.1, rel=0.2), record["noise"]
+    assert twin_noise["pressure_noise"] < 0.01, record["noise"]
     assert (out / "calibration.png").stat().st_size > 10_000
     run = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--plant", "pneumatic", "--plant-params",
                           str(out / "calibration.json"), "--out", str(tmp_path / "twin"), "--no-progress"],
@@ -84,6 +89,10 @@ def test_cli_calibrate_writes_calibration_json_that_run_takes(tmp_path):
     assert run.returncode == 0, run.stderr
     result = json.loads((tmp_path / "twin" / "result.json").read_text())
     assert np.isfinite(result["mae_mm"])
+    from softctl.cli import _plant_params
+    options, preset = _plant_params(out / "calibration.json")
+    assert preset == "smooth" and options["noise_std"] == twin_noise["noise_std"]
+    assert PneumaticManipulator(preset=preset, **options).pressure_noise == twin_noise["pressure_noise"]
 
 
 def test_an_estimate_held_on_its_bound_is_named_and_correlations_are_reported():
@@ -94,7 +103,7 @@ def test_an_estimate_held_on_its_bound_is_named_and_correlations_are_reported():
     data = softctl.babble(truth, 200, seed=0, kind="walk")
     damping = truth.params["damping"]
     report = calibrate(PseudoRigidFinger(), data, ["actuation_gain", "damping"],
-                       upper={"damping": 0.7 * damping}, frame=False)
+                       start={"damping": 0.5 * damping}, upper={"damping": 0.7 * damping}, frame=False)
     hits = {(hit["param"], hit["bound"]) for hit in report["at_bound"]}
     assert hits == {("damping", "upper")}, report["at_bound"]
     assert report["params"]["damping"] == pytest.approx(0.7 * damping, rel=1e-3)
