@@ -77,8 +77,19 @@ def _cmd_run(args) -> int:
     from .runner import run
     result = run(plant, controller, task, seed=args.seed,
                  progress=not (args.no_progress or args.json or args.quiet))
+    draws = [result]
+    if args.seeds > 1:     # the same controller (run resets it) against more of the plant's noise
+        for seed in range(args.seed + 1, args.seed + args.seeds):
+            draws.append(run(plant, controller, task, seed=seed))
+        maes = [r.mae for r in draws]
+        result.info["seeds"] = {"seeds": list(range(args.seed, args.seed + args.seeds)), "mae_mm": maes,
+                                "mean_mm": float(np.mean(maes)), "std_mm": float(np.std(maes, ddof=1))}
     out = result.save(args.out)
     files = [out / "result.json", out / "result.npz", out / "tracking.png"]
+    if len(draws) > 1:
+        from .plots import seeds_figure
+        seeds_figure(draws, out / "seeds.png")
+        files.append(out / "seeds.png")
     if data is not None:
         data.save(out / "babble.npz")           # what softctl analyze identifies from
         files.append(out / "babble.npz")
@@ -89,6 +100,10 @@ def _cmd_run(args) -> int:
         if args.json:
             print(json.dumps({"summary": summary, "files": [str(f) for f in files]}, default=_plain))
         return 0
+    if "seeds" in summary:
+        spread = summary["seeds"]
+        print(f"{args.seeds} noise draws (seeds {spread['seeds'][0]}-{spread['seeds'][-1]}): MAE "
+              f"{spread['mean_mm']:.3f} ± {spread['std_mm']:.3f} mm (mean ± std over draws); the table is seed {args.seed}'s")
     print(_table([{
         "controller": summary["controller"], "plant": summary["plant"], "task": summary["task"],
         "MAE ± std (mm)": f"{summary['mae_mm']:.3f} ± {summary['std_mm']:.3f}",
@@ -625,6 +640,9 @@ def _parser() -> argparse.ArgumentParser:
     _add_task_file_options(run)
     run.add_argument("--out", type=Path, default=Path("runs/latest"), help="output folder")
     run.add_argument("--seed", type=int, default=0, help="seeds babbling and measurement noise")
+    run.add_argument("--seeds", type=_positive_int, default=1,
+                     help="run K noise draws of the plant (seeds SEED .. SEED+K-1) with the same "
+                          "controller: result.json's \"seeds\" and seeds.png")
     run.add_argument("--dt", type=float, default=None,
                      help="control period, s (default: the plant's: 0.1, finger paper 0.2)")
     run.add_argument("--preset", default=None, help=_PRESET_HELP)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["tracking_figure"]
+__all__ = ["tracking_figure", "seeds_figure"]
 
 
 def tracking_figure(result, path=None, title: str | None = None) -> Figure:
@@ -70,3 +70,43 @@ def tracking_figure(result, path=None, title: str | None = None) -> Figure:
     if path is not None:
         fig.savefig(Path(path), dpi=110)
     return fig
+
+
+def seeds_figure(results, path=None) -> Figure:
+    """One controller's runs over several noise draws of a plant: the target, the draws' band
+    (min to max) and the first draw per output, then each draw's tracking error.
+
+    Parameters
+    ----------
+    results : list of softctl.Result
+        The same task's runs; the first is drawn in full.
+    path : str or Path, optional
+        Where to save the figure.
+    """
+    first = results[0]
+    t, ds = first.time, first.s.shape[1]
+    fig = Figure(figsize=(11, 2.5 * (ds + 1)), layout="constrained")
+    axes = fig.subplots(ds + 1, 1, sharex=True, squeeze=False)
+    maes = [r.mae for r in results]
+    for i in range(ds):
+        ax = axes[i, 0]
+        stack = np.array([r.s[:, i] for r in results])
+        ax.fill_between(t, stack.min(axis=0), stack.max(axis=0), color="tab:blue", alpha=0.25, lw=0,
+                        label=f"{len(results)} draws, min to max")
+        ax.plot(t, first.sd[:, i], color="0.4", lw=1.0, ls="--", label="target")
+        ax.plot(t, first.s[:, i], color="tab:blue", lw=0.8, label="first draw")
+        ax.set_ylabel(f"s[{i}] (mm)")
+        ax.legend(fontsize=8, loc="upper right")
+        ax.grid(alpha=0.3)
+    ax = axes[ds, 0]
+    for r in results:
+        ax.plot(t[1:], r.error, lw=0.6, alpha=0.7)
+    ax.set_ylabel("|error| (mm)")
+    ax.set_xlabel("time (s)")
+    ax.grid(alpha=0.3)
+    axes[0, 0].set_title(f"{first.info.get('controller')} on {first.info.get('plant')}, {first.info.get('task')}: "
+                         f"MAE {np.mean(maes):.3f} ± {np.std(maes, ddof=1):.3f} mm over {len(results)} noise draws")
+    if path is not None:
+        fig.savefig(Path(path), dpi=110)
+    return fig
+

@@ -147,7 +147,7 @@ class Result:
         for key in ("qp_solves", "qp_failures", "outliers_rejected"):
             if key in self.info:
                 out[key] = self.info[key]
-        for key in ("matrices_initial", "matrices_final"):
+        for key in ("matrices_initial", "matrices_final", "seeds"):
             if key in self.info:
                 out[key] = self.info[key]
         return out

@@ -138,7 +138,7 @@ def write_validation(report: dict, recording: Result, out, **extra) -> list[Path
     measured path against the twin's (seed 0, the other seeds' band), then each action."""
     import json
 
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -148,8 +148,8 @@ def write_validation(report: dict, recording: Result, out, **extra) -> list[Path
     runs = report["_runs"]
     t = recording.time
     ds, da = recording.s.shape[1], recording.a.shape[1]
-    fig, axes = plt.subplots(ds + da, 1, figsize=(12, 2.4 * (ds + da)), sharex=True, constrained_layout=True,
-                             squeeze=False)
+    fig = Figure(figsize=(12, 2.4 * (ds + da)), layout="constrained")
+    axes = fig.subplots(ds + da, 1, sharex=True, squeeze=False)
     for i in range(ds):
         ax = axes[i, 0]
         stack = np.array([r.s[:, i] for r in runs])
@@ -175,5 +175,4 @@ def write_validation(report: dict, recording: Result, out, **extra) -> list[Path
     axes[0, 0].set_title(f"recorded run against the twin: predicted / measured MAE = {report['ratio']:.2f}")
     axes[-1, 0].set_xlabel("time (s)")
     fig.savefig(files[1], dpi=110)
-    plt.close(fig)
     return files

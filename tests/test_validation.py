@@ -121,3 +121,34 @@ def test_cli_validate_reads_a_csv_and_a_rig_log_alike(tmp_path):
                               str(tmp_path / "c.json"), "--run", str(tmp_path / "rec.csv"), "--out", str(tmp_path / "m")],
                              capture_output=True, text=True, timeout=300)
     assert missing.returncode == 2 and "--sd-columns" in missing.stderr
+
+
+@pytest.mark.parametrize("name", ["adapj", "mpc"])
+def test_a_controller_run_again_on_another_draw_is_the_fresh_controllers_run(name):
+    """What ``run --seeds`` relies on: ``run`` resets a controller to what it was fitted to (AdapJ's
+    learned matrices, MPC's iterative refits), so a second draw is the fresh controller's."""
+    from softctl.experiment import make_controller
+    plant = PneumaticManipulator(seed=0)
+    data = softctl.babble(plant, 5000, seed=0, kind="walk")
+    task = softctl.tasks.spiral(duration=10.0)
+    used = make_controller(name, plant, seed=0, data=data)
+    run(plant, used, task, seed=0)
+    again = run(plant, used, task, seed=1)
+    fresh = run(plant, make_controller(name, plant, seed=0, data=data), task, seed=1)
+    assert np.array_equal(again.a, fresh.a) and again.mae == fresh.mae
+
+
+def test_run_with_seeds_writes_each_draws_error_and_a_band_plot(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--plant", "pneumatic", "--controller", "adapj",
+                           "--seeds", "3", "--seed", "5", "--no-progress", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    record = json.loads((tmp_path / "result.json").read_text())
+    spread = record["seeds"]
+    assert spread["seeds"] == [5, 6, 7] and len(set(spread["mae_mm"])) == 3
+    assert spread["mae_mm"][0] == record["mae_mm"]
+    assert spread["mean_mm"] == pytest.approx(np.mean(spread["mae_mm"]))
+    assert (tmp_path / "seeds.png").stat().st_size > 30_000
+    bad = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--seeds", "0", "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--seeds" in bad.stderr
