@@ -398,13 +398,19 @@ def _cmd_tune(args) -> int:
 
     check_seeds(args.seeds)                 # before the first header line
     names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
-    which = reading(make_plant(args.plant, preset=args.preset))
+    preset, options = args.preset, None
+    if args.plant_params is not None:       # a twin's parameters and noise
+        options, recorded_preset = _plant_params(args.plant_params)
+        preset = preset or recorded_preset
+    which = reading(make_plant(args.plant, preset=preset))
+    if options:
+        which += f"+{args.plant_params.parent.name or args.plant_params.stem}"
     out = args.out / which.replace(":", "_")
     out.mkdir(parents=True, exist_ok=True)
     for name in names:
         seeds = f" of {args.seeds} seeds each" if args.seeds > 1 else ""
         print(f"tuning {name} on {which}'s tuning task, budget {BUDGET} runs{seeds}", flush=True)
-        result = tune(name, plant=args.plant, preset=args.preset, seeds=args.seeds, progress=show)
+        result = tune(name, plant=args.plant, preset=preset, seeds=args.seeds, progress=show, plant_options=options)
         path = out / f"tuning_{name}.json"
         path.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
         print(f"best for {name}: {result.best}", flush=True)
@@ -920,6 +926,8 @@ def _parser() -> argparse.ArgumentParser:
                       help=f"one of {sorted(SEARCH_SPACES)}, several joined by commas, or all")
     tune.add_argument("--plant", default="finger", choices=sorted(PLANTS), help="plant model")
     tune.add_argument("--preset", default=None, help=_PRESET_HELP)
+    tune.add_argument("--plant-params", type=Path, default=None,
+                      help="tune on a twin: a calibration.json (its parameters, noise and preset)")
     tune.add_argument("--out", type=Path, default=Path("runs/tuning"), help="output folder")
     tune.add_argument("--seeds", type=int, default=1,
                       help="run each candidate from this many seeds and rank by the mean MAE (K times the "

@@ -99,12 +99,13 @@ def tuning_task(plant, dt: float):
 
 
 def trial_run(controller: str, params: dict, *, plant: str = "finger", preset: str | None = None,
-              seed: int = 0):
+              seed: int = 0, plant_options: dict | None = None):
     """One candidate's run in the procedure (step 2 of this module's docstring): ``controller``
     with ``params`` over its defaults, initialised on a fresh ``plant`` (in ``preset``) from
     ``seed``, then run on the tuning task from ``seed``; returns the run's
-    :class:`softctl.runner.Result` and the controller (trained, for a study to run further)."""
-    p = make_plant(plant, preset=preset)
+    :class:`softctl.runner.Result` and the controller (trained, for a study to run further).
+    ``plant_options``: the plant's parameters and noise over the reading's (a twin's)."""
+    p = make_plant(plant, preset=preset, **(plant_options or {}))
     c = make_controller(controller, p, seed=seed, **params)
     return run(p, c, tuning_task(p, p.dt), seed=seed), c
 
@@ -117,7 +118,7 @@ def check_seeds(seeds) -> int:
 
 
 def tune(controller: str, *, plant: str = "finger", preset: str | None = None, budget: int = BUDGET,
-         seed: int = 0, seeds: int = 1, progress=None) -> TuningResult:
+         seed: int = 0, seeds: int = 1, progress=None, plant_options: dict | None = None) -> TuningResult:
     """Run the procedure of this module's docstring for one controller on one plant reading
     (``preset``: one of ``softctl.experiment.PRESETS[plant]``, the default if None).
 
@@ -127,7 +128,9 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
     deviation over the seeds). It costs ``seeds`` times the runs, and shows whether a winner
     wins by more than the seeds' spread: on the manipulator, the Jacobian's candidates spread
     by 5-10 mm (sd over 8 seeds) where the best three means lie within 1 mm. The records in
-    ``docs/tuning`` and ``softctl.experiment.TUNED`` are the one-seed procedure's."""
+    ``docs/tuning`` and ``softctl.experiment.TUNED`` are the one-seed procedure's.
+    ``plant_options`` (a twin's parameters and noise, as ``--plant-params`` gives them) tune on
+    a twin, as a user would before going to the rig."""
     space = SEARCH_SPACES.get(controller)
     if space is None:
         raise KeyError(f"no search space for {controller!r}; have {sorted(SEARCH_SPACES)}")
@@ -135,7 +138,8 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
     trials: list[dict[str, Any]] = []
     for params in candidates(space, budget, seed):
         start = time.perf_counter()
-        results = [trial_run(controller, params, plant=plant, preset=preset, seed=seed + k)[0]
+        results = [trial_run(controller, params, plant=plant, preset=preset, seed=seed + k,
+                             plant_options=plant_options)[0]
                    for k in range(seeds)]
         by_seed = [r.mae for r in results]
         trial = {"params": params, "mae_mm": float(np.mean(by_seed)),
@@ -146,4 +150,5 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
         if progress:
             progress(trials[-1])
     best = min(trials, key=lambda t: t["mae_mm"])["params"]
-    return TuningResult(controller, reading(make_plant(plant, preset=preset)), best, trials, seeds)
+    which = reading(make_plant(plant, preset=preset)) + ("+twin" if plant_options else "")
+    return TuningResult(controller, which, best, trials, seeds)

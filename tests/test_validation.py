@@ -152,3 +152,12 @@ def test_run_with_seeds_writes_each_draws_error_and_a_band_plot(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--seeds", "0", "--out", str(tmp_path / "b")],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--seeds" in bad.stderr
+
+
+def test_tuning_on_a_twin_runs_every_candidate_on_the_twin():
+    from softctl.tuning import tune
+    plain = tune("adapj", plant="finger", budget=2)
+    twin = tune("adapj", plant="finger", budget=2, plant_options={"damping": 1.5, "noise_std": 0.3})
+    assert [t["params"] for t in twin.trials] == [t["params"] for t in plain.trials]
+    assert all(a["mae_mm"] != b["mae_mm"] for a, b in zip(twin.trials, plain.trials))
+    assert twin.plant.endswith("+twin") and not plain.plant.endswith("+twin")
