@@ -43,16 +43,32 @@ def _table(rows: list[dict]) -> str:
     return "\n".join([line(keys), line(["-" * w for w in widths])] + [line(c) for c in cells])
 
 
-def _cmd_run(args) -> int:
+def _twin_factory(args, dt: float | None):
+    """``seed -> plant`` of ``--plant`` (with ``--preset``, ``--plant-params``, ``--noise-std``)
+    or of ``--plant-model`` (an identified model, at its own period)."""
+    if getattr(args, "plant_model", None) is not None:
+        if args.plant_params is not None:
+            raise ValueError("give --plant-params (a calibrated model) or --plant-model (an identified one), not both")
+        from .models.identified import IdentifiedPlant, InnovationsModel
+        model = InnovationsModel.load(args.plant_model)
+        if dt is not None and abs(dt - model.dt) > 1e-9 * dt:
+            raise ValueError(f"--plant-model {args.plant_model} runs at {model.dt:g} s, not at {dt:g} s")
+        if getattr(args, "noise_std", None) is not None:
+            raise ValueError("--noise-std does not apply to --plant-model: its noise is its innovations'")
+        return lambda seed: IdentifiedPlant(model, seed=seed)
     options, preset = {}, args.preset
     if args.plant_params is not None:
         params, recorded_preset = _plant_params(args.plant_params)
         options.update(params)
         preset = preset or recorded_preset
-    if args.noise_std is not None:          # over a calibration's
+    if getattr(args, "noise_std", None) is not None:          # over a calibration's
         options["noise_std"] = args.noise_std
-    plant = make_plant(args.plant, preset=preset, dt=args.dt, seed=args.seed, **options)
-    task = _task(args, plant.dt, DEFAULT_TASKS[args.plant])
+    return lambda seed: make_plant(args.plant, preset=preset, dt=dt, seed=seed, **options)
+
+
+def _cmd_run(args) -> int:
+    plant = _twin_factory(args, args.dt)(args.seed)
+    task = _task(args, plant.dt, DEFAULT_TASKS["finger" if plant.state_dim == 1 else "pneumatic"])
     data = None
     if args.controller_file is not None:
         from .controller_files import load_controller
@@ -68,7 +84,7 @@ def _cmd_run(args) -> int:
         n = args.fit_samples or CONTROLLERS[args.controller][1]
         kind = args.babble_kind or babble_kind(plant)
         if not args.quiet:
-            print(f"initialising {args.controller} on {args.plant} "
+            print(f"initialising {args.controller} on {getattr(plant, 'name', args.plant)} "
                   f"({n} {kind} babbling samples, seed {args.seed})", file=sys.stderr)
         if n and args.controller != "jacobian":      # the Jacobian probes the plant instead
             data = babble(plant, n, seed=args.seed, kind=kind)
@@ -133,20 +149,15 @@ def _cmd_validate(args) -> int:
     if fitted_at is not None and abs(fitted_at - recording.dt) > 1e-9 * recording.dt:
         raise ValueError(f"the controller file {args.controller_file} was fitted at {fitted_at:g} s, "
                          f"the recording {args.recording} runs at {recording.dt:g} s")
-    options, preset = {}, args.preset
-    if args.plant_params is not None:
-        params, recorded_preset = _plant_params(args.plant_params)
-        options.update(params)
-        preset = preset or recorded_preset
-    twin = lambda seed: make_plant(args.plant, preset=preset, dt=recording.dt, seed=seed, **options)
+    twin = _twin_factory(args, recording.dt)
+    what = args.plant_model or args.plant_params or f"{args.plant}, preset {args.preset or 'default'}"
     print(f"replaying {len(recording.a)} steps of {args.recording} ({recording.dt:g} s) with "
-          f"{args.controller_file} on the {args.plant} twin"
-          + (f" ({args.plant_params})" if args.plant_params else f" (preset {preset or 'default'})")
-          + f", {args.seeds} seeds", file=sys.stderr, flush=True)
+          f"{args.controller_file} on the twin ({what}), {args.seeds} seeds", file=sys.stderr, flush=True)
     report = validate(recording, twin, lambda: load_controller(args.controller_file), seeds=args.seeds,
                       progress=None if args.quiet else (lambda line: print("  " + line, file=sys.stderr, flush=True)))
-    files = write_validation(report, recording, args.out, plant=args.plant, preset=preset,
+    files = write_validation(report, recording, args.out, plant=args.plant, preset=args.preset,
                              plant_params=None if args.plant_params is None else str(args.plant_params),
+                             plant_model=None if args.plant_model is None else str(args.plant_model),
                              recording_file=str(args.recording), controller_file=str(args.controller_file))
     print(_table([{"measured MAE (mm)": f"{report['measured_mae_mm']:.3f}",
                    "predicted MAE (mm)": f"{report['predicted_mae_mm']:.3f} ± {report['predicted_mae_std_mm']:.3f}",
@@ -663,6 +674,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_init_options(run)
     run.add_argument("--plant-params", type=Path, default=None,
                      help="a JSON file of the plant's physical parameters ({\"params\": {...}})")
+    run.add_argument("--plant-model", type=Path, default=None,
+                     help="an identified model to run instead of --plant (softctl identify's model.json)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_output_options(run)
     run.add_argument("--no-cache", action="store_true",
@@ -741,6 +754,8 @@ def _parser() -> argparse.ArgumentParser:
     val.add_argument("--preset", default=None, help=_PRESET_HELP)
     val.add_argument("--plant-params", type=Path, default=None,
                      help="the twin's parameters: a calibration.json ({\"params\": {...}})")
+    val.add_argument("--plant-model", type=Path, default=None,
+                     help="or an identified twin: softctl identify's model.json")
     val.add_argument("--run", dest="recording", type=Path, required=True, help="the recorded run: log.jsonl or CSV")
     val.add_argument("--s-columns", default=None, help="CSV: the measurement columns, mm")
     val.add_argument("--a-columns", default=None, help="CSV: the action columns, in [-1, 1]")
@@ -940,7 +955,7 @@ def _parser() -> argparse.ArgumentParser:
 
 # Paths a command reads: the argument's name -> what it must be.
 _INPUTS = {"config": "file", "log": "file", "run_dir": "folder", "recording": "file", "controller_file": "file",
-           "plant_params": "file", "task_file": "file"}
+           "plant_params": "file", "plant_model": "file", "task_file": "file"}
 
 
 def _positive_int(text: str) -> int:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .analysis import arx_system
+from .models.identified import InnovationsModel
 
 __all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "parse_orders", "signature"]
 
@@ -107,7 +108,10 @@ def _whiteness(residuals):
 
 def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
     """Fit and score ARX(k, k) for each ``k`` in ``orders`` (module docstring); the report as a
-    dict, with the chosen model's ``ss`` / ``tf`` and the arrays for plots under ``"_arrays"``."""
+    dict, with the chosen model's ``ss`` / ``tf``, its innovations form (``"innovations"``, a
+    :class:`softctl.models.identified.InnovationsModel`: the noise model with ``Sigma`` the
+    training residuals' covariance, what ``softctl run --plant-model`` simulates) and the arrays
+    for plots under ``"_arrays"``."""
     import control as ct
 
     if not 0 < holdout < 1:
@@ -142,7 +146,8 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
                        "whiteness_percent": white.tolist(),
                        "poles": [[float(p.real), float(p.imag)] for p in system.poles()],
                        "Theta": [m.tolist() for m in Theta], "Psi": [m.tolist() for m in Psi]})
-        arrays[k] = {"simulated": simulated, "acf": acf, "band": band, "system": system}
+        arrays[k] = {"simulated": simulated, "acf": acf, "band": band, "system": system,
+                     "arx": (Theta, Psi, sigma)}
     best = max(models, key=lambda m: np.mean(m["fit_percent_free_run"]))
     k = best["order"]
     system = arrays[k]["system"]
@@ -155,6 +160,7 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
                        "A": system.A.tolist(), "B": system.B.tolist(), "C": system.C.tolist(),
                        "D": system.D.tolist(), "dt_s": dataset.dt},
             "ss": system, "tf": ct.ss2tf(system),
+            "innovations": InnovationsModel.from_arx(*arrays[k]["arx"], dataset.dt, source=f"ARX({k}, {k})"),
             "_arrays": {"time": np.arange(n - n_train + 1) * dataset.dt, "measured": s_test, **arrays[k]}}
 
 

@@ -2,8 +2,10 @@
 
 - ``identify.json``: ``{"orders", "fit_percent_free_run", "fit_percent_one_step", "chosen",
   "models": [one entry per order], ...}`` (see :mod:`softctl.identification`);
-- ``model.json``: the chosen model's state-space matrices and transfer-function coefficients,
-  readable anywhere; :func:`load_model` rebuilds the python-control ``StateSpace`` and
+- ``model.json``: the chosen model's innovations form (``A, B, C, D, K, Sigma``, ``dt_s``:
+  :class:`softctl.models.identified.InnovationsModel`, which ``softctl run --plant-model``
+  simulates) and transfer-function coefficients, readable anywhere; :func:`load_model`
+  rebuilds the python-control ``StateSpace`` and
   ``TransferFunction`` from it (python-control 0.10's systems cannot be pickled, and softctl
   reads no pickle anyway);
 - ``free_run.png``: measured vs free-run simulated on the held-out part;
@@ -32,7 +34,7 @@ def load_model(path):
 
 def identification_record(report: dict) -> dict:
     """The JSON-ready part of :func:`softctl.identification.identify`'s report."""
-    return {k: v for k, v in report.items() if k not in ("ss", "tf", "_arrays")}
+    return {k: v for k, v in report.items() if k not in ("ss", "tf", "innovations", "_arrays")}
 
 
 def write_identification(report: dict, out) -> list[Path]:
@@ -43,8 +45,9 @@ def write_identification(report: dict, out) -> list[Path]:
     files = [out / "identify.json", out / "model.json", out / "free_run.png", out / "residual_acf.png"]
     files[0].write_text(json.dumps(identification_record(report), indent=2) + "\n")
     tf = report["tf"]
+    chosen = {k: v for k, v in report["chosen"].items() if k not in ("A", "B", "C", "D", "dt_s")}
     files[1].write_text(json.dumps({
-        **report["chosen"],
+        **report["innovations"].to_dict(), **chosen,
         "tf": {"num": [[np.asarray(tf.num[i][j]).tolist() for j in range(tf.ninputs)] for i in range(tf.noutputs)],
                "den": [[np.asarray(tf.den[i][j]).tolist() for j in range(tf.ninputs)] for i in range(tf.noutputs)]},
         "inputs": "a (actions)", "outputs": "s (mm)"}, indent=2) + "\n")
