@@ -208,9 +208,11 @@ def _add_output_options(parser) -> None:
 def _add_init_options(parser) -> None:
     """How a controller is initialised: the kind of babbling, or a saved controller instead."""
     parser.add_argument("--babble-kind", choices=BABBLE_KINDS, default=None,
-                        help="babbling: 'hold' (random levels held 1-5 steps) or 'walk' (a random "
-                             "walk of +-0.14 per step, the rig-safe kind). Default: walk on the "
-                             "pneumatic manipulator's rig reading, hold elsewhere")
+                        help="babbling: 'hold' (random levels held 1-5 steps), 'walk' (a random "
+                             "walk of +-0.14 per step, the rig-safe kind), 'prbs' (a random binary "
+                             "signal, +-1 held 1-5 steps) or 'multisine' (10 sines with random phases, "
+                             "peak 1; softctl.babble). Default: walk on the pneumatic manipulator's "
+                             "rig reading, hold elsewhere")
     parser.add_argument("--controller-file", type=Path, default=None,
                         help="a controller saved by `softctl fit --save`, run instead of fitting one")
 

@@ -85,11 +85,29 @@ class Dataset:
                 f"dt={self.dt:g} s)")
 
 
-BABBLE_KINDS = ("hold", "walk")
+BABBLE_KINDS = ("hold", "walk", "prbs", "multisine")
+# "multisine": this many sines, at the lowest frequencies of the signal's period up to
+# MULTISINE_BAND of the Nyquist frequency (MATLAB idinput's 'sine' shape, a narrower band: the
+# plants here respond below a fifth of Nyquist at 10 Hz)
+MULTISINE_SINES, MULTISINE_BAND, MULTISINE_PERIOD = 10, 0.2, 200
+
+
+def _multisine(n: int, da: int, rng) -> np.ndarray:
+    """``(n, da)`` sums of ``MULTISINE_SINES`` sines with random phases (each channel its own),
+    period ``MULTISINE_PERIOD`` samples, scaled to a peak of 1."""
+    t = np.arange(n)
+    top = max(1, int(MULTISINE_BAND * MULTISINE_PERIOD / 2))
+    harmonics = np.unique(np.linspace(1, top, MULTISINE_SINES).round().astype(int))
+    out = np.empty((n, da))
+    for j in range(da):
+        phases = rng.uniform(0, 2 * np.pi, harmonics.size)
+        x = np.sin(2 * np.pi * np.outer(t, harmonics) / MULTISINE_PERIOD + phases).sum(axis=1)
+        out[:, j] = x / np.abs(x).max()
+    return out
 
 
 def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tuple[int, int] = (1, 5),
-           step: float = 0.14) -> Dataset:
+           step: float = 0.14, slew: float | None = None) -> Dataset:
     """Motor babbling: ``n`` open-loop actions and the measurements they give.
 
     ``kind="hold"``: random actuation levels held for random durations. Each
@@ -103,6 +121,17 @@ def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tupl
     to ``[-1, 1]`` (a public real-rig recording: ``|increments|`` up to 0.14,
     about 1.4 % of samples at the bounds).
 
+    ``kind="prbs"``: a random binary signal (MATLAB ``idinput``'s ``'rbs'``): each action
+    at -1 or +1, the sign drawn anew after a hold drawn from ``hold_steps``, each action its own.
+
+    ``kind="multisine"``: a sum of sines with random phases (``idinput``'s ``'sine'``):
+    ``MULTISINE_SINES`` harmonics of a ``MULTISINE_PERIOD``-sample period up to
+    ``MULTISINE_BAND`` of the Nyquist frequency, scaled to a peak of 1, each action its own
+    phases.
+
+    ``slew`` (per period, any kind): the action moves at most this much from one period to
+    the next, as a rig's slew limit would let it (None: no limit).
+
     A plant that limits what it applies (the rig's slew limit) and says so in
     ``applied_action`` has that recorded instead of the level asked for.
 
@@ -113,11 +142,13 @@ def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tupl
         Number of samples (actions); the dataset has ``n + 1`` measurements.
     seed : int
         Seeds the actions and the plant's reset; the same seed gives the same data.
-    kind : {"hold", "walk"}
+    kind : {"hold", "walk", "prbs", "multisine"}
     hold_steps : (int, int)
-        ``"hold"``: shortest and longest hold, in control periods.
+        ``"hold"`` and ``"prbs"``: shortest and longest hold, in control periods.
     step : float
         ``"walk"``: the largest increment per period.
+    slew : float, optional
+        The largest change of each action per period, in (0, 2].
     """
     if kind not in BABBLE_KINDS:
         raise ValueError(f"kind must be one of {BABBLE_KINDS}, got {kind!r}")
@@ -128,22 +159,41 @@ def babble(plant, n: int, seed: int = 0, *, kind: str = "hold", hold_steps: tupl
         raise ValueError(f"hold_steps must satisfy 1 <= lo <= hi, got {hold_steps}")
     if not 0 < step <= 2:
         raise ValueError(f"step must lie in (0, 2], got {step}")
+    if slew is not None and not 0 < slew <= 2:
+        raise ValueError(f"slew must lie in (0, 2], got {slew}")
     rng = np.random.default_rng(seed)
+    da = plant.action_dim
     s = [plant.reset(seed=seed)]
-    a = []
+    a: list = []
+    last = np.zeros(da)
 
     def apply(level):
-        s.append(plant.step(level))
-        a.append(np.array(plant.applied_action if isinstance(plant, Actuated) else level, dtype=float))
+        nonlocal last
+        if slew is not None:
+            level = last + np.clip(level - last, -slew, slew)
+        last = np.asarray(level, dtype=float)
+        s.append(plant.step(last))
+        a.append(np.array(plant.applied_action if isinstance(plant, Actuated) else last, dtype=float))
 
     if kind == "walk":
-        level = np.zeros(plant.action_dim)
+        level = np.zeros(da)
         while len(a) < n:
-            level = np.clip(level + rng.uniform(-step, step, size=plant.action_dim), -1.0, 1.0)
+            level = np.clip(level + rng.uniform(-step, step, size=da), -1.0, 1.0)
             apply(level)
+    elif kind == "multisine":
+        for level in _multisine(n, da, rng):
+            apply(level)
+    elif kind == "prbs":
+        signs, left = np.ones(da), np.zeros(da, dtype=int)
+        while len(a) < n:
+            renew = left == 0
+            signs[renew] = rng.choice([-1.0, 1.0], size=int(renew.sum()))
+            left[renew] = rng.integers(lo, hi + 1, size=int(renew.sum()))
+            apply(signs.copy())
+            left -= 1
     else:
         while len(a) < n:
-            level = rng.uniform(-1.0, 1.0, size=plant.action_dim)
+            level = rng.uniform(-1.0, 1.0, size=da)
             for _ in range(min(int(rng.integers(lo, hi + 1)), n - len(a))):
                 apply(level)
     return Dataset(np.array(s), np.array(a), plant.dt)

@@ -161,3 +161,33 @@ def test_tuning_on_a_twin_runs_every_candidate_on_the_twin():
     assert [t["params"] for t in twin.trials] == [t["params"] for t in plain.trials]
     assert all(a["mae_mm"] != b["mae_mm"] for a, b in zip(twin.trials, plain.trials))
     assert twin.plant.endswith("+twin") and not plain.plant.endswith("+twin")
+
+
+@pytest.mark.parametrize("kind", ["prbs", "multisine", "hold", "walk"])
+def test_every_babbling_kind_keeps_in_range_and_under_its_slew_limit(kind):
+    """Issue 34's excitations, each also under a slew limit (rig-safe); a plant of the test's:
+    the identity, whose measurement is the applied action."""
+    class Echo:
+        dt, state_dim, action_dim = 0.1, 2, 2
+
+        def reset(self, seed=None):
+            return np.zeros(2)
+
+        def step(self, a):
+            return np.asarray(a, float).copy()
+
+    free = softctl.babble(Echo(), 2000, seed=1, kind=kind)
+    limited = softctl.babble(Echo(), 2000, seed=1, kind=kind, slew=0.1)
+    for data in (free, limited):
+        assert np.abs(data.a).max() <= 1 and np.allclose(data.s[1:], data.a)
+    assert np.abs(np.diff(limited.a, axis=0)).max() <= 0.1 + 1e-12
+    assert np.abs(limited.a[0]).max() <= 0.1 + 1e-12          # from rest
+    assert np.abs(free.a).max() > 0.9 and np.std(free.a, axis=0).min() > 0.2
+    if kind == "prbs":
+        assert set(np.unique(free.a)) == {-1.0, 1.0}
+    if kind == "multisine":
+        spectrum = np.abs(np.fft.rfft(free.a[:, 0]))
+        assert spectrum[int(0.25 * len(spectrum)):].max() < 1e-6 * spectrum.max()   # in its band
+    assert np.array_equal(softctl.babble(Echo(), 50, seed=2, kind=kind).a, softctl.babble(Echo(), 50, seed=2, kind=kind).a)
+    with pytest.raises(ValueError, match="slew"):
+        softctl.babble(Echo(), 10, kind=kind, slew=0)
