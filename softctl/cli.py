@@ -758,7 +758,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="the twin's parameters: a calibration.json ({\"params\": {...}})")
     val.add_argument("--plant-model", type=Path, default=None,
                      help="or an identified twin: softctl identify's model.json")
-    val.add_argument("--run", dest="recording", type=Path, required=True, help="the recorded run: log.jsonl or CSV")
+    val.add_argument("--run", dest="recording", type=Path, required=True,
+                     help="the recorded run: a rig's log.jsonl, a softctl run's result.npz, or CSV")
     val.add_argument("--s-columns", default=None, help="CSV: the measurement columns, mm")
     val.add_argument("--a-columns", default=None, help="CSV: the action columns, in [-1, 1]")
     val.add_argument("--sd-columns", default=None, help="CSV: the target columns, mm")

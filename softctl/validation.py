@@ -38,7 +38,8 @@ __all__ = ["read_closed_loop", "validate", "write_validation"]
 def read_closed_loop(path, *, s_columns=None, a_columns=None, sd_columns=None, time_column: str | None = None,
                      dt: float | None = None) -> Result:
     """A recorded closed-loop run as a :class:`~softctl.Result` (``step_time`` NaN: not
-    recorded): the ``"run"`` phase of a rig log (``.jsonl``), or a CSV file with the named
+    recorded): the ``"run"`` phase of a rig log (``.jsonl``), a softctl run's ``result.npz``
+    (``softctl run`` on a twin, say: a run to check another twin against), or a CSV file with the named
     columns (row ``t``: ``s_t``, ``a_t``, ``sd_t``; the last row's action may be blank).
     Every malformed file gets one ``ValueError`` naming the file (and the line and column)."""
     from .hil.log import read_log
@@ -47,6 +48,14 @@ def read_closed_loop(path, *, s_columns=None, a_columns=None, sd_columns=None, t
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
+    if path.suffix == ".npz":                  # a softctl run's result.npz (a simulated "recording")
+        try:
+            with np.load(path) as f:
+                arrays = {k: np.asarray(f[k], dtype=float) for k in ("s", "a", "sd", "dt")}
+        except (OSError, KeyError, ValueError) as exc:
+            raise ValueError(f"{path}: not a softctl result.npz ({exc})") from None
+        return Result(arrays["s"], arrays["a"], arrays["sd"], float(arrays["dt"]), np.full(len(arrays["a"]), np.nan),
+                      info={"source": str(path)})
     if path.suffix == ".jsonl":
         log = read_log(path)
         starts = [r for r in log["resets"] if r.get("phase") == "run"]

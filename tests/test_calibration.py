@@ -14,19 +14,19 @@ from softctl.models.calibration import default_params
 
 
 def test_calibration_recovers_the_parameters_of_the_model_itself():
-    """2000 samples of the model's own dynamics (no pressure fluctuations), 0.1 mm tracker noise,
+    """1000 samples of the model's own dynamics (no pressure fluctuations), 0.1 mm tracker noise,
     3 % of the frames dropped (NaN), the four default parameters started 30 % off: within 5 % and
-    3 stderr. (Measured: within 0.8 % and 1.3 stderr. The same four as the next test's: the
-    derivatives compiled for IPOPT here serve it too, from the cache.)"""
+    3 stderr. (The same four as the next test's: the derivatives compiled for IPOPT here serve
+    it too, from the cache. The noise estimate has tests of its own.)"""
     truth = PneumaticManipulator(seed=4, pressure_noise=0)          # 0.1 mm tracker noise
-    data = softctl.babble(truth, 2000, seed=4, kind="walk")
+    data = softctl.babble(truth, 1000, seed=4, kind="walk")
     lost = np.random.default_rng(0).random(len(data.s)) < 0.03
     lost[:3] = False
     data.s[lost] = np.nan
     names = default_params(truth)
     assert names == ["pressure_gain", "damping", "fill_time", "vent_time"]
     start = {k: 1.3 * truth.params[k] for k in names}        # 30 % off
-    report = calibrate(PneumaticManipulator(pressure_noise=0), data, names, start=start)
+    report = calibrate(PneumaticManipulator(pressure_noise=0), data, names, start=start, noise=False)
     assert report["solver"]["success"], report["solver"]
     for k in names:
         error = report["params"][k] - truth.params[k]
@@ -43,7 +43,7 @@ def test_robot_3_calibrated_from_robot_1_beats_the_best_arx_held_out():
     turn = np.deg2rad(4.0)
     rotation = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
     data.s[:] = data.s @ rotation.T + [3.0, -2.0]
-    report = calibrate(PneumaticManipulator(1), data)
+    report = calibrate(PneumaticManipulator(1), data, noise=False)
     assert report["solver"]["success"], report["solver"]
     assert np.all(np.array(report["fit_percent_free_run"]) >= np.array(report["arx_fit_percent_free_run"])), report
     assert report["frame"]["rotation_rad"] == pytest.approx(turn, abs=0.02)

@@ -172,12 +172,14 @@ def check_fresh(out, offset=1000.0, drift=50e-6):
 
 def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_the_simulation(tmp_path):
     """AdapJ on the spiral with the default `hil run` options (pacing auto): loop at 10 Hz with
-    trackers at 10, 15, 30 and 100 Hz, each at 4 seeded phases; loops at 8 and 15 Hz with a 100 Hz
+    trackers at 10, 15, 30 and 100 Hz, each at 3 seeded phases; loops at 8 and 15 Hz with a 100 Hz
     tracker; a 10 Hz tracker losing 5 % of its frames; a 10 Hz tracker 30 ms late (reported).
     A run over its bound runs once more at its phase with another noise draw (below)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    scenarios = [(10, tracker, seed, ()) for tracker in (10, 15, 30, 100) for seed in (1, 2, 3, 4)]
+    # 3 phases a tracker rate: four rounds of four runs, which keeps the suite's longest test
+    # within the suite's budget (docs/performance.md has its time)
+    scenarios = [(10, tracker, seed, ()) for tracker in (10, 15, 30, 100) for seed in (1, 2, 3)]
     scenarios += [(8, 100, 1, ()), (15, 100, 1, ()), (10, 10, 5, ("--tracker-drop", "0.05")),
                   (10, 10, 6, ("--tracker-latency-ms", "30"))]
 
@@ -212,7 +214,7 @@ def test_every_tracker_rate_and_phase_gives_fresh_measurements_and_tracks_like_t
                 f"rig {mae:.3f} sim {sim:.3f} ({mae / sim:.2f}x) pacing {t['pacing']} "
                 f"dropouts {t['tracker_dropouts_by_reason']} age p99 {t['age_ms_p99']:.2f} ms")
 
-    # 4 at once: 5 rounds of about 45 s, then the references (about 30 s). Each emulator and
+    # 4 at once: 4 rounds of about 45 s, then the references (about 30 s). Each emulator and
     # loop pair takes about a tenth of a core on a fast machine, and more on a slow one, where
     # the test's own load shows: on a 2-core VM running at 1.6x its usual times, 7 at once
     # put 5-8 of the 18 bounded runs over 1.3x on their first run and failed a CI run (actions

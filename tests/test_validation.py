@@ -99,6 +99,8 @@ def test_cli_validate_reads_a_csv_and_a_rig_log_alike(tmp_path):
                    s=recorded.s[t + 1])
     log.close({"steps": T})
     assert read_closed_loop(tmp_path / "log.jsonl").mae == pytest.approx(recorded.mae)
+    recorded.save(tmp_path / "sim")
+    assert np.array_equal(read_closed_loop(tmp_path / "sim" / "result.npz").s, recorded.s)
     reports = []
     for name, extra in (("csv", ["--run", str(tmp_path / "rec.csv"), "--s-columns", "x,y", "--a-columns", "a_h,a_v",
                                  "--sd-columns", "x_d,y_d", "--time-column", "t"]),
