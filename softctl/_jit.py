@@ -206,26 +206,58 @@ def kept_library(name: str, key: Sequence[str], build, load):
     loaded = _load_kept(kept, load)
     if loaded is not None:
         return loaded
-    kept.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:                # the cache is a file, or cannot be made
+        warnings.warn(f"softctl's cache cannot hold {kept.parent} ({exc.strerror or exc}): compiling "
+                      f"{kept.name} into this process's folder", RuntimeWarning, stacklevel=3)
+        return load(build(Path(folder()), f"{name}_{digest[:16]}"))
     with _exclusive(kept.with_name(f".{kept.name}.lock")):
         loaded = _load_kept(kept, load)          # kept meanwhile by the process we waited for
         if loaded is not None:
             return loaded
         built = build(Path(folder()), f"{name}_{digest[:16]}")
-        partial = kept.with_name(f".{kept.name}.{os.getpid()}")
-        shutil.copyfile(built, partial)
-        os.replace(partial, kept)
+        try:
+            # the checksum first, then the library: a reader that meets the new library meets
+            # its checksum too (a stale checksum beside an old library only fails the check)
+            _replace(_checksum_file(kept), _sha256(built).encode())
+            _replace(kept, built.read_bytes())
+        except OSError as exc:            # a cache that cannot be written costs the caching only
+            warnings.warn(f"softctl's cache {kept.parent} cannot keep {kept.name} ({exc.strerror or exc}): "
+                          "loading it from this process's folder", RuntimeWarning, stacklevel=3)
+            return load(built)
     return load(kept)
 
 
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _checksum_file(kept: Path) -> Path:
+    return kept.with_name(kept.name + ".sha256")
+
+
+def _replace(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (a temporary name, then a rename)."""
+    partial = path.with_name(f".{path.name}.{os.getpid()}")
+    partial.write_bytes(data)
+    os.replace(partial, path)
+
+
 def _load_kept(kept: Path, load):
-    """``load(kept)``, or None if it is not there or does not load (then it is removed)."""
+    """``load(kept)``, or None if it is not there, does not match the checksum kept beside it, or
+    does not load; the caller then builds it again and replaces both.
+
+    The checksum is read before the library is loaded: a shared object cut short after its
+    headers maps pages past the end of the file, and the process dies of SIGBUS when it touches
+    them, which no exception can catch (issue 35)."""
     if not kept.is_file():
         return None
     try:
+        if _checksum_file(kept).read_text().strip() != _sha256(kept):
+            return None
         return load(kept)
-    except (RuntimeError, OSError):              # truncated or foreign: build it again
-        kept.unlink(missing_ok=True)
+    except (RuntimeError, OSError, UnicodeDecodeError):    # no checksum, foreign, unreadable
         return None
 
 
