@@ -207,7 +207,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         orders 1-3 on the same split), ``solver`` (the winning start's IPOPT status), ``starts``
         (each start's cost), and ``_arrays`` (measured and simulated, for plots).
     """
-    from softctl.identification import fit_percent, identify
+    from softctl.identification import check_varies, fit_percent, identify
 
     names = list(plant.model.parameters)
     params = list(default_params(plant) if params is None else params)
@@ -250,6 +250,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     began = time.perf_counter()
 
     meas = s[: N + 1]
+    check_varies(meas, "the calibration's training part")
     known = np.isfinite(meas)
     frame_2d = frame and ds == 2
 

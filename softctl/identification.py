@@ -37,7 +37,7 @@ import numpy as np
 from .analysis import arx_system
 from .models.identified import InnovationsModel
 
-__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "parse_orders", "signature"]
+__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "check_varies", "parse_orders", "signature"]
 
 LAGS = 20
 
@@ -89,11 +89,32 @@ def simulate_arx(Theta, Psi, s_start, a):
 
 
 def fit_percent(y, y_hat):
-    """``100 (1 - |y - y_hat| / |y - mean y|)`` per output, over the rows where ``y`` is known."""
+    """``100 (1 - |y - y_hat| / |y - mean y|)`` per output, over the rows where ``y`` is known;
+    NaN for an output that never varies there (or is never known): no fit can be told from a
+    constant, and 100 % would pass a frozen tracker off as a perfect model (issue 35).
+
+    >>> fit_percent(np.zeros((10, 1)), np.full((10, 1), 100.0)).tolist()
+    [nan]
+    """
     keep = np.isfinite(y).all(axis=1)
     y, y_hat = y[keep], y_hat[keep]
+    if not keep.any():
+        return np.full(y.shape[1], np.nan)
     spread = np.linalg.norm(y - y.mean(axis=0), axis=0)
-    return 100 * (1 - np.linalg.norm(y - y_hat, axis=0) / np.where(spread > 0, spread, np.inf))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(spread > 0, 100 * (1 - np.linalg.norm(y - y_hat, axis=0) / spread), np.nan)
+
+
+def check_varies(s: np.ndarray, what: str) -> None:
+    """ValueError unless each output of ``s`` (rows, ds) is measured in at least 10 rows and
+    varies there: what calibration and identification need of a recording."""
+    known = np.isfinite(s).all(axis=1)
+    if known.sum() < 10:
+        raise ValueError(f"{what}: {int(known.sum())} rows with every output measured; at least 10 are needed")
+    flat = [i for i in range(s.shape[1]) if np.ptp(s[known, i]) == 0]
+    if flat:
+        raise ValueError(f"{what}: the measurement s[{flat[0]}] never changes (a frozen or disconnected "
+                         "tracker?): nothing to fit a model to")
 
 
 def _whiteness(residuals):
@@ -121,6 +142,7 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
     n_train = int(round((1 - holdout) * n))
     if n_train < 10 or n - n_train < 10 + max(orders):
         raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and fit orders {list(orders)}")
+    check_varies(s[: n_train + 1], "the training part")
     s_train, a_train = s[: n_train + 1], a[:n_train]
     s_test, a_test = s[n_train:], a[n_train:]
     models, arrays = [], {}

@@ -117,3 +117,19 @@ def test_an_estimate_held_on_its_bound_is_named_and_correlations_are_reported():
         calibrate(PseudoRigidFinger(), data, ["damping"], upper={"mass": 1.0})
     with pytest.raises(ValueError, match="outside its bounds"):
         calibrate(PseudoRigidFinger(), data, ["damping"], lower={"damping": 2 * damping})
+
+
+def test_a_frozen_or_missing_measurement_is_no_perfect_fit():
+    """Issue 35, defect 1: fit_percent gave 100 % for a constant measurement, and calibration
+    'succeeded' on all-NaN positions, moving the parameters."""
+    from softctl.identification import fit_percent, identify
+    assert np.isnan(fit_percent(np.zeros((10, 1)), np.full((10, 1), 100.0))).all()
+    assert np.isnan(fit_percent(np.full((10, 2), np.nan), np.zeros((10, 2)))).all()
+    data = softctl.babble(PneumaticManipulator(seed=0), 200, seed=0, kind="walk")
+    frozen, lost = softctl.Dataset(np.full_like(data.s, 263.0), data.a, data.dt), \
+        softctl.Dataset(np.full_like(data.s, np.nan), data.a, data.dt)
+    for bad, message in ((frozen, "never changes"), (lost, "rows with every output measured")):
+        with pytest.raises(ValueError, match=message):
+            calibrate(PneumaticManipulator(), bad, ["damping"])
+        with pytest.raises(ValueError, match=message):
+            identify(bad, (1,), 0.2)
