@@ -667,7 +667,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", default=None, help=_PRESET_HELP)
     run.add_argument("--noise-std", type=float, default=None,
                      help="measurement noise, mm (default: the plant's: 0 finger, 0.1 pneumatic)")
-    run.add_argument("--fit-samples", type=int, default=None,
+    run.add_argument("--fit-samples", type=_positive_int, default=None,
                      help="babbling samples for the fit (default: the paper's, 100 for adapj)")
     run.add_argument("--rule", choices=UPDATE_RULES, default=None,
                      help="AdapJ online update rule (default lm)")
@@ -694,7 +694,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_data_options(fit)
     fit.add_argument("--controller", default="adapj", choices=("adapj", "mpc"),
                      help="the controller whose model is fitted")
-    fit.add_argument("--samples", type=int, default=None,
+    fit.add_argument("--samples", type=_positive_int, default=None,
                      help="samples to fit on (default: the paper's, 100 for adapj, 5000 for mpc)")
     fit.add_argument("--tuned-for", choices=sorted(PLANTS), default=None,
                      help="whose tuned update options to use (default: finger for 1-D data, "
@@ -877,7 +877,7 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--time-scale", type=float, default=1.0,
                                 help="plant seconds per wall second: 1 on the rig; match an emulator's")
     hil_run_parser.add_argument("--out", type=Path, default=Path("runs/rig"), help="output folder")
-    hil_run_parser.add_argument("--babble", type=int, default=None,
+    hil_run_parser.add_argument("--babble", type=_positive_int, default=None,
                                 help="babbling samples (default: the paper's for the controller)")
     hil_run_parser.add_argument("--settle", type=float, default=1.0, help="seconds vented before the run")
     hil_run_parser.add_argument("--slew-limit", type=float, default=2.0,

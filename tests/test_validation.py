@@ -193,3 +193,11 @@ def test_every_babbling_kind_keeps_in_range_and_under_its_slew_limit(kind):
     assert np.array_equal(softctl.babble(Echo(), 50, seed=2, kind=kind).a, softctl.babble(Echo(), 50, seed=2, kind=kind).a)
     with pytest.raises(ValueError, match="slew"):
         softctl.babble(Echo(), 10, kind=kind, slew=0)
+
+
+@pytest.mark.parametrize("argv", [["run", "--fit-samples", "0"], ["fit", "--samples", "0", "--data", "x.csv"],
+                                  ["hil", "run", "--babble", "0"], ["run", "--seeds", "-1"]])
+def test_a_count_of_zero_is_refused_not_taken_for_the_default(argv):
+    """Issue 35, defect 10: `--samples 0` and `--fit-samples 0` silently used the default."""
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", *argv], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "a whole number >= 1" in done.stderr, done.stderr
