@@ -50,8 +50,12 @@ def hil_run(serial: str, tracker: str, controller: str, task, rate: float, out, 
     out.mkdir(parents=True, exist_ok=True)
     loaded = None
     if controller_file is not None:
-        from softctl.controller_files import load_controller
+        from types import SimpleNamespace
+
+        from softctl.controller_files import check_fits, load_controller
         loaded = load_controller(controller_file)
+        # before the board is opened: the rig is 2-D with 2 actions, at the loop's period
+        check_fits(loaded, controller_file, SimpleNamespace(state_dim=2, action_dim=2, dt=1.0 / rate))
         controller = loaded.name
     n_samples = 0 if loaded is not None else (babble_samples or CONTROLLERS[controller][1])
     source = open_tracker(tracker)

@@ -71,8 +71,9 @@ def _cmd_run(args) -> int:
     task = _task(args, plant.dt, DEFAULT_TASKS["finger" if plant.state_dim == 1 else "pneumatic"])
     data = None
     if args.controller_file is not None:
-        from .controller_files import load_controller
+        from .controller_files import check_fits, load_controller
         controller = load_controller(args.controller_file)
+        check_fits(controller, args.controller_file, plant)
         print(f"loaded {controller.name} from {args.controller_file}", file=sys.stderr)
     else:
         options = {}

@@ -25,13 +25,18 @@ not where a run's adaptation left them.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["save_controller", "load_controller", "controller_period", "controller_record", "SAVABLE"]
+__all__ = ["save_controller", "load_controller", "controller_period", "check_fits", "controller_record", "SAVABLE"]
 
 SAVABLE = ("adapj", "mpc", "jacobian")
+
+
+# A horizon beyond this (100 s at 10 Hz) is a typo, not a plan: its QP would take minutes to build.
+MAX_HORIZON = 1000
 
 
 def controller_record(controller, dt: float | None = None) -> dict:
@@ -90,15 +95,30 @@ def load_controller(path):
         raise ValueError(f"{path}: not a controller file ({exc})") from None
     if not isinstance(record, dict) or record.get("format") != "softctl-controller":
         raise ValueError(f"{path}: not a controller file (no 'format': 'softctl-controller')")
+    if record.get("version") != 1 or isinstance(record.get("version"), bool):
+        raise ValueError(f"{path}: version {record.get('version')!r}; this softctl reads version 1")
     kind, mats = record.get("controller"), record.get("matrices", {})
+    for key, want in (("matrices", dict), ("options", dict), ("gate", dict)):
+        value = record.get(key, {})
+        if not isinstance(value, want):
+            raise ValueError(f"{path}: {key!r} must be an object of names and values, got {value!r}")
+    dt = record.get("dt_s")
+    if dt is not None and not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{path}: dt_s must be a positive number of seconds or null, got {dt!r}")
     options = {k: (np.inf if v is None and k == "trust_radius" else v)
                for k, v in record.get("options", {}).items()}
     options.update(record.get("gate", {}))
-    for key in ("action_bounds", "alpha", "beta"):
-        if key in options:
-            options[key] = tuple(options[key])
+    horizon = options.get("horizon")
+    if horizon is not None and not (isinstance(horizon, int) and 1 <= horizon <= MAX_HORIZON):
+        raise ValueError(f"{path}: horizon must be a whole number in [1, {MAX_HORIZON}], got {horizon!r}")
     try:
+        for key in ("action_bounds", "alpha", "beta"):
+            if key in options:
+                options[key] = tuple(options[key])
         if kind == "adapj":
+            A0 = np.asarray(mats["A0"], dtype=float)
+            if A0.ndim != 2 or A0.shape[0] != A0.shape[1]:       # the others' shapes follow from it
+                raise ValueError(f"A0 must be square, (ds, ds), got {A0.shape}")
             controller = AdapJ(mats["A0"], mats["A1"], mats["B0"], **options)
         elif kind == "mpc":
             controller = IterativeMPC(mats["Th1"], mats["Th2"], mats["Th3"], mats["Th4"], **options)
@@ -106,8 +126,8 @@ def load_controller(path):
             controller = Jacobian(mats["J"], **options)
         else:
             raise ValueError(f"unknown controller {kind!r}; a file holds one of {SAVABLE}")
-    except (KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: incomplete {kind} controller ({exc})") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: a broken {kind} controller file ({exc})") from None
     controller.n_fit_samples = int(record.get("n_fit_samples") or 0)
     controller.fit_time_ms = float(record.get("fit_time_ms") or 0.0)
     return controller
@@ -119,4 +139,16 @@ def controller_period(path) -> float | None:
     load_controller(path)                  # the file's own errors first
     dt = json.loads(Path(path).read_text(encoding="utf-8")).get("dt_s")
     return None if dt is None else float(dt)
+
+
+def check_fits(controller, path, plant) -> None:
+    """ValueError, naming both, unless the controller loaded from ``path`` has ``plant``'s
+    dimensions and was fitted at its period (a file that does not say is taken at its word)."""
+    dims = (controller.state_dim, controller.action_dim)
+    if dims != (plant.state_dim, plant.action_dim):
+        raise ValueError(f"{path}: the controller is {dims[0]}-D with {dims[1]} action(s), the plant "
+                         f"{plant.state_dim}-D with {plant.action_dim}")
+    fitted_at = controller_period(path)
+    if fitted_at is not None and abs(fitted_at - plant.dt) > 1e-9 * plant.dt:
+        raise ValueError(f"{path}: the controller was fitted at {fitted_at:g} s, the plant runs at {plant.dt:g} s")
 

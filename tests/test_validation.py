@@ -201,3 +201,39 @@ def test_a_count_of_zero_is_refused_not_taken_for_the_default(argv):
     """Issue 35, defect 10: `--samples 0` and `--fit-samples 0` silently used the default."""
     done = subprocess.run([sys.executable, "-m", "softctl.cli", *argv], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "a whole number >= 1" in done.stderr, done.stderr
+
+
+def test_hand_edited_controller_files_get_one_line_each(tmp_path):
+    """Issue 35, defect 9: tracebacks, unknown versions accepted, dt_s ignored, a 100000-step
+    horizon that hangs, and a 2-D file on the 1-D finger."""
+    from softctl.controller_files import controller_record, load_controller
+    from softctl.models import PseudoRigidFinger
+    finger = PseudoRigidFinger(seed=0)
+    good = controller_record(AdapJ.fit(softctl.babble(finger, 100, seed=0)), 0.1)
+    from softctl.experiment import make_controller
+    mpc = controller_record(make_controller("mpc", finger, seed=0), 0.1)
+    cases = {"options a list": ({**good, "options": [1]}, "'options' must be an object"),
+             "gate null": ({**good, "gate": None}, "'gate' must be an object"),
+             "bounds a number": ({**good, "options": {**good["options"], "action_bounds": 5}}, "a broken adapj"),
+             "version 99": ({**good, "version": 99}, "version 99"),
+             "version abc": ({**good, "version": "abc"}, "version 'abc'"),
+             "dt negative": ({**good, "dt_s": -1}, "dt_s must be a positive"),
+             "horizon huge": ({**mpc, "options": {**mpc["options"], "horizon": 100000}}, r"horizon must be a whole number in \[1, 1000\]"),
+             "A0 misshapen": ({**good, "matrices": {**good["matrices"], "A0": [[1.0, 2.0]]}}, r"A0 must be square, \(ds, ds\), got \(1, 2\)")}
+    for name, (record, message) in cases.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(record))
+        with pytest.raises(ValueError, match=message):
+            load_controller(path)
+    slow = tmp_path / "slow.json"
+    slow.write_text(json.dumps({**good, "dt_s": 0.5}))
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--controller-file", str(slow),
+                           "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "fitted at 0.5 s, the plant runs at 0.1 s" in done.stderr, done.stderr
+    flat = tmp_path / "flat.json"
+    truth = PneumaticManipulator(seed=0)
+    flat.write_text(json.dumps(controller_record(AdapJ.fit(softctl.babble(truth, 100, seed=0)), 0.1)))
+    done = subprocess.run([sys.executable, "-m", "softctl.cli", "run", "--controller-file", str(flat),
+                           "--out", str(tmp_path / "f")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "2-D with 2 action(s), the plant 1-D with 1" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
