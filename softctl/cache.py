@@ -35,6 +35,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
+import zipfile
 from dataclasses import asdict, is_dataclass
 from importlib import metadata
 from pathlib import Path
@@ -88,20 +90,31 @@ def load_network(key: str) -> dict | None:
         meta = json.loads(meta_path.read_text())
         with np.load(weights_path, allow_pickle=False) as f:
             state = {name: f[name] for name in meta["state_names"]}
-    except (OSError, ValueError, KeyError):
+        exported = dict(meta["export"])
+        exported["state"] = state
+        exported["s_low"], exported["s_high"] = np.array(exported["s_low"]), np.array(exported["s_high"])
+        exported["action_bounds"] = tuple(exported["action_bounds"])
+    # truncated (zipfile.BadZipFile, EOFError), not JSON, a key missing, a wrong type: not an entry
+    except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError, zipfile.BadZipFile):
         return None
-    exported = dict(meta["export"])
-    exported["state"] = state
-    exported["s_low"], exported["s_high"] = np.array(exported["s_low"]), np.array(exported["s_high"])
-    exported["action_bounds"] = tuple(exported["action_bounds"])
     return exported
 
 
 def store_network(key: str, exported: dict) -> None:
-    """Keep ``exported`` under ``key`` (atomically: a reader never sees half an entry)."""
+    """Keep ``exported`` under ``key`` (atomically: a reader never sees half an entry). A cache
+    that cannot be written (a file, read-only, full) costs the keeping only: one warning, and
+    the network trained stays the caller's."""
     folder = cache_dir()
     if folder is None:
         return
+    try:
+        _store(folder, key, exported)
+    except OSError as exc:
+        warnings.warn(f"softctl's cache {folder} cannot keep the trained network ({exc.strerror or exc}); "
+                      "the next run trains it again", RuntimeWarning, stacklevel=2)
+
+
+def _store(folder: Path, key: str, exported: dict) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     state = exported["state"]
     rest = {k: v for k, v in exported.items() if k != "state"}

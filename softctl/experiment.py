@@ -110,6 +110,11 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
         head = dataset.head(n_samples) if 0 < n_samples <= len(dataset) else None
         disk = None if head is None else cache.network_key(head.s, head.a, n_samples, seed, options)
         exported = None if disk is None else cache.load_network(disk)
+        if exported is not None:
+            try:                     # an entry that reads but does not make a network: train anew
+                RNN.from_export(exported)
+            except (KeyError, TypeError, ValueError, IndexError, RuntimeError):
+                exported = None
         if exported is None:
             exported = RNN.fit(dataset, n_samples, seed=seed, **options).export()
             if disk is not None:

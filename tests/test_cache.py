@@ -87,3 +87,46 @@ def test_table_4_2s_network_trained_ahead_in_another_process_is_read_back_by_the
     assert read.report.epochs == 2
     monkeypatch.setenv("SOFTCTL_NO_CACHE", "1")
     assert train_ahead(rnn_options=short) is None                # nothing to pass it on through
+
+
+@pytest.mark.parametrize("damage", ["npz truncated", "npz garbage", "json key missing", "json wrong type",
+                                    "weights misshapen"])
+def test_a_damaged_entry_is_trained_again_and_replaced(folder, monkeypatch, damage):
+    """Issue 35, defect 5: a truncated npz raised zipfile.BadZipFile, a key missing gave
+    "error: 'hidden'", wrong types or shapes tracebacks; the docs promise a new training."""
+    plant = PseudoRigidFinger()
+    first = experiment.make_controller("rnn_100", plant)
+    (meta,), (weights,) = folder.glob("rnn-*.json"), folder.glob("rnn-*.npz")
+    record = json.loads(meta.read_text())
+    if damage == "npz truncated":
+        data = weights.read_bytes()
+        weights.write_bytes(data[: len(data) // 2])
+    elif damage == "npz garbage":
+        weights.write_bytes(b"PK\x03\x04" + b"\x00" * 200)
+    elif damage == "json key missing":
+        record["export"].pop(next(iter(record["export"])))
+        meta.write_text(json.dumps(record))
+    elif damage == "json wrong type":
+        record["export"]["action_bounds"] = 5
+        meta.write_text(json.dumps(record))
+    else:
+        arrays = dict(np.load(weights))
+        name = next(iter(arrays))
+        arrays[name] = np.zeros((3, 1))
+        np.savez(weights, **arrays)
+    monkeypatch.setattr(experiment, "_TRAINED", {})
+    again = experiment.make_controller("rnn_100", plant)
+    assert np.array_equal(_weights(first), _weights(again))
+    assert cache.load_network(meta.name[4:-5]) is not None          # healed: a whole entry again
+
+
+def test_a_cache_that_cannot_be_written_keeps_the_run(tmp_path, monkeypatch):
+    """Issue 35, defect 4: SOFTCTL_CACHE_DIR at a file lost the RNN's run after its training."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("SOFTCTL_CACHE_DIR", str(blocker))
+    monkeypatch.delenv("SOFTCTL_NO_CACHE", raising=False)
+    monkeypatch.setattr(experiment, "_TRAINED", {})
+    with pytest.warns(RuntimeWarning, match="cannot keep the trained network"):
+        controller = experiment.make_controller("rnn_100", PseudoRigidFinger())
+    assert np.isfinite(controller.act(np.zeros(1), np.ones(1))).all()
