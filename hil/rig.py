@@ -614,8 +614,9 @@ class RigPlant:
     def __enter__(self) -> RigPlant:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        # every end that is not the task's own is named in the log's summary (the replay reads it)
+        self.close(summary=None if exc_type is None else {"stopped": stop_reason(exc)})
 
 
 def _clock_figures(clock) -> dict:
@@ -640,6 +641,22 @@ def _no_frame(reason: str) -> TrackerSample:
 
 
 _NO_FRAME = _no_frame("no data")
+
+
+def stop_reason(exc: BaseException) -> str:
+    """What ended a run early, in the words of the log's ``stopped``: a signal, Ctrl-C, the
+    valve board, or the error itself."""
+    from .valves import ValveBoardError
+    if isinstance(exc, KeyboardInterrupt):
+        text = str(exc)
+        if text.startswith("signal "):
+            number = int(text.split()[1])
+            return f"{signal.Signals(number).name} received" if number in signal.Signals._value2member_map_ \
+                else text
+        return "SIGINT received (Ctrl-C)"
+    if isinstance(exc, ValveBoardError):
+        return f"valve board: {exc}"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def vent_on_signals(rig: RigPlant, signals=(signal.SIGTERM,)) -> None:

@@ -1012,6 +1012,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as exc:
         print(f"softctl {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:    # Ctrl-C, or SIGTERM on hil run (vent_on_signals): vented, logged
+        from .hil.rig import stop_reason
+        print(f"softctl {args.command}: stopped, {stop_reason(exc)}"
+              + ("; the rig was vented and the log says so" if args.command == "hil" else ""), file=sys.stderr)
+        return 130
     except (RigSafetyStop, ValveBoardError) as exc:     # the rig was vented; the log is complete
         print(f"softctl {args.command}: {exc}", file=sys.stderr)
         return 1

@@ -452,16 +452,27 @@ def test_sigkill_leaves_a_log_readable_to_its_last_sample(emulator, tmp_path):
     assert replay.returncode == 0 and "cut short" in replay.stdout
 
 
-def test_sigint_vents_the_chambers(emulator, tmp_path):
+@pytest.mark.parametrize("sig, reason", [(signal.SIGINT, "SIGINT received (Ctrl-C)"), (signal.SIGTERM, "SIGTERM received")])
+def test_a_signal_vents_the_chambers_and_the_log_says_why_the_run_ended(emulator, tmp_path, sig, reason):
+    """Issue 35, defect 7: the summary had no ``stopped``, the replay said "ended normally" of a
+    stub, and the CLI printed a KeyboardInterrupt traceback."""
     emu = emulator("--time-scale", FAST)
     proc = hil_run(emu, tmp_path, wait=False)
     wait_for_samples(tmp_path / "log.jsonl", 150, proc)
-    os.killpg(proc.pid, signal.SIGINT)
+    (os.killpg if sig == signal.SIGINT else os.kill)(proc.pid, sig)    # SIGTERM: to the process, as a service manager does
     proc.wait(timeout=20)
     state = emu.stop()
     assert state["vent_commands"] >= 1 and state["setpoints"] == [0, 0, 0, 0]
     log = read_log(tmp_path / "log.jsonl")
     assert log["summary"] is not None and log["summary"]["steps"] >= 150
+    assert log["summary"]["stopped"] == reason
+    stderr = proc.stderr.read()
+    assert proc.returncode == 130 and "Traceback" not in stderr, stderr
+    assert [line for line in stderr.splitlines() if "stopped" in line] == \
+        [f"softctl hil: stopped, {reason}; the rig was vented and the log says so"]
+    replay = subprocess.run([sys.executable, "-m", "softctl.cli", "replay", str(tmp_path / "log.jsonl")],
+                            capture_output=True, text=True)
+    assert replay.returncode == 0 and reason in replay.stdout and "normally" not in replay.stdout
 
 
 class FakeValves:
