@@ -536,7 +536,11 @@ def _cmd_analyze(args) -> int:
     if (args.run_dir is None) == (args.data is None):
         raise ValueError("give a run folder or --data FILE (one of them)")
     if args.data is not None:
-        analyze_data(_load_data(args), args.out, name=args.data.stem)
+        report = analyze_data(_load_data(args), args.out, name=args.data.stem)
+        failed = report["identification"][args.data.stem].get("error")
+        if failed:           # the files say so too; the exit status must not say it worked
+            print(f"softctl analyze: nothing could be identified from {args.data}: {failed}", file=sys.stderr)
+            return 1
     else:
         analyze_run(args.run_dir, args.out)
     if args.json:
@@ -988,6 +992,12 @@ def _check_paths(args) -> None:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ValueError(f"--out {out}: cannot be made a folder ({exc.strerror or exc})") from None
+        try:                     # an existing folder that cannot be written: now, not after the work
+            import tempfile
+            with tempfile.NamedTemporaryFile(dir=out, prefix=".softctl-probe-"):
+                pass
+        except OSError as exc:
+            raise ValueError(f"--out {out}: cannot be written ({exc.strerror or exc})") from None
 
 
 def main(argv: list[str] | None = None) -> int:

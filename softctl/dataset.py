@@ -55,9 +55,15 @@ class Dataset:
 
     @classmethod
     def load(cls, path) -> Dataset:
-        """Read a ``.npz`` file written by :meth:`save`."""
-        with np.load(Path(path)) as f:
-            return cls(f["s"], f["a"], float(f["dt"]))
+        """Read a ``.npz`` file written by :meth:`save`; anything else is a ``ValueError`` naming
+        the file (never a pickle: ``allow_pickle`` stays off)."""
+        import zipfile
+        try:
+            with np.load(Path(path), allow_pickle=False) as f:
+                return cls(f["s"], f["a"], float(f["dt"]))
+        except (ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"{path}: not a softctl dataset (.npz with s, a and dt: Dataset.save's); "
+                             f"{type(exc).__name__}") from None
 
     @classmethod
     def from_csv(cls, path, s_columns, a_columns, dt: float | None = None, time_column: str | None = None,

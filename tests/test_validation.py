@@ -237,3 +237,18 @@ def test_hand_edited_controller_files_get_one_line_each(tmp_path):
                            "--out", str(tmp_path / "f")], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "2-D with 2 action(s), the plant 1-D with 1" in done.stderr, done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_cli_refusals_named_in_issue_35(tmp_path):
+    """Issue 35, defect 10: a garbage .npz got advice to set allow_pickle, and `analyze --data`
+    exited 0 when nothing could be identified."""
+    cli = [sys.executable, "-m", "softctl.cli"]
+    (tmp_path / "junk.npz").write_bytes(b"\x80\x04junk" * 20)
+    done = subprocess.run(cli + ["fit", "--data", str(tmp_path / "junk.npz"), "--out", str(tmp_path / "f")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "not a softctl dataset" in done.stderr and "pickle" not in done.stderr, done.stderr
+    flat = softctl.Dataset(np.zeros((60, 2)), np.zeros((59, 2)), 0.1)
+    flat.save(tmp_path / "flat.npz")
+    done = subprocess.run(cli + ["analyze", "--data", str(tmp_path / "flat.npz"), "--out", str(tmp_path / "a")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "nothing could be identified" in done.stderr, (done.returncode, done.stderr)
