@@ -29,6 +29,8 @@ from .solvers import UPDATE_RULES
 __all__ = ["main"]
 
 DEFAULT_TASKS = {"finger": "sine-steps", "pneumatic": "spiral"}
+# calibrate warns above this many samples (issue 35: a million rows built for minutes, silently)
+LARGE_CALIBRATION = 20000
 _PRESET_HELP = ("the plant's reading: finger default (10 Hz) or paper (5 Hz, actuator lag: the "
                 "paper's initial matrices); pneumatic rig (a real rig's signature) or smooth "
                 "(the first release's). Default: the first of each")
@@ -358,6 +360,14 @@ def _cmd_calibrate(args) -> int:
     from .report_calibration import write_calibration
 
     data = _load_data(args)
+    if args.max_samples is not None and len(data) > args.max_samples:
+        print(f"calibrating on the first {args.max_samples} of {len(data)} samples (--max-samples)", file=sys.stderr)
+        data = data.head(args.max_samples)
+    elif len(data) > LARGE_CALIBRATION:
+        # every sample is a node of the NLP: its size, its build and IPOPT's time grow with it
+        print(f"warning: {len(data)} samples make an NLP of {len(data)} nodes; 5000 took about 3.5 minutes and "
+              f"a few GB on a 2-core machine, and the time grows with the length: --max-samples N fits on the "
+              f"first N", file=sys.stderr, flush=True)
     plant = make_plant(args.plant, preset=args.preset, dt=data.dt)
     params = args.params.split(",") if args.params else None
     print(f"calibrating {args.plant} ({getattr(plant, 'preset', '')}) on {len(data)} samples of "
@@ -743,6 +753,8 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--upper", default=None, metavar="NAME=VALUE,...",
                      help="upper bounds by name (default: 5x each start)")
     cal.add_argument("--no-frame", action="store_true", help="do not estimate the tracker frame")
+    cal.add_argument("--max-samples", type=_positive_int, default=None,
+                     help="fit on the first N samples (each sample is a node of the NLP: 5000 take minutes)")
     cal.add_argument("--no-noise", action="store_true",
                      help="do not estimate the noise (measurement and process, by the EKF's prediction error)")
     cal.add_argument("--out", type=Path, default=Path("runs/calibrate"), help="output folder")

@@ -133,3 +133,19 @@ def test_a_frozen_or_missing_measurement_is_no_perfect_fit():
             calibrate(PneumaticManipulator(), bad, ["damping"])
         with pytest.raises(ValueError, match=message):
             identify(bad, (1,), 0.2)
+
+
+def test_a_long_recording_is_announced_and_max_samples_cuts_it(tmp_path, monkeypatch, capsys):
+    """Issue 35, defect 11: a 10^6-row recording built its NLP for minutes with no word."""
+    from softctl import cli
+    data = softctl.babble(PneumaticManipulator(seed=0, preset="smooth"), 150, seed=0, kind="walk")
+    data.to_csv(tmp_path / "rec.csv")
+    argv = ["calibrate", "--plant", "pneumatic", "--preset", "smooth", "--data", str(tmp_path / "rec.csv"),
+            "--s-columns", "s0,s1", "--a-columns", "a0,a1", "--time-column", "t", "--s-origin", "none",
+            "--params", "damping", "--no-noise"]
+    monkeypatch.setattr(cli, "LARGE_CALIBRATION", 100)             # 150 samples stand for a long one
+    assert cli.main(argv + ["--out", str(tmp_path / "long")]) in (0, 1)
+    assert "make an NLP of 150 nodes" in capsys.readouterr().err
+    assert cli.main(argv + ["--max-samples", "80", "--out", str(tmp_path / "cut")]) in (0, 1)
+    assert "first 80 of 150 samples" in capsys.readouterr().err
+    assert json.loads((tmp_path / "cut" / "calibration.json").read_text())["samples"] == 80
