@@ -11,8 +11,9 @@ tens of milliseconds and imports nothing of softctl's)::
   ``FOLDER/<key>.o``, where the key is the SHA-256 of ``SALT`` (the caller's: the compiler's path
   and version and the CPU, :func:`softctl._jit._salt`), the arguments other than the source and
   the object (the flags, in order) and the source's bytes. It is copied to ``OBJECT`` when it is
-  there; otherwise ``COMPILER ARG...`` runs, and what it writes is kept (under a temporary name,
-  then renamed, so a process that reads it meets a whole file or none).
+  there and matches the SHA-256 kept beside it (``<key>.o.sha256``); otherwise ``COMPILER ARG...``
+  runs, and what it writes is kept (its checksum first, then the object, each under a temporary
+  name, then renamed, so a process that reads it meets a whole file or none).
 - Any other call (linking) runs ``COMPILER ARG...`` as it is.
 
 The compiler's exit status is this script's; if the folder cannot be written, the object is
@@ -67,22 +68,45 @@ def main(argv: list[str]) -> int:
     if call is None or name is None:
         return subprocess.run([compiler, *args]).returncode
     kept = os.path.join(folder, name + ".o")
-    if os.path.isfile(kept):
+    if intact(kept):
         try:
             shutil.copyfile(kept, call[1])
             return 0
         except OSError:
             pass
     status = subprocess.run([compiler, *args]).returncode
-    if status == 0:
+    if status == 0:        # kept, or a damaged one replaced: its checksum first, then the object
         try:
             os.makedirs(folder, exist_ok=True)
+            with open(call[1], "rb") as f:
+                digest = hashlib.sha256(f.read()).hexdigest()
+            replace(kept + ".sha256", digest.encode())
             partial = f"{kept}.{os.getpid()}"
             shutil.copyfile(call[1], partial)
             os.replace(partial, kept)
         except OSError:
             pass
     return status
+
+
+def intact(kept: str) -> bool:
+    """``kept`` is there and matches the SHA-256 kept beside it: an object cut short, garbage, or
+    without its checksum is compiled again and replaced (issue 35: a corrupt one was copied back
+    on every run, and the plant ran interpreted)."""
+    try:
+        with open(kept, "rb") as f:
+            data = f.read()
+        with open(kept + ".sha256", encoding="ascii") as f:
+            return f.read().strip() == hashlib.sha256(data).hexdigest()
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def replace(path: str, data: bytes) -> None:
+    partial = f"{path}.{os.getpid()}"
+    with open(partial, "wb") as f:
+        f.write(data)
+    os.replace(partial, path)
 
 
 if __name__ == "__main__":

@@ -51,7 +51,8 @@ def test_an_object_is_compiled_once_and_copied_after(tmp_path, compiler, monkeyp
     assert _object_cache.main([str(tmp_path / "objects"), "other salt", str(cc), "-O2", "-fPIC", "-c",
                                str(source), "-o", str(tmp_path / "e.o")]) == 0
     assert compiles(log) == 4                                                    # another compiler
-    assert len(list(Path(folder).glob("*.o"))) == 4 and not list(Path(folder).glob("*.o.*"))
+    assert len(list(Path(folder).glob("*.o"))) == 4 and len(list(Path(folder).glob("*.o.sha256"))) == 4
+    assert not [p for p in Path(folder).glob("*.o.*") if p.suffix != ".sha256"]      # no partial file left
 
     # a failing compiler: its status, and nothing kept
     monkeypatch.setenv("FAIL", "1")
@@ -63,6 +64,31 @@ def test_an_object_is_compiled_once_and_copied_after(tmp_path, compiler, monkeyp
     assert _object_cache.main([folder, "salt", str(cc), str(tmp_path / "a.o"), "-o", str(tmp_path / "a.so"),
                                "-shared"]) == 0
     assert (tmp_path / "a.so").stat().st_size > 0 and compiles(log) == 5
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "checksum gone"])
+def test_a_damaged_kept_object_is_compiled_again_and_replaced(tmp_path, compiler, damage):
+    """Issue 35, defect 8: a corrupt c/objects/*.o was copied back on every run."""
+    cc, log = compiler
+    source = tmp_path / "f.c"
+    source.write_text("double f(double x) { return 2 * x; }\n")
+    folder = tmp_path / "objects"
+
+    def build(out):
+        return _object_cache.main([str(folder), "salt", str(cc), "-O2", "-fPIC", "-c", str(source), "-o", str(out)])
+
+    assert build(tmp_path / "a.o") == 0 and compiles(log) == 1
+    (kept,) = folder.glob("*.o")
+    good = kept.read_bytes()
+    if damage == "truncated":
+        kept.write_bytes(good[: len(good) // 2])
+    elif damage == "garbage":
+        kept.write_bytes(b"\x7fELF" + b"\xff" * 40)
+    else:
+        kept.with_name(kept.name + ".sha256").unlink()
+    assert build(tmp_path / "b.o") == 0 and compiles(log) == 2                  # compiled again
+    assert (tmp_path / "b.o").read_bytes() == good and kept.read_bytes() == good  # and healed
+    assert build(tmp_path / "c.o") == 0 and compiles(log) == 2                  # copied after
 
 
 CHILD = """
