@@ -105,8 +105,9 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
 
 
 # An estimate this close to a bound, relative to the bound's distance from the start (scaled
-# parameters: the start is 1), is reported as on it: IPOPT's interior point stops a hair inside.
-AT_BOUND_TOLERANCE = 1e-3
+# parameters: the start is 1), is reported as on it: IPOPT's interior point stops inside, by
+# up to a few tenths of a per cent of that distance (a single step's vent time: 4.9954 of 5).
+AT_BOUND_TOLERANCE = 1e-2
 
 
 def _noise(plant, p: np.ndarray, s: np.ndarray, a: np.ndarray, dt: float, x0, offset, rotation: float) -> dict:
@@ -138,6 +139,35 @@ def _uncertainty(J: np.ndarray, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         correlation = cov / np.outer(stderr, stderr)
     return stderr, correlation
+
+
+# The scaled Fisher information's condition number above which the data are said not to tell
+# the parameters apart: a relative change of 1e-4 in some combination of them then moves the fit
+# by less than 1e-8 of what the best-determined one does.
+CONDITION_LIMIT = 1e8
+
+
+def _identifiability(J: np.ndarray, estimate: np.ndarray, params: list) -> dict:
+    """Whether the data determine the estimates: the rank and condition number of the Fisher
+    information ``J^T J`` of the free run's sensitivities to relative changes of the parameters
+    (each column of ``J`` times its estimate), and the parameter combination worst determined.
+    All-zero actions, a single step or a few dozen samples show as a rank below the count, or
+    a condition above :data:`CONDITION_LIMIT` (issue 35)."""
+    scaled = J * np.abs(estimate)
+    if not np.isfinite(scaled).all():
+        return {"rank": 0, "condition": float("inf"), "ok": False, "weakest": None,
+                "message": "the model's sensitivities are not finite at the estimates"}
+    singular, vectors = np.linalg.svd(scaled, full_matrices=False)[1:]
+    top = float(singular[0]) if singular.size else 0.0
+    rank = int(np.sum(singular > 1e-8 * top)) if top > 0 else 0
+    condition = float((singular[0] / singular[-1]) ** 2) if top > 0 and singular[-1] > 0 else float("inf")
+    weakest = dict(zip(params, np.round(vectors[-1], 3).tolist())) if top > 0 else None
+    ok = rank == len(params) and condition <= CONDITION_LIMIT
+    message = "" if ok else (
+        f"the data do not determine the {len(params)} parameters: the Fisher information has rank {rank} and "
+        f"condition {condition:.3g} (the limit is {CONDITION_LIMIT:.0e}); its weakest direction is {weakest}. "
+        "Excite the plant more (softctl.babble: walk, prbs or multisine, over more samples) or estimate fewer parameters")
+    return {"rank": rank, "condition": condition, "ok": ok, "weakest": weakest, "message": message}
 
 
 def _at_bound(params: list, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray) -> list[dict]:
@@ -201,6 +231,8 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
         ``params``, ``stderr`` (Gauss-Newton), ``correlation`` (``{"params", "matrix"}``: the
         estimates' correlations, near +-1 for parameters the data cannot tell apart),
         ``at_bound`` (``[{"param", "bound", "value", "try"}]``, the estimates on a bound),
+        ``identifiability`` (``{"rank", "condition", "ok", "weakest", "message"}``: whether the
+        data determine the estimates, :func:`_identifiability`),
         ``noise`` (:func:`~softctl.models.estimate_noise`'s report with ``plant_options``, the
         plant's noise options that give it; None without ``noise``), ``frame``, ``fit_percent_train``,
         ``fit_percent_free_run`` (held out), ``arx_fit_percent_free_run`` (the best ARX of
@@ -371,6 +403,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
     sigma2 = float(residual_train @ residual_train) / max(residual_train.size - len(params), 1)
     stderr, correlation = _uncertainty(J, sigma2)
     at_bound = _at_bound(params, estimate / scale, lo, hi, scale)
+    identifiability = _identifiability(J, estimate, params)
     noise_report = _noise(plant, p_of(estimate), meas, a[:N], dt, x_start, offset, rotation) if noise else None
     if progress and noise_report:
         progress(f"noise by prediction error: measurement {noise_report['measurement_noise_std_mm']:.3g} mm"
@@ -387,6 +420,7 @@ def calibrate(plant, dataset, params=None, *, holdout: float = 0.2, frame: bool 
             "params": dict(zip(params, estimate.tolist())), "stderr": dict(zip(params, stderr.tolist())),
             "correlation": {"params": params, "matrix": correlation.tolist()},
             "at_bound": at_bound,
+            "identifiability": identifiability,
             "noise": noise_report,
             "start": dict(zip(params, scale.tolist())),
             "frame": {"offset_mm": offset.tolist(), "rotation_rad": rotation},

@@ -403,9 +403,13 @@ def _cmd_calibrate(args) -> int:
               + ", ".join(correlated), file=sys.stderr)
     solver = report["solver"]
     print(f"IPOPT: {solver['status']}, {solver['iterations']} iterations, {solver['seconds']:.1f} s")
+    determined = report["identifiability"]["ok"]
+    if not determined:
+        print(f"warning: {report['identifiability']['message']}", file=sys.stderr)
     print("wrote " + ", ".join(str(f) for f in files)
-          + f"\nrun on the twin: softctl run --plant {args.plant} --plant-params {files[0]}")
-    return 0 if solver["success"] else 1
+          + (f"\nrun on the twin: softctl run --plant {args.plant} --plant-params {files[0]}" if determined and
+             solver["success"] else "\nnot a twin to trust: see the warnings above"))
+    return 0 if solver["success"] and determined else 1
 
 
 def _cmd_tune(args) -> int:

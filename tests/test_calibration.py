@@ -149,3 +149,17 @@ def test_a_long_recording_is_announced_and_max_samples_cuts_it(tmp_path, monkeyp
     assert cli.main(argv + ["--max-samples", "80", "--out", str(tmp_path / "cut")]) in (0, 1)
     assert "first 80 of 150 samples" in capsys.readouterr().err
     assert json.loads((tmp_path / "cut" / "calibration.json").read_text())["samples"] == 80
+
+
+def test_data_that_cannot_tell_the_parameters_apart_say_so():
+    """Issue 35, defect 2: all-zero actions or a single step gave confident parameters, rc 0."""
+    from softctl.models import PseudoRigidFinger
+    truth = PseudoRigidFinger(seed=0, noise_std=0.05)
+    rich = softctl.babble(truth, 200, seed=0, kind="prbs")
+    good = calibrate(PseudoRigidFinger(), rich, ["actuation_gain", "damping"], frame=False, noise=False)
+    assert good["identifiability"]["ok"], good["identifiability"]
+    still = softctl.Dataset(rich.s.copy(), np.zeros_like(rich.a), rich.dt)
+    still.s[:] = np.random.default_rng(0).normal(0, 0.05, still.s.shape)     # noise about rest
+    poor = calibrate(PseudoRigidFinger(), still, ["actuation_gain", "damping"], frame=False, noise=False)
+    verdict = poor["identifiability"]
+    assert not verdict["ok"] and verdict["rank"] < 2 and "do not determine" in verdict["message"], verdict
