@@ -326,3 +326,20 @@ def test_the_cli_names_the_problem_without_a_traceback(tmp_path, argv, code, mes
     assert "Traceback" not in done.stdout + done.stderr, done.stderr
     assert done.returncode == code and message in done.stderr, (done.returncode, done.stderr)
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+@pytest.mark.parametrize("name, task, per_run, of_means", [("finger", "sine-steps", 1e-3, 1e-3),
+                                                           ("pneumatic", "spiral", 0.04, 0.015)])
+def test_mpcs_compiled_and_numpy_refits_close_loops_alike(name, task, per_run, of_means):
+    """Issue 35, defect 6: MPC's closed loop depends on whether its LM step is compiled. The two
+    agree to 1e-12 a step; the loop amplifies the last bits (measured on the manipulator: 2.2 %
+    on one run, a noise draw moving it by 5.5 %, the means of six draws 0.35 % apart). Bounded
+    here: each run, and the mean over three noise draws."""
+    from softctl.experiment import make_controller, make_plant, make_task
+    plant = make_plant(name)
+    maes = {}
+    for flag in (True, False):
+        controller = make_controller("mpc", plant, seed=0, compiled_update=flag)
+        maes[flag] = np.array([softctl.run(plant, controller, make_task(task, plant.dt), seed=s).mae for s in range(3)])
+    assert np.all(np.abs(maes[True] / maes[False] - 1) < per_run), maes
+    assert abs(maes[True].mean() / maes[False].mean() - 1) < of_means, maes

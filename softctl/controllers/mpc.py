@@ -76,6 +76,13 @@ class IterativeMPC:
         With the OSQP backend, solve in OSQP's generated C, one call a step (default; the same
         numbers, :class:`softctl.solvers.ParametricQP`'s ``compiled``), or through OSQP's Python
         interface (False).
+    compiled_update : bool
+        The LM window step of the online refit in compiled C (default, where a compiler works),
+        or numpy's (False; :class:`softctl.solvers.OnlineLinearRegression`'s ``compiled``). The
+        two agree to 1e-12 a step, but a closed loop amplifies the last bits: on the
+        manipulator's spiral the two paths' actions part by up to 0.47 and their MAEs by about
+        2 % a run, as two noise draws would (a draw moves it by about 5 %); their means over
+        noise draws agree to a fraction of a per cent. ``tests/test_reliability.py`` bounds both.
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all
         (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the
@@ -88,7 +95,7 @@ class IterativeMPC:
                  r_weight: float = D.r_weight, window: int = D.window,
                  damping: float = D.damping, trust_radius: float = D.trust_radius, backend: str = "osqp",
                  learn: bool = True, action_bounds=(-1.0, 1.0), max_jump: float | None = None,
-                 max_offset: float | None = None, compiled_qp: bool = True):
+                 max_offset: float | None = None, compiled_qp: bool = True, compiled_update: bool = True):
         Th = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (Th1, Th2, Th3, Th4)]
         ds, da = Th[0].shape[0], Th[2].shape[1]
         if Th[0].shape != (ds, ds) or Th[1].shape != (ds, ds) or Th[3].shape != (ds, da):
@@ -100,7 +107,7 @@ class IterativeMPC:
         self.action_bounds = check_bounds(action_bounds)
         self._W0 = np.vstack([m.T for m in Th])    # (2 ds + 2 da, ds)
         self._update_options = {"rule": "lm", "window": window, "damping": damping,
-                                "trust_radius": trust_radius}
+                                "trust_radius": trust_radius, "compiled": bool(compiled_update)}
         OnlineLinearRegression(self._W0, **self._update_options)   # validate now
         self.qp = self._build_qp(backend, compiled_qp)
         # act writes the QP's parameters in place, into views of its buffer (the OCP layer's
