@@ -55,8 +55,11 @@ def pytest_collection_modifyitems(config, items):
     _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
     if _BESIDE_REALTIME:        # one group a process (--dist loadgroup): the realtime one is left as it is
         rest = itertools.cycle(f"other-{k}" for k in range(others))
-        for item, live in zip(items, realtime):
-            item.add_marker(pytest.mark.xdist_group("realtime" if live else next(rest)))
+        pinned: dict = {}       # same_process(name) -> its process: round-robin put such tests side
+        for item, live in zip(items, realtime):   # by side, each compiling what the other did
+            shared = item.get_closest_marker("same_process")
+            group = "realtime" if live else pinned.setdefault(shared.args[0], next(rest)) if shared else next(rest)
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 _STEPPED_ASIDE = False

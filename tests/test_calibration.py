@@ -13,6 +13,7 @@ from softctl.models import PneumaticManipulator, calibrate
 from softctl.models.calibration import default_params
 
 
+@pytest.mark.same_process("calibration derivatives")
 def test_calibration_recovers_the_parameters_of_the_model_itself():
     """1000 samples of the model's own dynamics (no pressure fluctuations), 0.1 mm tracker noise,
     3 % of the frames dropped (NaN), the four default parameters started 30 % off: within 5 % and
@@ -36,6 +37,7 @@ def test_calibration_recovers_the_parameters_of_the_model_itself():
     assert min(report["fit_percent_free_run"]) > 95
 
 
+@pytest.mark.same_process("calibration derivatives")
 def test_robot_3_calibrated_from_robot_1_beats_the_best_arx_held_out():
     """Data from another model (the stiffer Robot 3, with the rig preset's pressure
     fluctuations), calibrated from Robot 1's defaults, and a tracker frame shifted and turned."""
