@@ -140,10 +140,10 @@ class ValveBoard:
         except ValveBoardError:
             pass
         finally:
-            try:
-                self._port.close()
-            finally:
-                self._port = None
+            # the vent above may have found the port vanished, and let go of it already
+            port, self._port = self._port, None
+            if port is not None:
+                port.close()
 
     def __enter__(self) -> ValveBoard:
         return self

@@ -475,6 +475,26 @@ def test_a_signal_vents_the_chambers_and_the_log_says_why_the_run_ended(emulator
     assert replay.returncode == 0 and reason in replay.stdout and "normally" not in replay.stdout
 
 
+def test_a_board_that_vanishes_mid_run_ends_it_with_the_reason_logged(emulator, tmp_path):
+    """Issue 35, defect 7: the board vanishing left a summary without ``stopped``, which the
+    replay read as a normal end."""
+    emu = emulator("--time-scale", FAST)
+    proc = hil_run(emu, tmp_path, wait=False)
+    wait_for_samples(tmp_path / "log.jsonl", 100, proc)
+    emu.proc.kill()                       # the board and the tracker with it
+    emu.proc.wait()
+    proc.wait(timeout=30)
+    stderr = proc.stderr.read()
+    assert proc.returncode == 1 and "Traceback" not in stderr, (proc.returncode, stderr)
+    log = read_log(tmp_path / "log.jsonl")
+    assert log["summary"] is not None, "no summary line"
+    stopped = log["summary"].get("stopped", "")
+    assert stopped.startswith("valve board:") or "tracker" in stopped, log["summary"]
+    replay = subprocess.run([sys.executable, "-m", "softctl.cli", "replay", str(tmp_path / "log.jsonl")],
+                            capture_output=True, text=True)
+    assert replay.returncode == 0 and "normally" not in replay.stdout, replay.stdout
+
+
 class FakeValves:
     """Records what RigPlant sends (the serial path itself is tested against the emulator above)."""
 
