@@ -40,7 +40,7 @@ RADAU_A = np.array([[(88 - 7 * _S6) / 360, (296 - 169 * _S6) / 1800, (-2 + 3 * _
                     [(16 - _S6) / 36, (16 + _S6) / 36, 1 / 9]])
 
 
-def radau_newton(model, dt: float, newton_steps: int = 4) -> tuple[ca.Function, ca.Function]:
+def radau_newton(model, dt: float, newton_steps: int = 3) -> tuple[ca.Function, ca.Function]:
     """``(F, linearisation)`` of ``model`` (a :class:`~softctl.models.SymbolicModel`) over ``dt``
     (s) by ``newton_steps`` Newton steps (module docstring).
 
