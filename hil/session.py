@@ -54,8 +54,9 @@ def hil_run(serial: str, tracker: str, controller: str, task, rate: float, out, 
 
         from softctl.controller_files import check_fits, load_controller
         loaded = load_controller(controller_file)
-        # before the board is opened: the rig is 2-D with 2 actions, at the loop's period
-        check_fits(loaded, controller_file, SimpleNamespace(state_dim=2, action_dim=2, dt=1.0 / rate))
+        # before the board is opened: the rig's dimensions, at the loop's period
+        check_fits(loaded, controller_file, SimpleNamespace(state_dim=RigPlant.state_dim,
+                                                            action_dim=RigPlant.action_dim, dt=1.0 / rate))
         controller = loaded.name
     n_samples = 0 if loaded is not None else (babble_samples or CONTROLLERS[controller][1])
     source = open_tracker(tracker)

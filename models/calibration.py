@@ -105,8 +105,8 @@ def _free_run(plant, p, a, dt, x0, offset, phi):
 
 
 # An estimate this close to a bound, relative to the bound's distance from the start (scaled
-# parameters: the start is 1), is reported as on it: IPOPT's interior point stops inside, by
-# up to a few tenths of a per cent of that distance (a single step's vent time: 4.9954 of 5).
+# parameters: the start is 1), is reported as on it: IPOPT's interior point stops a little
+# inside a bound that holds an estimate, not on it.
 AT_BOUND_TOLERANCE = 1e-2
 
 

@@ -20,10 +20,8 @@ from ``K_i = xdot(x, a, p)``, ``Z_i = 0``. Each Newton step solves ``dr/dw dw = 
 one solves the Jacobian's system with ``dr/d(x, a)`` beside ``r``, so that one factorisation
 gives both the last step and the sensitivities ``dw/d(x, a) = -(dr/dw)^-1 dr/d(x, a)``
 (evaluated one Newton step before the end: their error is of the order of that step's).
-Against the rootfinder's step, over states and actions jumping across [-1, 1]: with 4 steps,
-``x+`` to 1e-13 and the Jacobians to 5e-9; with 3, ``x+`` to 4e-7 and the Jacobians to 1e-4
-(``tests/test_symbolic_model.py`` checks 4; in a closed loop, whose actions move by the rate
-weight's small steps, 3 and 4 give the same MAE to 0.4 %).
+How closely it agrees with the rootfinder's step for 3 and 4 steps is measured in
+``docs/model_based.md``; ``tests/test_symbolic_model.py`` checks 4.
 """
 
 from __future__ import annotations

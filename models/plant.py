@@ -191,7 +191,7 @@ class DiscreteModel:
     - ``"irk"``: the same equations solved by ``newton_steps`` exact Newton steps from an
       explicit guess, its Jacobians from the last Newton matrix
       (:func:`softctl.models.irk.radau_newton`): a few times faster to linearise, what the
-      real-time solvers use; with 3 steps ``F`` agrees with ``"radau"`` to 1e-12 on the plants;
+      real-time solvers use; how closely it agrees with ``"radau"`` is in ``docs/model_based.md``;
     - ``"cvodes"``: variable-step BDF, the accurate reference.
 
     Attributes
@@ -351,6 +351,12 @@ class SimulatedPlant:
     #: Which states the plant's process noise drives (nx,), for :func:`softctl.models.estimate_noise`;
     #: None: the plant has only measurement noise.
     process_noise_shape: np.ndarray | None = None
+
+    @property
+    def process_noise_std(self) -> float:
+        """The std per period of the process noise on :attr:`process_noise_shape`'s states (0:
+        none); :meth:`noise_options` is its inverse."""
+        return 0.0
 
     def noise_options(self, measurement_std: float, process_std: float | None = None) -> dict:
         """The constructor's noise options (``noise_std``, mm, and a plant's own) that give a

@@ -263,12 +263,17 @@ class PneumaticManipulator(SimulatedPlant):
         any control rate), clipped to [0, 1]; drawn from the plant's seeded generator.
         """
         if self.pressure_noise > 0:
-            kick = self._rng.normal(0.0, self.pressure_noise * np.sqrt(self.dt / 0.1), 4)
+            kick = self._rng.normal(0.0, self.process_noise_std, 4)
             self._x[:4] = np.clip(self._x[:4] + kick * (self._x[:4] > 0), 0.0, 1.0)
         return super().step(a)
 
     #: The pressure fluctuations drive the four chamber pressures alike.
     process_noise_shape = np.array([1.0, 1, 1, 1, 0, 0, 0, 0])
+
+    @property
+    def process_noise_std(self) -> float:
+        """The pressure kicks' rms per period (:meth:`step`)."""
+        return self.pressure_noise * float(np.sqrt(self.dt / 0.1))
 
     def noise_options(self, measurement_std: float, process_std: float | None = None) -> dict:
         """``noise_std`` and ``pressure_noise`` (the kicks' rms at 0.1 s, :meth:`step`) for a

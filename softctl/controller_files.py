@@ -89,22 +89,8 @@ def load_controller(path):
     from .controllers import AdapJ, IterativeMPC, Jacobian
 
     path = Path(path)
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a controller file ({exc})") from None
-    if not isinstance(record, dict) or record.get("format") != "softctl-controller":
-        raise ValueError(f"{path}: not a controller file (no 'format': 'softctl-controller')")
-    if record.get("version") != 1 or isinstance(record.get("version"), bool):
-        raise ValueError(f"{path}: version {record.get('version')!r}; this softctl reads version 1")
+    record = _record(path)
     kind, mats = record.get("controller"), record.get("matrices", {})
-    for key, want in (("matrices", dict), ("options", dict), ("gate", dict)):
-        value = record.get(key, {})
-        if not isinstance(value, want):
-            raise ValueError(f"{path}: {key!r} must be an object of names and values, got {value!r}")
-    dt = record.get("dt_s")
-    if dt is not None and not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
-        raise ValueError(f"{path}: dt_s must be a positive number of seconds or null, got {dt!r}")
     options = {k: (np.inf if v is None and k == "trust_radius" else v)
                for k, v in record.get("options", {}).items()}
     options.update(record.get("gate", {}))
@@ -133,11 +119,32 @@ def load_controller(path):
     return controller
 
 
+def _record(path: Path) -> dict:
+    """A controller file's JSON, its frame checked (format, version, the parts' types, ``dt_s``);
+    ValueError naming the file. What the parts hold is checked by building the controller."""
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a controller file ({exc})") from None
+    if not isinstance(record, dict) or record.get("format") != "softctl-controller":
+        raise ValueError(f"{path}: not a controller file (no 'format': 'softctl-controller')")
+    if record.get("version") != 1 or isinstance(record.get("version"), bool):
+        raise ValueError(f"{path}: version {record.get('version')!r}; this softctl reads version 1")
+    for key in ("matrices", "options", "gate"):
+        value = record.get(key, {})
+        if not isinstance(value, dict):
+            raise ValueError(f"{path}: {key!r} must be an object of names and values, got {value!r}")
+    dt = record.get("dt_s")
+    if dt is not None and not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{path}: dt_s must be a positive number of seconds or null, got {dt!r}")
+    return record
+
+
 def controller_period(path) -> float | None:
     """The control period (s) a controller file was fitted at (its ``dt_s``), or None where it
-    does not say; ValueError naming the file when it is not one."""
-    load_controller(path)                  # the file's own errors first
-    dt = json.loads(Path(path).read_text(encoding="utf-8")).get("dt_s")
+    does not say; ValueError naming the file when it is not one (the file is read, no
+    controller is built)."""
+    dt = _record(Path(path)).get("dt_s")
     return None if dt is None else float(dt)
 
 

@@ -60,14 +60,13 @@ def _parameters(model: DiscreteModel, params) -> np.ndarray:
 
 def _augmented(model: DiscreteModel, disturbance: bool):
     """The estimators' model of ``z = [x; d]`` (``d`` only with ``disturbance``): symbols
-    ``(z, a, p)`` and the expressions ``z+ = [F(x, a, p); d]`` and ``s = h(x, p) + d``, with
-    ``F``'s calls inlined (:func:`softctl.models.plant._inlined`)."""
+    ``(z, a, p)`` and the output ``s = h(x, p) + d``; each estimator writes ``z+ = [F(x, a, p);
+    d]`` its own way (the EKF with the model's linearisation, the MHE by differentiating ``F``)."""
     n = model.nx + (model.ny if disturbance else 0)
     z, a, p = ca.MX.sym("z", n), ca.MX.sym("a", model.na), ca.MX.sym("p", model.n_params)
     x, d = z[: model.nx], z[model.nx:]
-    x_next = _inlined(model.F, [x, a, p], [z, a, p])[0]     # one graph: its Jacobian from the rootfinder's solution
     s = model.h(x, p)
-    return z, a, p, ca.vertcat(x_next, d), (s + d if disturbance else s)
+    return z, a, p, (s + d if disturbance else s)
 
 
 def _ekf_function(model: DiscreteModel, disturbance: bool, compiled: bool) -> ca.Function:
@@ -84,7 +83,7 @@ def _ekf_function(model: DiscreteModel, disturbance: bool, compiled: bool) -> ca
     key = (model.model.digest, model.dt, model.method, model.newton_steps, disturbance, compiled)
     if key in _FUNCTIONS:
         return _FUNCTIONS[key]
-    z, a, p, _, s = _augmented(model, disturbance)
+    z, a, p, s = _augmented(model, disturbance)
     n, ny = z.numel(), model.ny
     P, Q, R, y = ca.MX.sym("P", n, n), ca.MX.sym("Q", n, n), ca.MX.sym("R", ny, ny), ca.MX.sym("y", ny)
     flags = ca.MX.sym("flags", 2)
@@ -121,11 +120,11 @@ class EKF:
     """The discrete extended Kalman filter on a :class:`DiscreteModel`.
 
     Predict with the action held since the last step, ``z- = F(z, a)``,
-    ``P- = A P A^T + Q`` (``A = dF/dz``); update with the measurement ``y``,
+    ``P- = A P A^T + Q`` (``A = dF/dz``, the model's own :attr:`~DiscreteModel.linearisation`);
+    update with the measurement ``y``,
     ``e = y - h(z-)``, ``S = H P- H^T + R``, ``K = P- H^T S^-1``, ``z = z- + K e`` and the
-    Joseph form ``P = (I - K H) P- (I - K H)^T + K R K^T`` (``H = dh/dz``). The Jacobians
-    come by CasADi's AD through the model's collocation rootfinder (the implicit function
-    theorem: exact for the discrete model). ``z`` is the model's state ``x``, followed by
+    Joseph form ``P = (I - K H) P- (I - K H)^T + K R K^T`` (``H = dh/dz``, by CasADi's AD).
+    ``z`` is the model's state ``x``, followed by
     the output disturbance ``d`` with ``disturbance=True``.
 
     Parameters
@@ -399,7 +398,9 @@ class MHE:
 
     def _build(self, solver_options: dict):
         model, ekf, M = self.model, self.ekf, self.horizon
-        z, a, p, z_next, s = _augmented(model, ekf.disturbance)
+        z, a, p, s = _augmented(model, ekf.disturbance)
+        # one graph: its Jacobian from the rootfinder's solution (softctl.models.plant._inlined)
+        z_next = ca.vertcat(_inlined(model.F, [z[: model.nx], a, p], [z, a, p])[0], z[model.nx:])
         n, ny = ekf.n, model.ny
         step = ca.Function("step", [z, a, p], [z_next])
         output = ca.Function("output", [z, p], [s]).map(M + 1)

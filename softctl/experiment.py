@@ -156,9 +156,9 @@ def _model_knowledge(plant, seed: int) -> dict:
     from softctl.controllers._common import plausible_moves
     nx = plant.model.x.numel()
     process = np.full(nx, 1e-3)
-    kicks = float(getattr(plant, "pressure_noise", 0.0)) * np.sqrt(plant.dt / 0.1)
-    if kicks > 0:
-        process[:4] = kicks
+    shape, kicks = plant.process_noise_shape, plant.process_noise_std
+    if shape is not None and kicks > 0:
+        process[shape > 0] = kicks * shape[shape > 0]
     max_jump, max_offset = plausible_moves(babble(plant, 100, seed=seed, kind=babble_kind(plant)).s)
     return {"measurement_noise": max(float(getattr(plant, "noise_std", 0.0)), 0.05), "process_noise": process,
             "max_jump": max_jump, "max_offset": max_offset}

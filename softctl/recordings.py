@@ -134,8 +134,8 @@ def _period(path: Path, index: dict, body: list, time_column: str | None, dt: fl
         if dt is not None and abs(dt - measured) > 0.01 * dt:
             raise ValueError(f"{path}: dt {dt:g} s disagrees with the time column's {measured:g} s")
         # the mean step, to 12 digits: times written as t * dt carry the last bits of each
-        # product (0.30000000000000004), and a closed loop replayed at 0.09999999999999964 s
-        # instead of 0.1 s drifts from its recording by a few per cent
+        # product (0.30000000000000004), whose median step reads 0.09999999999999964 s, and a
+        # closed loop replayed at a period a few bits off drifts from its recording
         dt = float(f"{(times[-1] - times[0]) / (len(times) - 1):.12g}") if dt is None else dt
     if dt is None:
         raise ValueError(f"{path}: give dt (s) or a time_column to read it from")
@@ -209,9 +209,17 @@ def read_rig_log(path, phase: str = "babble"):
     from .dataset import Dataset
     from .hil.log import read_log
 
+    log = read_log(path)
+    start, steps = log_phase(log, path, phase)
+    s, a = phase_arrays(start, steps)
+    return Dataset(s, a, float(log["header"]["dt_s"]))
+
+
+def log_phase(log: dict, path, phase: str) -> tuple[dict, list]:
+    """The last run of ``phase`` in a read log (:func:`softctl.hil.log.read_log`): its reset
+    record and its samples; ValueError naming the file when it has none."""
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
-    log = read_log(path)
     starts = [r for r in log["resets"] if r.get("phase") == phase]
     if not starts:
         raise ValueError(f"{path}: no {phase!r} phase in this log (a log written before "
@@ -220,10 +228,14 @@ def read_rig_log(path, phase: str = "babble"):
     steps = [x for x in log["samples"] if x.get("phase") == phase and x.get("reset") == start["reset"]]
     if not steps:
         raise ValueError(f"{path}: the {phase!r} phase has no samples")
+    return start, steps
+
+
+def phase_arrays(start: dict, steps: list) -> tuple[np.ndarray, np.ndarray]:
+    """``s`` (T + 1, ds), ``s_0`` the reset's, a missing measurement NaN, and ``a`` (T, da)."""
     nan = lambda v: [math.nan if x is None else x for x in v]
     s = np.array([nan(start["s0"])] + [nan(x["s"]) for x in steps], dtype=float)
-    a = np.array([x["a"] for x in steps], dtype=float)
-    return Dataset(s, a, float(log["header"]["dt_s"]))
+    return s, np.array([x["a"] for x in steps], dtype=float)
 
 
 def load_dataset(path, *, s_columns=None, a_columns=None, phase: str = "babble", **csv_options):

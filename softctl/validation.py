@@ -43,7 +43,7 @@ def read_closed_loop(path, *, s_columns=None, a_columns=None, sd_columns=None, t
     columns (row ``t``: ``s_t``, ``a_t``, ``sd_t``; the last row's action may be blank).
     Every malformed file gets one ``ValueError`` naming the file (and the line and column)."""
     from .hil.log import read_log
-    from .recordings import _names, _number, _period, _rows
+    from .recordings import _names, _number, _period, _rows, log_phase, phase_arrays
 
     path = Path(path)
     if not path.is_file():
@@ -58,16 +58,11 @@ def read_closed_loop(path, *, s_columns=None, a_columns=None, sd_columns=None, t
                       info={"source": str(path)})
     if path.suffix == ".jsonl":
         log = read_log(path)
-        starts = [r for r in log["resets"] if r.get("phase") == "run"]
-        if not starts:
-            raise ValueError(f"{path}: no 'run' phase in this log: not a closed-loop run, or one that never got there")
-        steps = [x for x in log["samples"] if x.get("phase") == "run" and x.get("reset") == starts[-1]["reset"]]
-        if not steps or any(x.get("sd") is None for x in steps):
-            raise ValueError(f"{path}: the run phase has no samples with targets (sd): a log written "
+        start, steps = log_phase(log, path, "run")
+        if any(x.get("sd") is None for x in steps):
+            raise ValueError(f"{path}: the run phase has samples without targets (sd): a log written "
                              "before softctl logged them")
-        nan = lambda v: [math.nan if x is None else x for x in v]
-        s = np.array([nan(starts[-1]["s0"])] + [nan(x["s"]) for x in steps], dtype=float)
-        a = np.array([x["a"] for x in steps], dtype=float)
+        s, a = phase_arrays(start, steps)
         targets = np.array([x["sd"] for x in steps], dtype=float)
         sd = np.vstack([targets[:1], targets])        # sd_0 is not scored: the first target held
         summary = log.get("summary") or {}

@@ -79,10 +79,9 @@ class IterativeMPC:
     compiled_update : bool
         The LM window step of the online refit in compiled C (default, where a compiler works),
         or numpy's (False; :class:`softctl.solvers.OnlineLinearRegression`'s ``compiled``). The
-        two agree to 1e-12 a step, but a closed loop amplifies the last bits: on the
-        manipulator's spiral the two paths' actions part by up to 0.47 and their MAEs by about
-        2 % a run, as two noise draws would (a draw moves it by about 5 %); their means over
-        noise draws agree to a fraction of a per cent. ``tests/test_reliability.py`` bounds both.
+        two agree to 1e-12 a step, but a closed loop amplifies the last bits, so two runs part
+        as two noise draws of the plant would while their means over draws agree;
+        ``tests/test_reliability.py`` bounds both (the measured sizes: ``docs/performance.md``).
     max_jump, max_offset : float, optional
         The outlier gate's limits, mm per step and mm in all
         (:mod:`softctl.controllers._common`); :meth:`fit` sets them from the

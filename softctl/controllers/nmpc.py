@@ -60,8 +60,9 @@ class NMPC:
     integrator : {"irk", "radau"}, optional
         With a plant: how its model is discretised (:class:`~softctl.models.DiscreteModel`).
         ``"irk"`` solves the plant's own Radau IIA equations by a fixed number of Newton steps,
-        with Jacobians from the last Newton matrix: the same step to the rootfinder's tolerance,
-        a few times faster to linearise (the default of ``"rti"`` and ``"sqp"``); ``"radau"`` is
+        with Jacobians from the last Newton matrix: the same equations (how closely, by the
+        number of steps: ``docs/model_based.md``), a few times faster to linearise (the default
+        of ``"rti"`` and ``"sqp"``); ``"radau"`` is
         the simulator's own rootfinder (the default of ``"ipopt"``, whose exact Hessian
         differentiates the step twice: through the rootfinder by the implicit function theorem,
         where through Newton steps it would differentiate each solve).
