@@ -58,14 +58,21 @@ def _twin_factory(args, dt: float | None):
         if getattr(args, "noise_std", None) is not None:
             raise ValueError("--noise-std does not apply to --plant-model: its noise is its innovations'")
         return lambda seed: IdentifiedPlant(model, seed=seed)
+    options, preset = _plant_options(args)
+    return lambda seed: make_plant(args.plant, preset=preset, dt=dt, seed=seed, **options)
+
+
+def _plant_options(args) -> tuple[dict, str | None]:
+    """The plant's options and preset from ``--preset``, ``--plant-params`` (a calibration's
+    parameters, noise and preset) and ``--noise-std`` (over a calibration's)."""
     options, preset = {}, args.preset
     if args.plant_params is not None:
         params, recorded_preset = _plant_params(args.plant_params)
         options.update(params)
         preset = preset or recorded_preset
-    if getattr(args, "noise_std", None) is not None:          # over a calibration's
+    if getattr(args, "noise_std", None) is not None:
         options["noise_std"] = args.noise_std
-    return lambda seed: make_plant(args.plant, preset=preset, dt=dt, seed=seed, **options)
+    return options, preset
 
 
 def _cmd_run(args) -> int:
@@ -426,10 +433,7 @@ def _cmd_tune(args) -> int:
 
     check_seeds(args.seeds)                 # before the first header line
     names = list(SEARCH_SPACES) if args.controller == "all" else args.controller.split(",")
-    preset, options = args.preset, None
-    if args.plant_params is not None:       # a twin's parameters and noise
-        options, recorded_preset = _plant_params(args.plant_params)
-        preset = preset or recorded_preset
+    options, preset = _plant_options(args)      # a twin's parameters and noise, with --plant-params
     which = reading(make_plant(args.plant, preset=preset))
     if options:
         which += f"+{args.plant_params.parent.name or args.plant_params.stem}"
