@@ -508,8 +508,8 @@ class RigPlant:
     def _send(self, a: np.ndarray):
         try:
             return self.valves.send(chamber_setpoints(a))
-        except ValveBoardError:
-            self.close()
+        except ValveBoardError as exc:
+            self.close(summary={"stopped": stop_reason(exc)})     # close is once: the reason now
             raise
 
     def _measure(self, sample) -> np.ndarray:

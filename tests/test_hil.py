@@ -82,8 +82,12 @@ def hil_run(emu, out, *extra, wait=True, time_scale=FAST, rate=10):
            "--tuned-for", f"pneumatic:{PRESET}", *extra]
     if wait:
         return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    # SIGINT at its default in the child, as a terminal's session has it: a suite started in the
+    # background (`cmd &` in a script) hands its children SIGINT ignored, and Python then raises
+    # no KeyboardInterrupt, so the signal tests would test nothing
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 class VentedManipulator:
