@@ -116,6 +116,53 @@ def test_irk_is_the_radau_step_and_its_jacobians(which):
         x = x_r.ravel()
 
 
+def test_block_solve_against_numpy_on_random_block_triangular_systems():
+    """block_solve over a matrix whose block triangular form has blocks of 1 to 5 rows, lower
+    and upper, rows and columns shuffled, against numpy's dense solve."""
+    from softctl.models.irk import block_solve, largest_block
+    rng = np.random.default_rng(3)
+    for trial in range(12):
+        sizes = rng.integers(1, 6, size=rng.integers(1, 5))
+        n = int(sizes.sum())
+        M = np.zeros((n, n))
+        edges = np.cumsum([0, *sizes])
+        for b in range(len(sizes)):
+            rows = slice(edges[b], edges[b + 1])
+            M[rows, rows] = rng.normal(size=(sizes[b], sizes[b])) + 3 * np.eye(sizes[b])
+            M[rows, : edges[b]] = rng.normal(size=(sizes[b], edges[b])) * (rng.random((sizes[b], edges[b])) < 0.5)
+        if trial % 2:
+            M = M.T                                       # upper block triangular
+        rp, cp = rng.permutation(n), rng.permutation(n)
+        M = M[np.ix_(rp, cp)]
+        J = ca.SX.sym("J", ca.sparsify(ca.DM(M)).sparsity())
+        B = ca.SX.sym("B", n, 3)
+        f = ca.Function("f", [J, B], [block_solve(J, B)])
+        rhs = rng.normal(size=(n, 3))
+        assert largest_block(J.sparsity()) == max(sizes)   # dense blocks: none splits further
+        got = np.array(f(M, rhs))
+        assert np.allclose(got, np.linalg.solve(M, rhs), rtol=0, atol=1e-10), trial
+
+
+@pytest.mark.parametrize("which", ["finger", "manipulator"])
+def test_irk_block_solves_equal_the_sparse_qr(which, monkeypatch):
+    """The two ways radau_newton solves its Newton systems (SX blocks of the block triangular
+    form; CasADi's sparse QR, for models with large blocks) give the same step and Jacobians."""
+    from softctl.models import irk
+    model = {"finger": PseudoRigidFinger, "manipulator": PneumaticManipulator}[which]().model
+    F_sx, lin_sx = irk.radau_newton(model, 0.1, 3)
+    monkeypatch.setattr(irk, "LARGEST_SX_BLOCK", 0)
+    F_qr, lin_qr = irk.radau_newton(model, 0.1, 3)
+    assert F_sx.is_a("SXFunction") and F_qr.is_a("MXFunction")
+    p = model.discrete(0.1).params()
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = model.x0 + rng.normal(scale=0.1, size=model.x0.shape) * (1 + np.abs(model.x0))
+        a = rng.uniform(-1, 1, model.a.numel())
+        for u, v in zip(lin_sx(x, a, p), lin_qr(x, a, p)):
+            assert np.allclose(np.array(u), np.array(v), rtol=1e-11, atol=1e-11)
+        assert np.allclose(np.array(F_sx(x, a, p)), np.array(F_qr(x, a, p)), rtol=1e-11, atol=1e-11)
+
+
 def test_irk_refuses_what_it_cannot_do():
     with pytest.raises(ValueError, match="newton_steps"):
         pendulum_dae().discrete(0.1, method="irk", newton_steps=0)
