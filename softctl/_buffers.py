@@ -23,7 +23,8 @@ def bind(f: ca.Function, inputs: Sequence[np.ndarray], outputs: Sequence[np.ndar
     """``(buffer, evaluate)``: ``f``'s buffer with input ``i`` bound to ``inputs[i]`` and output
     ``i`` to ``outputs[i]``, each array's own memory in the order it lies (CasADi reads and
     writes a flat column-major vector: an (r, c) argument is a Fortran-order array, or a
-    C-order (c, r) one). Keep ``buffer`` alive while ``evaluate`` is used. An array that is
+    C-order (c, r) one). Keep ``buffer`` and the arrays alive while ``evaluate`` is used: CasADi
+    keeps their addresses, not references to them. An array that is
     not contiguous float64 raises ``ValueError``: binding it would give CasADi a copy."""
     buffer, evaluate = f.buffer()
     for setter, arrays in ((buffer.set_arg, inputs), (buffer.set_res, outputs)):

@@ -45,7 +45,13 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_library", "compile_seconds", "count_compile_seconds", "folder", "jit", "kept_library"]
+__all__ = ["NATIVE", "compile_library", "compile_seconds", "count_compile_seconds", "folder", "jit", "kept_library"]
+
+#: The flag sets for numerical code that must keep IEEE arithmetic: optimised for this CPU, but
+#: with no contraction into fused multiply-adds (which ``-march=native`` would allow), so that
+#: the numbers are -O2's to the bit; -O2 alone where the compiler refuses ``-march=native``.
+#: No ``-ffast-math``: a failed solve must show as NaN or infinity.
+NATIVE = ({"compiler_flags": ["-O3", "-march=native", "-ffp-contract=off"]}, {"compiler_flags": ["-O2"]})
 
 _FOLDER: dict[int, str] = {}     # pid -> this process's folder (a forked child makes its own)
 _SECONDS = [0.0]                 # the time spent in jit() by this process, attempts that failed included

@@ -37,7 +37,7 @@ import numpy as np
 
 from softctl._buffers import bind
 from softctl._checks import as_vector, symmetric_matrix
-from softctl._jit import jit
+from softctl._jit import NATIVE, jit
 from softctl.models.plant import DiscreteModel, _inlined
 from softctl.solvers.shooting import defects
 
@@ -111,7 +111,7 @@ def _ekf_function(model: DiscreteModel, disturbance: bool, compiled: bool) -> ca
     check = ca.sum1(z_new) + ca.sum1(ca.sum2(P_new)) + ca.if_else(measured, nis, 0)
     step = ca.Function("ekf_step", [z, P, a, y, p, Q, R, flags], [z_new, P_new, e, S, nis, check])
     if compiled:
-        step = jit(step, ({"compiler_flags": ["-O2"]},), "the EKF's step", stacklevel=4)
+        step = jit(step, NATIVE, "the EKF's step", stacklevel=4)
     _FUNCTIONS[key] = step
     return step
 

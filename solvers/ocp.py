@@ -52,7 +52,7 @@ import numpy as np
 
 from .._buffers import bind
 from .._checks import symmetric_matrix
-from .._jit import jit
+from .._jit import NATIVE, jit
 from .qp import ParametricQP
 from .shooting import defects
 
@@ -322,7 +322,13 @@ class OCPSolver:
         one made by :meth:`OCP.parameter`."""
         ocp = self.ocp
         for name, value in values.items():
-            if name == "p":
+            target = self._extra.get(name)
+            if target is not None:         # the common case, each sample: checked in Python floats
+                given = np.asarray(value, float).ravel()
+                if given.size not in (1, target.size) or not math.isfinite(sum(given.tolist())):
+                    raise ValueError(f"parameter {name} must be {target.size} finite number(s), got {value}")
+                target[:] = given
+            elif name == "p":
                 p = np.asarray(value, float).ravel()
                 if p.shape != self._p.shape or not np.isfinite(p).all():
                     raise ValueError(f"p must be {self._p.size} finite numbers")
@@ -332,12 +338,6 @@ class OCPSolver:
                 if not np.isfinite(v):
                     raise ValueError(f"parameter {name} must be finite, got {value}")
                 self._p[ocp.parameter_names.index(name)] = v
-            elif name in self._extra:
-                target = self._extra[name]
-                given = np.asarray(value, float)
-                if given.size not in (1, target.size) or not math.isfinite(float(given.sum())):
-                    raise ValueError(f"parameter {name} must be {target.size} finite number(s), got {value}")
-                target[:] = given.ravel()
             else:
                 raise KeyError(f"unknown parameter {name!r}; the OCP has {ocp.parameter_names + list(self._extra)}")
 
@@ -379,12 +379,14 @@ class OCPSolver:
         if x0.shape != (ocp.nx,) or u_prev.shape != (ocp.nu,):
             raise ValueError(f"x0 must be ({ocp.nx},) and u_prev ({ocp.nu},); got {x0.shape}, {u_prev.shape}")
         ref = np.asarray(reference, float)
-        if ref.shape == (ocp.ny,) or (ref.ndim == 0 and ocp.ny == 1):
-            ref = np.tile(ref.reshape(1, ocp.ny), (self.N + 1, 1))
         if ref.shape != (self.N + 1, ocp.ny):
-            raise ValueError(f"reference must be ({self.N + 1}, {ocp.ny}) or ({ocp.ny},), got {ref.shape}")
-        # a sum is finite if every entry is, short of an overflow that the check then refuses too
-        if not math.isfinite(float(x0.sum()) + float(u_prev.sum()) + float(ref.sum())):
+            if ref.shape == (ocp.ny,) or (ref.ndim == 0 and ocp.ny == 1):
+                ref = np.tile(ref.reshape(1, ocp.ny), (self.N + 1, 1))
+            else:
+                raise ValueError(f"reference must be ({self.N + 1}, {ocp.ny}) or ({ocp.ny},), got {ref.shape}")
+        # a sum is finite if every entry is, short of an overflow that the check then refuses
+        # too; Python's sum of these few floats costs a fraction of three numpy reductions
+        if not math.isfinite(sum(x0.tolist()) + sum(u_prev.tolist()) + sum(ref.ravel().tolist())):
             raise ValueError("x0, u_prev and reference must be finite")
         return x0, u_prev, ref
 
@@ -400,8 +402,8 @@ class OCPSolver:
             self._U[:] = np.clip(u_prev, lo, hi)[:, None]
             self._guessed = True
             return
-        self._X[:, :-1] = self._X[:, 1:].copy()
-        self._U[:, :-1] = self._U[:, 1:].copy()
+        self._X[:, :-1] = self._X[:, 1:]        # overlapping: numpy copies through a buffer
+        self._U[:, :-1] = self._U[:, 1:]
 
     def _answer(self, ok: bool, status: str, iterations: int, start: float, qp_time: float = 0.0) -> OCPSolution:
         self.n_solves += 1
@@ -560,6 +562,13 @@ class GaussNewtonSQP(OCPSolver):
         self._n_x, self._n_u = nx * (N + 1), nu * N
         t = self.qp.theta
         self.views = {k: t[sl] for k, sl in self.slices.items()}
+        # the named parameters live in theta itself: set() writes them where the QP reads them
+        offset = 0
+        for name, value in self._extra.items():
+            view = self.views["e"][offset: offset + value.size]
+            view[:] = value
+            self._extra[name] = view
+            offset += value.size
         if condensed:          # the states of a step in the actions, through bound buffers
             self._du, self._dx = np.zeros(self._n_u), np.zeros(self._n_x)
             self._states_buffer, self._states_evaluate = bind(self._states, (t, self._du), (self._dx,))
@@ -580,15 +589,18 @@ class GaussNewtonSQP(OCPSolver):
         Xs, Us, P = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N), ca.MX.sym("p", npar)
         lin = stage_lin.map(N)(Xs, Us, ca.repmat(P, 1, N))
         # dense: a bound output buffer holds the nonzeros alone, and a Jacobian has structural zeros
-        linearise = ca.Function("ocp_linearise", [Xs, Us, P], [ca.densify(ca.vec(m)) for m in lin])
+        outputs = [ca.densify(ca.vec(m)) for m in lin]
+        # and their sum: finite if every entry is (one float to test, not 10 x (nx + nx^2 + nx nu))
+        outputs.append(ca.sum1(ca.vertcat(*outputs)))
+        linearise = ca.Function("ocp_linearise", [Xs, Us, P], outputs)
         if compiled:
-            linearise = jit(linearise, ({"compiler_flags": ["-O2"]},), "the OCP's linearisation", stacklevel=4)
+            linearise = jit(linearise, NATIVE, "the OCP's linearisation", stacklevel=4)
         self._linearise = linearise
         t = self.qp.theta
-        self._linearised = t[self.slices["Fk"].start: self.slices["Bk"].stop]
+        self._lin_sum = np.zeros(1)
         self._lin_buffer, self._lin_evaluate = bind(
             linearise, (t[self.slices["X"]][: nx * N], self.views["U"], self.views["p"]),
-            (self.views["Fk"], self.views["Ak"], self.views["Bk"]))
+            (self.views["Fk"], self.views["Ak"], self.views["Bk"], self._lin_sum))
 
     def solve(self, x0, u_prev, reference, **parameters) -> OCPSolution:
         """One RTI step (or, iterating, the SQP to convergence) from the shifted last solution."""
@@ -599,8 +611,6 @@ class GaussNewtonSQP(OCPSolver):
         v["u_prev"][:] = u_prev
         v["ref"][:] = ref.ravel()              # row after row: (ny, N + 1) column-major
         v["p"][:] = self._p
-        if v["e"].size:
-            v["e"][:] = np.concatenate([val for val in self._extra.values()])
         qp_time, status, ok, steps = 0.0, "", False, 0
         while steps < (self.max_iter if self.iterate else 1):
             steps += 1
@@ -608,7 +618,7 @@ class GaussNewtonSQP(OCPSolver):
             v["U"][:] = self._U.ravel(order="F")
             if not self.symbolic:
                 self._lin_evaluate()
-            if not self.symbolic and not math.isfinite(float(self._linearised.sum())):   # Fk, Ak, Bk
+            if not self.symbolic and not math.isfinite(self._lin_sum[0]):   # Fk, Ak, Bk
                 ok, status = False, "the model's step is not finite along the trajectory"
                 break
             solution = self.qp.solve(self.qp.theta)

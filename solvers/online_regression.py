@@ -50,7 +50,7 @@ from scipy.linalg.blas import dger
 from scipy.linalg.lapack import dposv
 
 from .._buffers import bind
-from .._jit import jit
+from .._jit import NATIVE, jit
 
 __all__ = ["OnlineLinearRegression", "UPDATE_RULES"]
 
@@ -297,11 +297,9 @@ def _lm_window_function(w: int, p: int, m: int) -> ca.Function | None:
     # numpy's path: step *= radius / length, then W += step (the same operations, in that order)
     W_new = W + ca.if_else(clipped, step * (par[2] / length), step)
     f = ca.Function("lm_window", [PhiT, YT, W, par], [W_new, ca.vertcat(length, clipped)])
-    # no -ffast-math: IEEE arithmetic, so that a failed solve shows as NaN or infinity. For the
-    # CPU: 4.3 -> 3.5 us a call at MPC's 2-D size (-O2 where the compiler refuses -march=native);
-    # no contraction into FMAs, which -march=native would allow: the same numbers as -O2 (with
-    # contraction MPC's finger MAE moved by 2e-5 of itself, its closed loop amplifying the ulps)
-    compiled = jit(f, ({"compiler_flags": ["-O3", "-march=native", "-ffp-contract=off"]}, {"compiler_flags": ["-O2"]}),
+    # NATIVE: the same numbers as -O2 (with FMA contraction MPC's finger MAE moved by 2e-5 of
+    # itself, its closed loop amplifying the ulps)
+    compiled = jit(f, NATIVE,
                    "the LM window step", stacklevel=6, instead="stays in numpy (slower)")
     return compiled if compiled is not f else None
 

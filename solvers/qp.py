@@ -62,7 +62,7 @@ import numpy as np
 import scipy.sparse as sparse
 
 from .._buffers import bind
-from .._jit import jit
+from .._jit import NATIVE, jit
 from .._optional import require
 
 __all__ = ["ParametricQP", "QPSolution", "QP_BACKENDS"]
@@ -488,7 +488,7 @@ def _compiled(f: ca.Function) -> ca.Function:
         return f
     key = hashlib.sha256(f.serialize().encode()).hexdigest()
     if key not in _COMPILED:
-        _COMPILED[key] = jit(f, ({"compiler_flags": ["-O2"]},), "the QP's data function", stacklevel=5)
+        _COMPILED[key] = jit(f, NATIVE, "the QP's data function", stacklevel=5)
     return _COMPILED[key]
 
 

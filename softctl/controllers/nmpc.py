@@ -216,7 +216,7 @@ class NMPC:
         ref = self._ref
         write_preview(ref[1:], self._reference, self._t, sd_next)
         ref[0] = sd_next
-        if not math.isfinite(float(ref.sum())):
+        if not math.isfinite(sum(ref.ravel().tolist())):      # Python's sum: a third of numpy's here
             raise ValueError(f"the reference function gave non-finite targets at step {self._t}")
         return ref
 
