@@ -126,12 +126,14 @@ def radau_newton(model, dt: float, newton_steps: int = 3) -> tuple[ca.Function, 
     rk, Jk, D = residual(wk, xs, as_, ps)
     # F alone takes the last step by itself; the linearisation solves for the step and
     # dw/d(x, a) together, by one factorisation
+    # cse: the Newton steps repeat the model's subexpressions, which CasADi does not merge
+    # unless asked (a third fewer instructions on the finger)
     F = ca.Function("F", [xs, as_, ps], [xs + dt * ca.mtimes(last, wk - solve(Jk, rk))],
-                    ["x", "a", "p"], ["x_next"])
+                    ["x", "a", "p"], ["x_next"], {"cse": True})
     solved = solve(Jk, ca.horzcat(rk, D))
     x_next = xs + dt * ca.mtimes(last, wk - solved[:, 0])
     J = ca.horzcat(ca.DM.eye(nx), ca.DM.zeros(nx, na)) - dt * ca.mtimes(last, solved[:, 1:])
     linearisation = ca.Function("linearisation", [xs, as_, ps],
                                 [x_next, ca.densify(J[:, :nx]), ca.densify(J[:, nx:])],
-                                ["x", "a", "p"], ["x_next", "A", "B"])
+                                ["x", "a", "p"], ["x_next", "A", "B"], {"cse": True})
     return F, linearisation
