@@ -105,7 +105,7 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
                   tuple(plant.params.items()) if hasattr(plant, "params") else None, plant.dt)
     key = (source, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
-        from softctl import cache
+        from softctl.controllers import rnn_cache as cache
         dataset = data()
         head = dataset.head(n_samples) if 0 < n_samples <= len(dataset) else None
         disk = None if head is None else cache.network_key(head.s, head.a, n_samples, seed, options)

@@ -359,7 +359,7 @@ def _network_start(ds, da, layers):
 
 
 def test_the_trainer_is_checked_and_falls_back_to_torch_without_jax(finger_data, monkeypatch):
-    from softctl import cache
+    from softctl.controllers import rnn_cache as cache
     from softctl.controllers import rnn_training
     with pytest.raises(ValueError, match="trainer must be one of"):
         rnn_training.resolve_trainer("tensorflow")

@@ -1,11 +1,12 @@
-"""softctl.cache: trained networks kept on disk by everything that determines them."""
+"""softctl.controllers.rnn_cache: trained networks kept on disk by everything that determines them."""
 
 import json
 
 import numpy as np
 import pytest
 
-from softctl import cache, experiment
+from softctl import experiment
+from softctl.controllers import rnn_cache as cache
 from softctl.models import PseudoRigidFinger
 
 
