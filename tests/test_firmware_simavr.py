@@ -64,11 +64,16 @@ def test_the_firmware_rejects_a_bad_frame_and_counts_it(board_path):
 def test_the_firmware_watchdog_and_vent(board_path):
     board = ValveBoard(board_path, reset_wait=0.1, timeout=0.2)
     board.send([0.7, 0, 0.3, 0])
-    # no command for longer than 250 ms of the board's time: simavr may run slower
-    # than real time on a loaded machine, so wait well past it
-    time.sleep(1.5)
-    status = board.status()
-    assert status.watchdog_vented and np.all(status.setpoints == 0)
+    # no command for longer than 250 ms of the board's time. simavr may run slower than real
+    # time on a loaded machine (once, while the suite compiled beside it, 1.5 s of wall time
+    # were not 250 ms of the board's), and any frame, a status request too, restarts the
+    # board's count: so each try waits a longer silence than the last, 1.5 s to 12 s
+    for silence in (1.5, 3.0, 6.0, 12.0):
+        time.sleep(silence)
+        status = board.status()
+        if status.watchdog_vented:
+            break
+    assert status.watchdog_vented and np.all(status.setpoints == 0), status
     board.send([0.2, 0, 0, 0])
     status = board.vent()
     assert status.vented and np.all(status.setpoints == 0)

@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from .report import markdown_row
+
 __all__ = ["check_claims", "write_claims"]
 
 
@@ -88,6 +90,6 @@ def write_claims(out) -> list[Path]:
     lines = ["| source | the paper's claim | ours | agrees |", "|---|---|---|---|"]
     for c in claims:
         agree = "–" if c["agrees"] is None else ("yes" if c["agrees"] else "no")
-        lines.append(f"| {c['source']} | {c['claim']} | {c['ours']} | {agree} |")
+        lines.append(markdown_row([c["source"], c["claim"], c["ours"], agree]))
     (out / "claims.md").write_text("\n".join(lines) + "\n")
     return [out / "claims.json", out / "claims.md"]

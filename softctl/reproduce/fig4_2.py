@@ -24,6 +24,8 @@ from scipy.stats import spearmanr
 
 from softctl.sweep import Case, run_sweep
 
+from .report import markdown_row
+
 # the paper's six: a sweep builds its controllers on the default plant, where NMPC would plan on
 # the wrong parameters at every swept value (a study of model mismatch, not the paper's figure)
 from .table4_1 import COLOURS
@@ -104,7 +106,7 @@ def reproduce_fig4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, prese
     for t in trends:
         shown = "–" if t["spearman_rho"] is None else f"{t['spearman_rho']:+.2f}"
         extra = f" (worst {t['worst_mae_mm']:.2f} mm)" if "worst_mae_mm" in t else ""
-        lines.append(f"| {t['claim']}{extra} | {t['matrices']} | {shown} | {'yes' if t['agrees'] else 'no'} |")
+        lines.append(markdown_row([t["claim"] + extra, t["matrices"], shown, "yes" if t["agrees"] else "no"]))
     (out / "fig4.2.md").write_text("\n".join(lines) + "\n")
     figure(curves, adapj, out / "fig4.2.png")
     if progress:

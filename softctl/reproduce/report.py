@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["write_comparison", "markdown_table", "comparison_cells"]
+__all__ = ["write_comparison", "markdown_table", "markdown_row", "comparison_cells"]
 
 
 def write_comparison(out: Path, name: str, rows: list[dict], paper_rows: list[dict],
@@ -54,14 +54,23 @@ def comparison_cells(rows, paper_rows, columns=None) -> list[dict]:
     return [{k: v for k, v in c.items() if k.rsplit(" ", 1)[0] not in empty} for c in table]
 
 
+def markdown_row(cells) -> str:
+    """One row of a Markdown table, each cell's ``|`` escaped (``|A1|`` would split a cell).
+
+    >>> print(markdown_row(["|A1| falls", "yes"]))
+    | \\|A1\\| falls | yes |
+    """
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
 def markdown_table(rows, paper_rows, columns=None) -> str:
     """:func:`comparison_cells` as a Markdown table."""
     table = comparison_cells(rows, paper_rows, columns)
     if not table:
         return ""
     keys = list(table[0])
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(c[k] for k in keys) + " |" for c in table]
+    lines = [markdown_row(keys), "|" + "---|" * len(keys)]
+    lines += [markdown_row(c[k] for k in keys) for c in table]
     return "\n".join(lines) + "\n"
 
 
