@@ -888,7 +888,7 @@ def _parser() -> argparse.ArgumentParser:
     hil_run_parser.add_argument("--tracker", required=True,
                                 help="udp://host:port[?from=ADDR[:PORT]&key_env=NAME&latency_ms=L] or "
                                      "vicon://host/subject; listening beyond loopback needs from= "
-                                     "(see the README's Security section)")
+                                     "(see docs/hil.md, Security)")
     hil_run_parser.add_argument("--controller", default="adapj", choices=sorted(CONTROLLERS),
                                 help="controller")
     hil_run_parser.add_argument("--tuned-for", default=None, choices=sorted(TUNED),

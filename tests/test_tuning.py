@@ -69,7 +69,7 @@ def test_the_fingers_tuning_records_reproduce_their_winners_run(name, preset):
     these by 1e-14 to 4e-7 when the records were run again; a change of behaviour moves them by
     more, and then the records and TUNED are to be run again (`softctl tune --controller all
     --plant finger --preset P`). The manipulator's closed loops carry last-bit changes to
-    percents (README, "Tuning"), so its records are not checked so."""
+    percents (docs/tuning.md), so its records are not checked so."""
     import json
     from pathlib import Path
     reading = "finger" if preset == "default" else "finger_paper"
