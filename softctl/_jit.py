@@ -127,12 +127,30 @@ def options(flags: dict) -> dict:
     root = cache_dir()
     if compiler is not None:
         shell["linker"] = shell["compiler"] = compiler
-        if root is not None and sys.executable:
+        if root is not None and sys.executable and _objects_folder(root / "c" / "objects"):
             front = [sys.executable, "-I", str(Path(__file__).with_name("_object_cache.py")),
                      str(root / "c" / "objects"), _salt(compiler), compiler]
             shell["compiler"] = " ".join(shlex.quote(part) for part in front)
     return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": "softctl_jit",
             "jit_temp_suffix": True, "jit_options": shell}
+
+
+_OBJECTS_REFUSED: set[str] = set()
+
+
+def _objects_folder(objects: Path) -> bool:
+    """Whether ``c/objects/`` is there or can be made. Where it cannot (a file in its place),
+    CasADi compiles without the object cache, and the process says so once: the object cache's
+    script, which runs as the compiler, has no way to warn."""
+    try:
+        objects.mkdir(parents=True, exist_ok=True)
+        return True
+    except OSError as exc:
+        if str(objects) not in _OBJECTS_REFUSED:
+            _OBJECTS_REFUSED.add(str(objects))
+            warnings.warn(f"softctl's cache cannot hold {objects} ({exc.strerror or exc}): CasADi's "
+                          "objects are compiled in each process", RuntimeWarning, stacklevel=4)
+        return False
 
 
 def _salt(compiler: str) -> str:
@@ -245,8 +263,10 @@ def _checksum_file(kept: Path) -> Path:
 
 def _replace(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` whole or not at all (a temporary name, then a rename)."""
+    from softctl.cache import clear_way
     partial = path.with_name(f".{path.name}.{os.getpid()}")
     partial.write_bytes(data)
+    clear_way(path)
     os.replace(partial, path)
 
 

@@ -83,6 +83,7 @@ def main(argv: list[str]) -> int:
             replace(kept + ".sha256", digest.encode())
             partial = f"{kept}.{os.getpid()}"
             shutil.copyfile(call[1], partial)
+            clear_way(kept)
             os.replace(partial, kept)
         except OSError:
             pass
@@ -106,7 +107,15 @@ def replace(path: str, data: bytes) -> None:
     partial = f"{path}.{os.getpid()}"
     with open(partial, "wb") as f:
         f.write(data)
+    clear_way(path)
     os.replace(partial, path)
+
+
+def clear_way(path: str) -> None:
+    """A folder where the entry goes (a damaged cache) would stop the rename: removed, as
+    softctl.cache.clear_way does for the rest (this script imports nothing of softctl's)."""
+    if os.path.isdir(path) and not os.path.islink(path):
+        shutil.rmtree(path)
 
 
 if __name__ == "__main__":

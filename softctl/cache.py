@@ -22,9 +22,10 @@ A leaf module: it imports nothing of softctl's, so that everything that keeps fi
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
-__all__ = ["cache_dir"]
+__all__ = ["cache_dir", "clear_way"]
 
 
 def cache_dir() -> Path | None:
@@ -34,3 +35,12 @@ def cache_dir() -> Path | None:
     root = os.environ.get("SOFTCTL_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "softctl")
     return Path(root)
+
+
+def clear_way(path) -> None:
+    """Remove a folder that stands where the cache entry ``path`` is to be renamed in (a
+    damaged cache: nothing softctl writes is a folder there), so that ``os.replace`` lands and
+    the entry heals; a file or nothing there is left for the rename to replace."""
+    path = Path(path)
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from softctl.cache import cache_dir
+from softctl.cache import cache_dir, clear_way
 
 from .rnn_training import resolve_trainer
 
@@ -104,9 +104,11 @@ def _store(folder: Path, key: str, exported: dict) -> None:
     tmp_weights = folder / f".rnn-{key}.{os.getpid()}.npz"
     arrays: dict[str, Any] = {name: np.asarray(v) for name, v in state.items()}
     np.savez(tmp_weights, **arrays)
+    clear_way(folder / f"rnn-{key}.npz")
     os.replace(tmp_weights, folder / f"rnn-{key}.npz")
     tmp_meta = folder / f".rnn-{key}.{os.getpid()}.json"
     tmp_meta.write_text(json.dumps(meta))
+    clear_way(folder / f"rnn-{key}.json")
     os.replace(tmp_meta, folder / f"rnn-{key}.json")
 
 

@@ -42,6 +42,7 @@ import functools
 import importlib.util
 import itertools
 import math
+import shutil
 import time
 import warnings
 from dataclasses import dataclass
@@ -319,8 +320,45 @@ def _use_compilation_cache(jax) -> None:
     folder = cache_dir()
     if folder is None or jax.config.jax_compilation_cache_dir:
         return
-    jax.config.update("jax_compilation_cache_dir", str(folder / "xla"))
+    xla = folder / "xla"
+    try:
+        xla.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:      # a file in its place: JAX would warn at every compile
+        warnings.warn(f"softctl's cache cannot hold {xla} ({exc.strerror or exc}): XLA's programs are "
+                      "compiled in each process", RuntimeWarning, stacklevel=3)
+        return
+    _drop_damaged_entries(xla)
+    jax.config.update("jax_compilation_cache_dir", str(xla))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def _drop_damaged_entries(folder) -> None:
+    """Remove each entry of JAX's cache in ``folder`` that does not decompress (truncated,
+    empty, garbage, a folder in its place). JAX never overwrites an entry (its cache's ``put``
+    keeps what is there), so a damaged one would fail to read, with a warning, and be compiled
+    again in every process for ever; removed, the next compile writes it whole. The check is
+    JAX's own decompression (a private function: where it has gone, nothing is checked), a
+    millisecond an entry."""
+    try:
+        from jax._src.compilation_cache import decompress_executable
+    except ImportError:
+        return
+    if not folder.is_dir():
+        return
+    for entry in folder.glob("*-cache"):
+        try:
+            if entry.is_file() and len(decompress_executable(entry.read_bytes())) > 8:  # time + program
+                continue
+        except Exception:       # whatever the decompressor raises on a damaged stream
+            pass
+        try:
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+            entry.with_name(entry.name[: -len("-cache")] + "-atime").unlink(missing_ok=True)
+        except OSError:         # a read-only folder: JAX reads it as it is, and warns
+            pass
 
 
 class _Compiled:
