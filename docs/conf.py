@@ -23,6 +23,7 @@ extensions = [
     "sphinx.ext.napoleon",       # numpy-style docstrings (Parameters, Returns, Notes)
     "sphinx.ext.viewcode",
     "myst_parser",               # the guides are Markdown, shared with the README
+    "sphinxarg.ext",             # docs/cli.md: the command line's reference, from its argparse parser
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 exclude_patterns = ["_build", "tuning/**"]
@@ -54,3 +55,4 @@ def _defaults_page() -> None:
 
 
 _defaults_page()
+smartquotes_action = "qe"           # "--task" in the CLI reference stays two hyphens, not a dash

@@ -648,7 +648,16 @@ def _cmd_replay(args) -> int:
 
 
 
-class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+class _ExampleHelp(argparse.HelpFormatter):
+    """argparse's help, but an epilog that starts ``example:`` is printed as written."""
+
+    def _fill_text(self, text, width, indent):
+        if text.startswith("example:"):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+class _DefaultsHelp(_ExampleHelp, argparse.ArgumentDefaultsHelpFormatter):
     """Each option's default beside its help, unless the help already says it or there is none
     to say (a default of None means "decided at run time", which the help explains)."""
 
@@ -657,6 +666,43 @@ class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
         if action.default is None or "default" in text:
             return text
         return super()._get_help_string(action)
+
+
+# The last line of each command's --help: one command to copy (tests/test_cli.py parses each, and
+# docs/cli.md shows them through the parser itself, so neither can drift from the options).
+EXAMPLES = {
+    "run": "softctl run --plant pneumatic --controller mpc --out runs/mpc",
+    "fit": "softctl fit --controller adapj --data rig.csv --s-columns x,y --a-columns a_h,a_v "
+           "--time-column t --action-scale 50 --save runs/adapj.json",
+    "identify": "softctl identify --data rig.csv --s-columns x,y --a-columns a_h,a_v --time-column t "
+                "--action-scale 50 --orders 1:3 --out runs/identify",
+    "calibrate": "softctl calibrate --plant pneumatic --data rig.csv --s-columns x,y --a-columns a_h,a_v "
+                 "--time-column t --action-scale 50 --out runs/calibrate",
+    "validate": "softctl validate --plant-params runs/calibrate/calibration.json --run runs/rig/log.jsonl "
+                "--controller-file runs/adapj.json --seeds 5 --out runs/validate",
+    "reproduce": "softctl reproduce table4.1 --out runs/table4.1",
+    "analyze": "softctl analyze runs/demo --out runs/analysis",
+    "hil": "softctl hil emulate --serial pty --tracker udp://127.0.0.1:9000",
+    "hil emulate": "softctl hil emulate --serial pty --tracker udp://127.0.0.1:9000",
+    "hil run": "softctl hil run --serial /dev/ttyACM0 --tracker udp://127.0.0.1:9000 --controller adapj "
+               "--task spiral --rate 10 --out runs/rig",
+    "replay": "softctl replay runs/rig/log.jsonl",
+    "sweep": "softctl sweep examples/sweep_finger.toml --out runs/sweep",
+    "tune": "softctl tune --controller all --out runs/tuning",
+}
+
+
+def _with_examples(parser: argparse.ArgumentParser, path: str = "") -> argparse.ArgumentParser:
+    """Each subcommand's epilog: its line of ``EXAMPLES``, kept as written (not reflowed)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                command = f"{path} {name}".strip()
+                sub.epilog = f"example:\n  {EXAMPLES[command]}"
+                if not issubclass(sub.formatter_class, _ExampleHelp):
+                    sub.formatter_class = _ExampleHelp
+                _with_examples(sub, command)
+    return parser
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -978,7 +1024,7 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--no-cache", action="store_true",
                           help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     tune.set_defaults(handler=_cmd_tune)
-    return parser
+    return _with_examples(parser)
 
 
 # Paths a command reads: the argument's name -> what it must be.

@@ -79,3 +79,29 @@ def test_every_option_of_every_command_says_what_it_is():
     walk(cli._parser(), "softctl")
     assert not missing, missing
     assert not none_default, none_default
+
+
+def _subcommands(parser, path=()):
+    import argparse
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*path, name), sub
+                yield from _subcommands(sub, (*path, name))
+
+
+def test_every_commands_help_ends_with_an_example_that_parses():
+    """Issue 37: each subcommand's --help ends with one example line, and that line is a
+    command its own parser accepts (so an option renamed breaks this test, not a reader)."""
+    import shlex
+
+    from softctl.cli import _parser
+    commands = list(_subcommands(_parser()))
+    assert {" ".join(c) for c, _ in commands} >= {"run", "fit", "calibrate", "validate", "hil run", "tune"}
+    for command, sub in commands:
+        lines = [line for line in sub.format_help().splitlines() if line.strip()]
+        assert lines[-2] == "example:", (command, lines[-3:])
+        example = shlex.split(lines[-1])
+        assert example[: 1 + len(command)] == ["softctl", *command], (command, lines[-1])
+        args = _parser().parse_args(example[1:])          # exits (SystemExit) on an unknown option
+        assert args.command == command[0]

@@ -22,6 +22,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from softctl._markdown import markdown_row
+
 __all__ = ["ADAPJ_DEFAULTS", "JACOBIAN_DEFAULTS", "MPC_DEFAULTS", "RNN_DEFAULTS", "IFC_DEFAULTS",
            "sources", "table"]
 
@@ -113,5 +115,5 @@ def table() -> str:
     rows = ["| controller | option | default | source |", "|---|---|---|---|"]
     for name, defaults in (("adapj", ADAPJ_DEFAULTS), ("jacobian", JACOBIAN_DEFAULTS),
                            ("mpc", MPC_DEFAULTS), ("rnn", RNN_DEFAULTS), ("ifc", IFC_DEFAULTS)):
-        rows += [f"| {name} | `{k}` | `{v!r}` | {s} |" for k, (v, s) in sources(defaults).items()]
+        rows += [markdown_row([name, f"`{k}`", f"`{v!r}`", s]) for k, (v, s) in sources(defaults).items()]
     return "\n".join(rows)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .report import markdown_row
+from softctl._markdown import markdown_row
 
 __all__ = ["check_claims", "write_claims"]
 

@@ -22,9 +22,8 @@ from typing import Any
 import numpy as np
 from scipy.stats import spearmanr
 
+from softctl._markdown import markdown_row
 from softctl.sweep import Case, run_sweep
-
-from .report import markdown_row
 
 # the paper's six: a sweep builds its controllers on the default plant, where NMPC would plan on
 # the wrong parameters at every swept value (a study of model mismatch, not the paper's figure)

@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["write_comparison", "markdown_table", "markdown_row", "comparison_cells"]
+from softctl._markdown import markdown_row
+
+__all__ = ["write_comparison", "markdown_table", "comparison_cells"]
 
 
 def write_comparison(out: Path, name: str, rows: list[dict], paper_rows: list[dict],
@@ -52,15 +54,6 @@ def comparison_cells(rows, paper_rows, columns=None) -> list[dict]:
     empty = {h for h, _ in columns
              if all(c[f"{h} ours"] == c[f"{h} paper"] == "–" for c in table)}   # a pair, both sides
     return [{k: v for k, v in c.items() if k.rsplit(" ", 1)[0] not in empty} for c in table]
-
-
-def markdown_row(cells) -> str:
-    """One row of a Markdown table, each cell's ``|`` escaped (``|A1|`` would split a cell).
-
-    >>> print(markdown_row(["|A1| falls", "yes"]))
-    | \\|A1\\| falls | yes |
-    """
-    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
 
 
 def markdown_table(rows, paper_rows, columns=None) -> str:
