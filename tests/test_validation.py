@@ -252,3 +252,32 @@ def test_cli_refusals_named_in_issue_35(tmp_path):
     done = subprocess.run(cli + ["analyze", "--data", str(tmp_path / "flat.npz"), "--out", str(tmp_path / "a")],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 1 and "nothing could be identified" in done.stderr, (done.returncode, done.stderr)
+
+
+def test_an_existing_out_that_cannot_be_written_is_refused_before_the_work():
+    """Issue 35, defect 10: a read-only ``--out`` that exists was found only after the run. Root
+    writes through a read-only folder (and CI runs as root), so the command runs as user nobody,
+    in a folder of root's that nobody may read but not write."""
+    import os
+    import shutil
+    import tempfile
+    from pathlib import Path
+    root = Path(tempfile.mkdtemp(prefix="softctl-readonly-out-"))
+    try:
+        root.chmod(0o755)
+        out = root / "out"
+        out.mkdir()
+        out.chmod(0o555)
+        prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"] if os.geteuid() == 0 else []
+        if not prefix and os.access(out, os.W_OK):
+            pytest.skip("this user writes through a read-only folder")
+        env = {**os.environ, "HOME": str(root), "SOFTCTL_NO_CACHE": "1"}
+        done = subprocess.run([*prefix, sys.executable, "-m", "softctl.cli", "run", "--plant", "pneumatic",
+                               "--controller", "mpc", "--out", str(out), "--no-progress"],
+                              capture_output=True, text=True, timeout=300, env=env)
+        assert done.returncode == 2, (done.returncode, done.stderr)
+        assert f"--out {out}: cannot be written" in done.stderr and "Traceback" not in done.stderr, done.stderr
+        assert "MAE" not in done.stdout, done.stdout          # refused before the work, not after it
+        assert list(out.iterdir()) == []
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
