@@ -258,14 +258,20 @@ def _step_info(system, T):
 
     A channel whose step settles at (numerically) zero, such as an
     off-diagonal one of a decoupled loop, has no rise time: ``None`` there
-    (python-control 0.10 raises on it).
+    (python-control 0.10 raises on it). So is a stable channel too slow to
+    reach 90 % of its final value within ``T`` (a pole at 0.999 over 10
+    steps; python-control 0.10 raises IndexError): ``None``, not a crash of
+    the whole analysis (seen on a live rig run's identified loop).
     """
     def one(i, j):
         sub = ct.ss(system.A, system.B[:, j:j + 1], system.C[i:i + 1], system.D[i:i + 1, j:j + 1],
                     system.dt)
         if abs(ct.dcgain(sub)) < 1e-9:
             return None
-        return ct.step_info(sub, T)
+        try:
+            return ct.step_info(sub, T)
+        except IndexError:          # no sample past the rise threshold within T
+            return None
 
     if system.ninputs == system.noutputs == 1:
         return one(0, 0)

@@ -134,3 +134,16 @@ def test_exported_functions_save_load_and_generate(tmp_path):
     cg.add(step)
     cg.generate(str(tmp_path) + "/")
     assert (tmp_path / "finger_step.c").stat().st_size > 1000
+
+
+def test_a_channel_too_slow_to_rise_within_the_horizon_has_no_step_info_not_a_crash():
+    """A live rig run's identified loop had a stable channel that had not reached 90 % of its
+    final value at the horizon's end: python-control's step_info raised IndexError, and
+    ``softctl analyze`` failed. The channel has no step info (None); the others keep theirs."""
+    T = np.arange(10) * 0.1
+    slow = ct.ss([[0.999]], [[1.0]], [[1.0]], [[0.0]], 0.1)
+    assert analysis._step_info(slow, T) is None
+    both = ct.ss(np.diag([0.999, 0.5]), np.eye(2), np.eye(2), np.zeros((2, 2)), 0.1)
+    info = analysis._step_info(both, T)
+    assert info[0][0] is None and info[0][1] is None and info[1][0] is None
+    assert info[1][1]["SteadyStateValue"] == pytest.approx(2.0, rel=1e-3)
