@@ -22,10 +22,10 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.napoleon",       # numpy-style docstrings (Parameters, Returns, Notes)
     "sphinx.ext.viewcode",
-    "myst_parser",               # the guides are Markdown, shared with the README
+    "myst_nb",                   # the guides are Markdown (MyST), the tutorials notebooks it executes
     "sphinxarg.ext",             # docs/cli.md: the command line's reference, from its argparse parser
 ]
-source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+source_suffix = {".rst": "restructuredtext", ".md": "myst-nb"}   # myst-nb: pages and notebooks
 exclude_patterns = ["_build", "tuning/**"]
 myst_enable_extensions = ["colon_fence"]
 myst_heading_anchors = 3
@@ -55,4 +55,9 @@ def _defaults_page() -> None:
 
 
 _defaults_page()
+# The tutorials (docs/tutorials/*.md, MyST notebooks) run at every build; one that raises fails it.
+nb_execution_mode = "auto"
+nb_execution_raise_on_error = True
+nb_execution_timeout = 600
+nb_execution_show_tb = True
 smartquotes_action = "qe"           # "--task" in the CLI reference stays two hyphens, not a dash

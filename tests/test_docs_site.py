@@ -111,7 +111,7 @@ def test_the_landing_page_is_the_front_page_and_every_page_is_built(site):
     index = (site / "index.html").read_text()
     assert "Set-up: two commands" in index and "I want to" in index
     for page in ("install", "guide", "models", "model_based", "twins", "tuning", "hil", "cli",
-                 "performance", "reproductions/index", "reproductions/fig4_2"):
+                 "performance", "reproductions/index", "reproductions/fig4_2", "tutorials/index"):
         assert (site / f"{page}.html").is_file(), page
     cli = (site / "cli.html").read_text()
     assert "softctl run --plant pneumatic --controller mpc" in cli and "--babble-kind" in cli
@@ -127,3 +127,19 @@ def test_every_table_on_every_page_has_its_headers_cells_in_each_row(site):
                 bad.append(f"{page.relative_to(site)} table {k}: cells per row {rows}")
     assert checked > 20, checked           # the reproductions' and performance's tables among them
     assert not bad, "\n".join(bad)
+
+
+def test_every_tutorial_ran_and_its_figures_are_in_the_page(site):
+    """The tutorials are executed by the build (myst-nb): each page has the outputs of its
+    cells and at least one figure, an image file that the build wrote."""
+    tutorials = sorted(p.stem for p in (DOCS / "tutorials").glob("*.md") if p.stem != "index")
+    assert {"first_run", "own_controller", "analysis"} <= set(tutorials)
+    for name in tutorials:
+        html = (site / "tutorials" / f"{name}.html").read_text()
+        images = re.findall(r'<img[^>]+src="([^"]+)"', html)
+        assert images, f"{name}: no figure"
+        for src in images:
+            assert (site / "tutorials" / src).resolve().is_file(), (name, src)
+        assert "cell_output" in html, f"{name}: no cell outputs (not executed?)"
+    first = (site / "tutorials" / "first_run.html").read_text()
+    assert re.search(r"MAE \d+\.\d+ mm", first), "the first run's MAE is not on its page"
