@@ -1,12 +1,12 @@
 """The cache fuzz of issue 35: every kind of kept file, damaged every way, costs the run nothing
 but time, and the run heals it.
 
-The kinds (``softctl.cache``): ``c/*.so`` (the RNN's control step, MPC's LM step and QP data,
-OSQP's solver), ``c/objects/*.o`` (the plant's step), ``xla/*`` (the JAX trainer's programs) and
-the trained networks (``rnn-*.npz`` / ``.json``). The damages: truncated, garbage, empty, the
+The kinds (``softctl.cache``): ``c/*.so`` (here the RNN's control step: every library in ``c/``
+is kept by the same ``softctl._jit.kept_library``), ``c/objects/*.o`` (the plant's step),
+``xla/*`` (the JAX trainer's programs) and the trained networks (``rnn-*.npz`` / ``.json``). The damages: truncated, garbage, empty, the
 wrong type (a folder where a file was), a read-only folder, the kind's folder being a file, and
-the cache folder itself being one. One run of the RNN and MPC on the finger keeps files of each
-kind; the clean run gives the MAEs every other run must give again. Each case damages every kind
+the cache folder itself being one. One RNN on the finger (300 samples, 3 epochs: a poor network, but
+the same one every time) keeps files of each kind; the clean run gives the MAEs every other run must give again. Each case damages every kind
 at once (one process per case, 7 runs, where one per kind and case would be 28), then:
 
 - the next run exits 0 with the clean run's MAEs, no traceback and no signal;
@@ -41,12 +41,12 @@ warnings.simplefilter("always")
 plant = PseudoRigidFinger(noise_std=0.2, seed=0)
 task = softctl.tasks.sine_steps(dt=plant.dt)
 task = softctl.tasks.Task(task.name, task.sd[:101], task.dt)
-out = {}
-for name, options in (("rnn", {"n_samples": 300, "max_epochs": 3}), ("mpc", {})):
-    controller = make_controller(name, plant, seed=0, **options)
-    out[name] = softctl.run(plant, controller, task, seed=0).mae
-print(json.dumps(out))
+controller = make_controller("rnn", plant, seed=0, n_samples=300, max_epochs=3)
+print(json.dumps({"rnn": softctl.run(plant, controller, task, seed=0).mae}))
 """
+
+# one process runs every case: the clean cache is filled once, not once per process
+pytestmark = pytest.mark.same_process("cache fuzz")
 
 DAMAGES = ["truncate", "garbage", "empty", "wrong type", "read-only folder", "folder is a file",
            "cache is a file"]

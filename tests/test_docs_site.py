@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
+# one process builds the site once for every test here (a module fixture is per process)
+pytestmark = pytest.mark.same_process("docs site")
 
 
 class Tables(HTMLParser):
