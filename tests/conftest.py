@@ -45,11 +45,6 @@ def pytest_xdist_auto_num_workers(config):
 
 
 _BESIDE_REALTIME = False        # this process is one of several, and one of them runs realtime tests
-# The realtime process's share of the other tests, which it runs after its live tests: dealt in
-# turn, TAIL[0] to each other process for every TAIL[1] to it. (2, 1) with 2 other processes:
-# 2 in 5 to each of them, 1 in 5 to the realtime process (the whole suite: 11.2 min on
-# 2026-12-22, against 13.1 with (1, 1): docs/performance.md).
-TAIL = (2, 1)
 
 
 @pytest.hookimpl(trylast=True)  # after -k and -m have deselected
@@ -57,22 +52,17 @@ def pytest_collection_modifyitems(config, items):
     global _BESIDE_REALTIME
     others = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) - 1
     realtime = [item.get_closest_marker("realtime") is not None for item in items]
-    _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
+    _BESIDE_REALTIME = (_WORKER and others > 0 and any(realtime) and not all(realtime)
+                        and config.getvalue("dist") == "loadgroup")   # groups mean nothing to load/worksteal
     if _BESIDE_REALTIME:        # one group a process (--dist loadgroup)
-        # the realtime process takes a share of the rest (TAIL) after its live tests, which end
-        # minutes before the others' work does; same_process tests stay on the other processes
-        rest = itertools.cycle([f"other-{k}" for k in range(others)] * TAIL[0] + ["realtime"] * TAIL[1])
-        others_only = itertools.cycle(f"other-{k}" for k in range(others))
+        # (Giving the realtime process a share of the rest after its live tests was tried on
+        # 2026-12-22: 13.1-13.6 min for the suite against 11.4 without: docs/performance.md.)
+        rest = itertools.cycle(f"other-{k}" for k in range(others))
         pinned: dict = {}       # same_process(name) -> its process: round-robin put such tests side
         for item, live in zip(items, realtime):   # by side, each compiling what the other did
             shared = item.get_closest_marker("same_process")
-            group = "realtime" if live else pinned.setdefault(shared.args[0], next(others_only)) if shared \
-                else next(rest)
+            group = "realtime" if live else pinned.setdefault(shared.args[0], next(rest)) if shared else next(rest)
             item.add_marker(pytest.mark.xdist_group(group))
-        # a process runs its group in this order: the live tests first, at normal priority, its
-        # share of the rest after them (the first of which steps the process aside)
-        order = {id(item): 0 if live else 1 for item, live in zip(items, realtime)}
-        items.sort(key=lambda item: order[id(item)])
 
 
 _STEPPED_ASIDE = False

@@ -11,7 +11,9 @@ at once (one process per case, 7 runs, where one per kind and case would be 28),
 
 - the next run exits 0 with the clean run's MAEs, no traceback and no signal;
 - each damaged entry is whole after it (its checksum matches, the network loads, XLA's entry
-  decompresses), or, where the folder could not be written, the run said so.
+  decompresses), or, where a folder could not be written, the run said so: for each kind when
+  its folder is a file, and for ``c/`` and the networks when it is read-only (``c/objects``'
+  writer runs as the compiler and cannot warn, and JAX's cache writes are JAX's own).
 
 Against the code before it (2026-12-22): XLA's damaged entries were never replaced (JAX's cache
 keeps what is there), a folder in an entry's place was never replaced, and a file in place of
@@ -131,13 +133,19 @@ def test_a_damaged_cache_costs_the_next_run_nothing_but_time_and_is_healed(clean
     shutil.copytree(copy, cache)
     damaged: dict[str, list[Path]] = {}
     as_nobody = how == "read-only folder" and os.geteuid() == 0
+    if as_nobody and shutil.which("setpriv") is None:
+        pytest.skip("running as root without setpriv (util-linux) to drop to user nobody")
     try:
         for kind, (folder, entries) in kinds(cache).items():
             if how == "folder is a file":
-                # c/objects and xla/ (c/ as a file would take c/objects with it: the next case)
+                # c/objects and xla/ (c/ as a file would take c/objects with it: the next case);
+                # the network removed, so that the run trains and meets xla/
                 if kind in ("c/objects/*.o", "xla/*"):
                     shutil.rmtree(folder)
                     folder.write_text("a file where softctl's folder was")
+                elif kind == "networks":
+                    for entry in entries:
+                        entry.unlink()
             elif how == "cache is a file":      # below, for every kind at once
                 pass
             elif how == "read-only folder":     # nothing kept, and nowhere to keep it
@@ -166,8 +174,12 @@ def test_a_damaged_cache_costs_the_next_run_nothing_but_time_and_is_healed(clean
             broken = [f"{kind}: {entry.name}" for kind, entries in damaged.items()
                       for entry in entries if not sound(kind, entry)]
             assert not broken, f"not healed by the run after the damage: {broken}\n{report}"
-        else:                                               # said, not silently slower
-            assert "cannot" in done.stderr, report
+        else:                                               # said, each where it can be
+            said = {"folder is a file": [f"cannot hold {cache / 'c' / 'objects'}", f"cannot hold {cache / 'xla'}"],
+                    "read-only folder": ["cannot keep lstm_step", "cannot keep the trained network"],
+                    "cache is a file": [f"cannot hold {cache / 'c'}", "cannot keep the trained network"]}[how]
+            missing = [s for s in said if s not in done.stderr]
+            assert not missing, (missing, report)
     finally:
         for path in [cache, *cache.rglob("*")] if cache.is_dir() else []:
             if path.is_dir() and not path.is_symlink():

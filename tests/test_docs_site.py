@@ -57,9 +57,10 @@ def test_the_checker_sees_a_split_cell():
 
 
 def markdown_cells(line: str) -> int:
-    """The cells of one Markdown table row: its ``|`` borders, less escaped ones and those in code."""
-    line = re.sub(r"`[^`]*`", "code", line.strip())
-    line = line.replace("\\|", "")
+    """The cells of one Markdown table row: its ``|`` borders, less escaped ones. A ``|`` inside
+    a code span splits the cell too (GFM's rule, and markdown-it's, which MyST uses): only ``\\|``
+    does not."""
+    line = line.strip().replace("\\|", "")
     return line.strip("|").count("|") + 1
 
 
@@ -84,7 +85,8 @@ def markdown_tables(text: str) -> list[list[int]]:
 def test_the_markdown_checker_sees_a_bare_pipe_and_passes_an_escaped_one():
     assert markdown_tables("| a | b |\n|---|---|\n| \\|A1\\| | 2 |\n") == [[2, 2]]
     assert markdown_tables("| a | b |\n|---|---|\n| |A1| | 2 |\n") == [[2, 4]]
-    assert markdown_tables("| a | b |\n|---|---|\n| `x | y` | 2 |\n") == [[2, 2]]
+    assert markdown_tables("| a | b |\n|---|---|\n| `x | y` | 2 |\n") == [[2, 3]]
+    assert markdown_tables("| a | b |\n|---|---|\n| `x \\| y` | 2 |\n") == [[2, 2]]
 
 
 def test_every_markdown_table_the_site_includes_has_its_headers_cells_in_each_row():

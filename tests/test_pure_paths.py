@@ -49,6 +49,7 @@ for name in names:
     if name in ("adapj", "jacobian") and controller._fused is None:
         fallbacks.add("the numpy step")
     out[name] = {"mae": float(result.mae), "fallbacks": sorted(fallbacks)}
+out["plant"] = {"jit": plant.jit}     # False where no compiler is found (chosen up front, unsaid)
 print(json.dumps(out))
 """
 
@@ -79,6 +80,8 @@ def test_compiled_and_pure_closed_loops_agree(key, tmp_path):
                      f"fell back: {pure[name]['fallbacks']}")
     report = "\n".join(lines)
     print(report)
+    # the plant's step: CasADi's JIT in the compiled run, interpreted in the pure one
+    assert compiled["plant"]["jit"] and not pure["plant"]["jit"], (compiled["plant"], pure["plant"])
     for name in CONTROLLERS:
         assert not compiled[name]["fallbacks"], f"{name} did not compile: {compiled[name]['fallbacks']}"
         assert pure[name]["fallbacks"], f"{name}: no pure path ran\n{report}"

@@ -268,6 +268,8 @@ def test_an_existing_out_that_cannot_be_written_is_refused_before_the_work():
         out = root / "out"
         out.mkdir()
         out.chmod(0o555)
+        if os.geteuid() == 0 and shutil.which("setpriv") is None:
+            pytest.skip("running as root without setpriv (util-linux) to drop to user nobody")
         prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"] if os.geteuid() == 0 else []
         if not prefix and os.access(out, os.W_OK):
             pytest.skip("this user writes through a read-only folder")
