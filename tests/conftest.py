@@ -52,8 +52,8 @@ def pytest_collection_modifyitems(config, items):
     global _BESIDE_REALTIME
     others = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) - 1
     realtime = [item.get_closest_marker("realtime") is not None for item in items]
-    _BESIDE_REALTIME = (_WORKER and others > 0 and any(realtime) and not all(realtime)
-                        and config.getvalue("dist") == "loadgroup")   # groups mean nothing to load/worksteal
+    # (not gated on --dist: a worker's config reads "no" there, whatever the controller was given)
+    _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
     if _BESIDE_REALTIME:        # one group a process (--dist loadgroup)
         # (Giving the realtime process a share of the rest after its live tests was tried on
         # 2026-12-22: 13.1-13.6 min for the suite against 11.4 without: docs/performance.md.)
