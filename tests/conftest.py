@@ -55,8 +55,8 @@ def pytest_collection_modifyitems(config, items):
     # (not gated on --dist: a worker's config reads "no" there, whatever the controller was given)
     _BESIDE_REALTIME = _WORKER and others > 0 and any(realtime) and not all(realtime)
     if _BESIDE_REALTIME:        # one group a process (--dist loadgroup)
-        # (Giving the realtime process a share of the rest after its live tests was tried on
-        # 2026-12-22: 13.1-13.6 min for the suite against 11.4 without: docs/performance.md.)
+        # (Giving the realtime process a share of the rest after its live tests was tried, and
+        # made the suite slower: docs/performance.md, "The test suite".)
         rest = itertools.cycle(f"other-{k}" for k in range(others))
         pinned: dict = {}       # same_process(name) -> its process: round-robin put such tests side
         for item, live in zip(items, realtime):   # by side, each compiling what the other did

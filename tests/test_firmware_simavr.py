@@ -65,8 +65,8 @@ def test_the_firmware_watchdog_and_vent(board_path):
     board = ValveBoard(board_path, reset_wait=0.1, timeout=0.2)
     board.send([0.7, 0, 0.3, 0])
     # no command for longer than 250 ms of the board's time. simavr may run slower than real
-    # time on a loaded machine (once, while the suite compiled beside it, 1.5 s of wall time
-    # were not 250 ms of the board's), and any frame, a status request too, restarts the
+    # time on a loaded machine (so 1.5 s of wall time need not be 250 ms of the board's),
+    # and any frame, a status request too, restarts the
     # board's count: so each try waits a longer silence than the last, 1.5 s to 12 s
     for silence in (1.5, 3.0, 6.0, 12.0):
         time.sleep(silence)

@@ -337,8 +337,9 @@ def _drop_damaged_entries(folder) -> None:
     empty, garbage, a folder in its place). JAX never overwrites an entry (its cache's ``put``
     keeps what is there), so a damaged one would fail to read, with a warning, and be compiled
     again in every process for ever; removed, the next compile writes it whole. The check is
-    JAX's own decompression (a private function: where it has gone, nothing is checked), a
-    millisecond an entry."""
+    JAX's own decompression (a private function: where it has gone, nothing is checked).
+    Every entry is read at each trainer start: cheap while the folder holds a few programs, and
+    JAX never prunes it, so a long-used cache makes it slower (docs/performance.md)."""
     try:
         from jax._src.compilation_cache import decompress_executable
     except ImportError:
