@@ -12,7 +12,8 @@ seeded generator. For ARX(k, k), ``s_t = sum_{i<k} Th_i s_{t-1-i} + sum_{j<k} Ps
 the state is the past, ``x_t = [s_{t-1} .. s_{t-k}, a_{t-1} .. a_{t-k}]``, so that
 ``C = [Th_0 .. Th_{k-1}, Ps_0 .. Ps_{k-1}]``, ``D = 0``, ``A`` shifts the past by one step with
 ``C`` as its first block row, ``B`` puts ``a_t`` in, and ``K = [I; 0]``: ARX's noise model is
-fixed by its structure (a model whose ``K`` is estimated, ARMAX or subspace, is not written yet).
+fixed by its structure; :func:`softctl.subspace.fit_subspace` (``identify --structure subspace``)
+estimates a minimal form with its own ``K``.
 
 ``model.json`` (:meth:`InnovationsModel.save`) holds ``A, B, C, D, K, Sigma`` and ``dt_s``;
 ``softctl run --plant-model DIR/model.json`` and ``softctl validate --plant-model`` take it.

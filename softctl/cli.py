@@ -320,11 +320,11 @@ def _cmd_fit(args) -> int:
 
 
 def _cmd_identify(args) -> int:
-    from .identification import identify, parse_orders
+    from .identification import identify, model_name, parse_orders
     from .report_identify import write_identification
 
     data = _load_data(args)
-    report = identify(data, parse_orders(args.orders), args.holdout)
+    report = identify(data, parse_orders(args.orders), args.holdout, structure=args.structure)
     files = write_identification(report, args.out)
     rows = [{"order": m["order"], "params": m["parameters"],
              "free-run fit (%)": ", ".join(f"{v:.1f}" for v in m["fit_percent_free_run"]),
@@ -334,7 +334,7 @@ def _cmd_identify(args) -> int:
             for m in report["models"]]
     print(_table(rows))
     print(f"held-out: the last {report['samples'] - report['train_samples']} of {report['samples']} "
-          f"samples; chosen ARX({report['chosen']['order']}, {report['chosen']['order']}) by "
+          f"samples; chosen {model_name(report)} by "
           f"held-out free-run fit (lowest AIC: order {report['chosen']['lowest_aic_order']})")
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -780,7 +780,11 @@ def _parser() -> argparse.ArgumentParser:
                     "model (model.json: state space and transfer function) and plots.",
         formatter_class=_DefaultsHelp)
     _add_data_options(ident)
-    ident.add_argument("--orders", default="1:3", help="orders to try: 1:3 or 1,2,4")
+    ident.add_argument("--structure", choices=["arx", "subspace"], default="arx",
+                       help="arx: ARX(k, k), its noise model fixed by the structure; subspace: a minimal "
+                            "state space whose noise model (the Kalman gain K) is estimated too")
+    ident.add_argument("--orders", default="1:3", help="orders to try: 1:3 or 1,2,4 (ARX's k; subspace: "
+                       "the state dimension, e.g. 2:6)")
     ident.add_argument("--holdout", type=float, default=0.2, help="fraction held out at the end")
     ident.add_argument("--out", type=Path, default=Path("runs/identify"), help="output folder")
     ident.set_defaults(handler=_cmd_identify)

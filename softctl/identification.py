@@ -37,7 +37,7 @@ import numpy as np
 from .analysis import arx_system
 from .models.identified import InnovationsModel
 
-__all__ = ["identify", "fit_arx", "simulate_arx", "fit_percent", "check_varies", "parse_orders", "signature"]
+__all__ = ["identify", "STRUCTURES", "model_name", "fit_arx", "simulate_arx", "fit_percent", "check_varies", "parse_orders", "signature"]
 
 LAGS = 20
 
@@ -127,16 +127,24 @@ def _whiteness(residuals):
     return 100 * np.mean(np.abs(acf) <= band, axis=0), acf, band
 
 
-def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
-    """Fit and score ARX(k, k) for each ``k`` in ``orders`` (module docstring); the report as a
-    dict, with the chosen model's ``ss`` / ``tf``, its innovations form (``"innovations"``, a
+STRUCTURES = ("arx", "subspace")
+
+
+def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2, structure: str = "arx") -> dict:
+    """Fit and score ARX(k, k) for each ``k`` in ``orders`` (module docstring), or with
+    ``structure="subspace"`` a minimal innovations form of each state dimension in ``orders``
+    (:mod:`softctl.subspace`: its noise model ``K`` estimated); the report as a dict, with the
+    chosen model's ``ss`` / ``tf``, its innovations form (``"innovations"``, a
     :class:`softctl.models.identified.InnovationsModel`: the noise model with ``Sigma`` the
     training residuals' covariance, what ``softctl run --plant-model`` simulates) and the arrays
     for plots under ``"_arrays"``."""
-    import control as ct
 
     if not 0 < holdout < 1:
         raise ValueError(f"holdout must lie in (0, 1), got {holdout}")
+    if structure not in STRUCTURES:
+        raise ValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
+    if structure == "subspace":
+        return _identify_subspace(dataset, orders, holdout)
     s, a = dataset.s, dataset.a
     n = len(dataset)
     n_train = int(round((1 - holdout) * n))
@@ -170,11 +178,24 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
                        "Theta": [m.tolist() for m in Theta], "Psi": [m.tolist() for m in Psi]})
         arrays[k] = {"simulated": simulated, "acf": acf, "band": band, "system": system,
                      "arx": (Theta, Psi, sigma)}
+    return _report(dataset, orders, holdout, n, n_train, s_test, models, arrays, "arx",
+                   lambda k: InnovationsModel.from_arx(*arrays[k]["arx"], dataset.dt, source=f"ARX({k}, {k})"))
+
+
+def model_name(report: dict, order: int | None = None) -> str:
+    """``"ARX(3, 3)"`` or ``"subspace n = 4"``: the report's chosen model, or its model of ``order``."""
+    k = report["chosen"]["order"] if order is None else order
+    return f"subspace n = {k}" if report.get("structure") == "subspace" else f"ARX({k}, {k})"
+
+
+def _report(dataset, orders, holdout, n, n_train, s_test, models, arrays, structure, innovations):
+    import control as ct
+
     best = max(models, key=lambda m: np.mean(m["fit_percent_free_run"]))
     k = best["order"]
     system = arrays[k]["system"]
     return {"samples": n, "train_samples": n_train, "holdout": holdout, "dt_s": dataset.dt,
-            "orders": list(orders), "models": models,
+            "structure": structure, "orders": list(orders), "models": models,
             "fit_percent_free_run": best["fit_percent_free_run"],
             "fit_percent_one_step": best["fit_percent_one_step"],
             "chosen": {"order": k, "by": "held-out free-run fit",
@@ -182,8 +203,51 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2) -> dict:
                        "A": system.A.tolist(), "B": system.B.tolist(), "C": system.C.tolist(),
                        "D": system.D.tolist(), "dt_s": dataset.dt},
             "ss": system, "tf": ct.ss2tf(system),
-            "innovations": InnovationsModel.from_arx(*arrays[k]["arx"], dataset.dt, source=f"ARX({k}, {k})"),
+            "innovations": innovations(k),
             "_arrays": {"time": np.arange(n - n_train + 1) * dataset.dt, "measured": s_test, **arrays[k]}}
+
+
+def _identify_subspace(dataset, orders, holdout) -> dict:
+    """:func:`identify`'s subspace branch: each ``n`` in ``orders`` a state dimension, scored as
+    ARX is, the held-out part's first ``horizon`` samples setting the state (one-step predictor)."""
+    import control as ct
+
+    from .subspace import default_horizon, fit_subspace, free_run, predict
+
+    s, a = dataset.s, dataset.a
+    n = len(dataset)
+    n_train = int(round((1 - holdout) * n))
+    warm = default_horizon(max(orders))
+    if n - n_train < 10 + warm:
+        raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and warm up {warm} samples")
+    check_varies(s[: n_train + 1], "the training part")
+    s_train, a_train = s[: n_train + 1], a[:n_train]
+    s_test, a_test = s[n_train:], a[n_train:]
+    models, arrays = [], {}
+    for order in orders:
+        model = fit_subspace(s_train, a_train, order, dataset.dt)
+        _, x_train = predict(model, s_train, a_train)
+        s_hat, x_test = predict(model, s_test, a_test)
+        simulated = np.vstack([s_hat[:warm], free_run(model, x_test[warm], a_test[warm:])])
+        residuals = (s_test - s_hat)[warm:]
+        white, acf, band = _whiteness(residuals)
+        train_residuals = (s_train - predict(model, s_train, a_train)[0])[warm:]
+        train_residuals = train_residuals[np.isfinite(train_residuals).all(axis=1)]
+        sigma = np.atleast_2d(np.cov(train_residuals.T, bias=True))
+        ds, da = s.shape[1], a.shape[1]
+        parameters = order * (order + da + 2 * ds)               # A, B, K and C
+        aic = float(train_residuals.shape[0] * np.log(max(np.linalg.det(sigma), 1e-300)) + 2 * parameters)
+        system = ct.ss(model.A, model.B, model.C, model.D, dataset.dt)
+        models.append({"order": order, "parameters": parameters, "aic": aic,
+                       "fit_percent_free_run": fit_percent(s_test[warm:], simulated[warm:]).tolist(),
+                       "fit_percent_one_step": fit_percent(s_test[warm:], s_hat[warm:]).tolist(),
+                       "whiteness_percent": white.tolist(),
+                       "poles": [[float(p.real), float(p.imag)] for p in system.poles()],
+                       "K": model.K.tolist(), "Sigma": model.Sigma.tolist()})
+        arrays[order] = {"simulated": simulated, "acf": acf, "band": band, "system": system, "model": model,
+                         "x0_held_out": x_test[warm]}
+    return _report(dataset, orders, holdout, n, n_train, s_test, models, arrays, "subspace",
+                   lambda k: arrays[k]["model"])
 
 
 def signature(dataset, n_fit: int = 100) -> dict:

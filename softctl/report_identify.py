@@ -40,6 +40,8 @@ def identification_record(report: dict) -> dict:
 def write_identification(report: dict, out) -> list[Path]:
     import matplotlib.pyplot as plt
 
+    from .identification import model_name
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "identify.json", out / "model.json", out / "free_run.png", out / "residual_acf.png"]
@@ -51,14 +53,14 @@ def write_identification(report: dict, out) -> list[Path]:
         "tf": {"num": [[np.asarray(tf.num[i][j]).tolist() for j in range(tf.ninputs)] for i in range(tf.noutputs)],
                "den": [[np.asarray(tf.den[i][j]).tolist() for j in range(tf.ninputs)] for i in range(tf.noutputs)]},
         "inputs": "a (actions)", "outputs": "s (mm)"}, indent=2) + "\n")
-    arrays, k = report["_arrays"], report["chosen"]["order"]
+    arrays = report["_arrays"]
     measured, simulated = arrays["measured"], arrays["simulated"]
     ds = measured.shape[1]
     fig, axes = plt.subplots(ds, 1, figsize=(11, 2.8 * ds), constrained_layout=True, squeeze=False)
     for i, ax in enumerate(axes[:, 0]):
         ax.plot(arrays["time"], measured[:, i], "k", lw=1, label="measured")
         ax.plot(arrays["time"], simulated[:, i], color="tab:red", lw=1,
-                label=f"ARX({k}, {k}) free run: fit {report['fit_percent_free_run'][i]:.1f} %")
+                label=f"{model_name(report)} free run: fit {report['fit_percent_free_run'][i]:.1f} %")
         ax.set_ylabel(f"s[{i}] (mm)")
         ax.legend(fontsize=8, loc="upper right")
         ax.grid(alpha=0.3)
@@ -74,7 +76,7 @@ def write_identification(report: dict, out) -> list[Path]:
     ax.axhspan(-band, band, color="0.85", label="99 % band of a white residual")
     ax.set_xlabel("lag (steps)")
     ax.set_ylabel("autocorrelation")
-    ax.set_title(f"one-step residuals of ARX({k}, {k}) on the held-out part")
+    ax.set_title(f"one-step residuals of {model_name(report)} on the held-out part")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.savefig(files[3], dpi=100)
