@@ -59,6 +59,7 @@ def controller_record(controller, dt: float | None = None) -> dict:
                    "learn": controller.learn, "action_bounds": list(controller.action_bounds),
                    **controller._update_options}
         options.pop("rule")
+        options["compiled_update"] = options.pop("compiled")     # the regression's name, the constructor's
         kind = "mpc"
     elif isinstance(controller, Jacobian):
         names, mats = ("J",), (controller._J0,)

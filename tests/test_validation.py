@@ -283,3 +283,23 @@ def test_an_existing_out_that_cannot_be_written_is_refused_before_the_work():
         assert list(out.iterdir()) == []
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.mark.parametrize("name", ["adapj", "mpc", "jacobian"])
+def test_every_savable_controller_round_trips_through_its_file(tmp_path, name):
+    """A controller file loads back into the controller it was saved from: its options by the
+    constructor's names (MPC's ``compiled_update`` was once written under the regression's
+    ``compiled``, and the file could not be loaded), and the same actions on the same run."""
+    from softctl.controller_files import load_controller
+    from softctl.experiment import make_controller, make_plant
+    from softctl.runner import run
+    from softctl.tasks import spiral
+
+    plant = make_plant("pneumatic", seed=0)
+    controller = make_controller(name, plant, seed=0)
+    path = save_controller(controller, tmp_path / f"{name}.json", plant.dt)
+    task = spiral(dt=plant.dt)
+    task = type(task)(task.name, task.sd[:80], task.dt)
+    first = run(make_plant("pneumatic", seed=1), load_controller(path), task, seed=1)
+    again = run(make_plant("pneumatic", seed=1), controller, task, seed=1)
+    assert np.allclose(first.a, again.a, atol=1e-9)
