@@ -211,6 +211,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     "rig": {"params": {"fill_time": 0.07, "vent_time": 0.14, "damping": 0.007},
             "pressure_noise": 0.1},
     "smooth": {"params": {}, "pressure_noise": 0.0},
+    # Calibrated on the real recording (../shared/data/real_rig_babble.csv, 5000 samples at 10 Hz,
+    # the last 20 % held out), from the "rig" reading's start and default bounds, by
+    #   softctl calibrate --plant pneumatic --data real_rig_babble.csv --s-columns x,y
+    #       --a-columns a_h,a_v --time-column t --action-scale 50
+    # (IPOPT Solve_Succeeded, 38 iterations; the noise by prediction error). fill_time ends on
+    # its upper bound and vent_time on its lower one (calibration.json's "at_bound"): widening
+    # them moves damping onto its bound instead and IPOPT stops unconverged (docs/twins.md).
+    # The reading is kept as the data gave it, bounds and all, not tuned toward any figure.
+    "recorded": {"params": {"pressure_gain": 0.017694, "damping": 0.011959, "fill_time": 0.35,
+                            "vent_time": 0.028},
+                 "pressure_noise": 0.105, "noise_std": 0.273,
+                 "source": "softctl calibrate on real_rig_babble.csv (the AdapJ authors' rig, 10 Hz)"},
 }
 
 
@@ -224,14 +236,16 @@ class PneumaticManipulator(SimulatedPlant):
         0.8 mm (3, stiffer). Sets ``spring_wire``.
     dt : float
         Control period, s (0.1 = 10 Hz; the paper also uses 8 and 15 Hz).
-    noise_std : float
-        Tracker noise, mm (default 0.1).
+    noise_std : float, optional
+        Tracker noise, mm (the preset's if not given: 0.273 for ``"recorded"``, else 0.1).
     seed : int, optional
         Seeds the tracker noise and the pressure fluctuations.
-    preset : {"rig", "smooth"}
+    preset : {"rig", "smooth", "recorded"}
         ``"rig"`` (default): the reading fitted to a real rig's signature under random-walk
         babbling (``PRESETS``' table): faster valves and bending, pressure fluctuations.
         ``"smooth"``: the first release's reading, cleaner and more linear than a real rig.
+        ``"recorded"``: ``softctl calibrate`` on a real rig's recording, its noise included
+        (two of its parameters on their bounds: ``PRESETS``).
     pressure_noise : float, optional
         Rms of the pressures' random kicks per 0.1 s, normalised (the preset's if not given).
     **params
@@ -240,7 +254,7 @@ class PneumaticManipulator(SimulatedPlant):
 
     name = "pneumatic"
 
-    def __init__(self, robot: int = 1, *, dt: float = 0.1, noise_std: float = 0.1,
+    def __init__(self, robot: int = 1, *, dt: float = 0.1, noise_std: float | None = None,
                  seed: int | None = None, method: str = "radau", preset: str = "rig",
                  pressure_noise: float | None = None, **params):
         if robot not in ROBOTS:
@@ -248,6 +262,8 @@ class PneumaticManipulator(SimulatedPlant):
         if preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
         params = {"spring_wire": ROBOTS[robot], **PRESETS[preset]["params"], **params}
+        if noise_std is None:
+            noise_std = PRESETS[preset].get("noise_std", 0.1)
         super().__init__(_model(), dt=dt, noise_std=noise_std, seed=seed, method=method, **params)
         self.robot, self.preset = robot, preset
         noise = PRESETS[preset]["pressure_noise"] if pressure_noise is None else pressure_noise

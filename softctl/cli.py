@@ -32,8 +32,9 @@ DEFAULT_TASKS = {"finger": "sine-steps", "pneumatic": "spiral"}
 # calibrate warns above this many samples (issue 35: a million rows built for minutes, silently)
 LARGE_CALIBRATION = 20000
 _PRESET_HELP = ("the plant's reading: finger default (10 Hz) or paper (5 Hz, actuator lag: the "
-                "paper's initial matrices); pneumatic rig (a real rig's signature) or smooth "
-                "(the first release's). Default: the first of each")
+                "paper's initial matrices); pneumatic rig (a real rig's signature), smooth "
+                "(the first release's) or recorded (calibrated on a real rig's recording). "
+                "Default: the first of each")
 
 
 def _table(rows: list[dict]) -> str:
@@ -90,9 +91,9 @@ def _cmd_run(args) -> int:
             for key in ("rule", "trust_radius"):
                 if getattr(args, key) is not None:
                     options[key] = getattr(args, key)
-        from .experiment import babble_kind
+        from .experiment import initial_kind
         n = args.fit_samples or CONTROLLERS[args.controller][1]
-        kind = args.babble_kind or babble_kind(plant)
+        kind = args.babble_kind or initial_kind(args.controller, plant)
         if not args.quiet:
             print(f"initialising {args.controller} on {getattr(plant, 'name', args.plant)} "
                   f"({n} {kind} babbling samples, seed {args.seed})", file=sys.stderr)
@@ -221,8 +222,9 @@ def _add_init_options(parser) -> None:
                         help="babbling: 'hold' (random levels held 1-5 steps), 'walk' (a random "
                              "walk of +-0.14 per step, the rig-safe kind), 'prbs' (a random binary "
                              "signal, +-1 held 1-5 steps) or 'multisine' (10 sines with random phases, "
-                             "peak 1; softctl.babble). Default: walk on the pneumatic manipulator's "
-                             "rig reading, hold elsewhere")
+                             "peak 1; softctl.babble). Default: the controller's tuned kind on the "
+                             "reading (softctl tune's second stage), else walk on the pneumatic "
+                             "manipulator's rig reading and hold elsewhere; hil run: hold")
     parser.add_argument("--controller-file", type=Path, default=None,
                         help="a controller saved by `softctl fit --save`, run instead of fitting one")
 
@@ -456,10 +458,10 @@ def _cmd_tune(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .experiment import plant_for_preset
-    from .reproduce import PLANTS, REPRODUCTIONS
+    from .reproduce import PAPER, PLANTS, REPRODUCTIONS
 
     presets = {plant_for_preset(p): p for p in args.preset or []}
-    names = list(REPRODUCTIONS) if args.name == "all" else [args.name]
+    names = list(PAPER) if args.name == "all" else [args.name]
     ON: dict[str, Any] = dict(PLANTS)
     if args.name != "all" and presets and ON[args.name] not in presets:
         raise ValueError(f"{args.name} runs on the {ON[args.name]}; --preset {', '.join(presets.values())} "
@@ -474,6 +476,12 @@ def _cmd_reproduce(args) -> int:
     for name in names:
         out = args.out if len(names) == 1 else args.out / name
         options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
+        if args.babble_kind is not None:
+            if name not in ("table4.1", "table4.2"):
+                if args.name != "all":
+                    raise ValueError(f"--babble-kind applies to table4.1 and table4.2, not {name}")
+            else:
+                options["babble_kind"] = args.babble_kind
         if name == "table4.2" and ahead is not None:
             ahead.join()
         say(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
@@ -486,6 +494,8 @@ def _cmd_reproduce(args) -> int:
             outcome = REPRODUCTIONS[name](out, progress=loud and not args.no_progress, **options)
         report[name] = {"rows": outcome["rows"], "files": outcome["files"]}
         if not outcome["rows"] or "mae_mm" not in outcome["rows"][0]:
+            if name == "twins":
+                say(Path(outcome["files"][1]).read_text().rstrip())
             say("wrote " + ", ".join(outcome["files"]))
             continue
         from .reproduce.report import comparison_cells
@@ -853,13 +863,18 @@ def _parser() -> argparse.ArgumentParser:
         description="Regenerate a table or figure of the paper in simulation, print our numbers "
                     "beside the paper's, and write OUT/NAME.json, OUT/NAME.md and the figure.",
         formatter_class=_DefaultsHelp)
-    reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"], help="what to reproduce")
+    reproduce.add_argument("name", choices=sorted(REPRODUCTIONS) + ["all"],
+                           help="what to reproduce: a table or figure of the paper, all of them, or twins "
+                                "(softctl's own check that its twins predict closed loops; not in all)")
     reproduce.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress output")
     _add_output_options(reproduce)
     reproduce.add_argument("--preset", action="append", default=None,
                            help="a plant reading, for the reproductions on that plant; repeat for "
                                 "both (e.g. --preset paper --preset smooth). " + _PRESET_HELP)
+    reproduce.add_argument("--babble-kind", choices=BABBLE_KINDS, default=None,
+                           help="Tables 4.1 and 4.2: initialise every controller from this kind of "
+                                "babbling (default: each controller's tuned kind)")
     reproduce.add_argument("--no-cache", action="store_true",
                                help="train every network anew: read nothing from, and write nothing to, softctl's cache of trained networks (softctl.cache)")
     reproduce.set_defaults(handler=_cmd_reproduce)
@@ -895,7 +910,7 @@ def _parser() -> argparse.ArgumentParser:
                               "with the key in the environment variable NAME")
     emulate.add_argument("--robot", type=int, default=1, choices=(1, 2, 3),
                          help="which of the paper's three manipulators is simulated")
-    emulate.add_argument("--preset", default=None, choices=("rig", "smooth"),
+    emulate.add_argument("--preset", default=None, choices=("rig", "smooth", "recorded"),
                          help="the simulated manipulator's reading (default: rig)")
     emulate.add_argument("--time-scale", type=float, default=1.0,
                          help="simulated seconds per wall-clock second")

@@ -21,7 +21,7 @@ from .dataset import babble
 from .tasks import TASKS
 
 __all__ = ["PLANTS", "PRESETS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller",
-           "reading", "tuned", "plant_for_preset", "babble_kind", "model_plant", "twin_params"]
+           "reading", "tuned", "plant_for_preset", "babble_kind", "initial_kind", "model_plant", "twin_params"]
 
 
 def _finger(**kw):
@@ -38,7 +38,7 @@ PLANTS = {"finger": _finger, "pneumatic": _pneumatic}
 
 # plant -> its readings (the models' PRESETS), the default first. The names are distinct
 # across plants, so a preset's name alone says which plant it belongs to.
-PRESETS = {"finger": ("default", "paper"), "pneumatic": ("rig", "smooth")}
+PRESETS = {"finger": ("default", "paper"), "pneumatic": ("rig", "smooth", "recorded")}
 
 
 def plant_for_preset(preset: str) -> str:
@@ -59,8 +59,20 @@ BABBLE_KIND = {"pneumatic": "walk"}
 
 
 def babble_kind(plant) -> str:
-    """``"walk"`` or ``"hold"``: how controllers are initialised on this plant (``BABBLE_KIND``)."""
+    """``"walk"`` or ``"hold"``: the reading's default excitation (``BABBLE_KIND``), the one its
+    controllers' hyperparameters are tuned under (:mod:`softctl.tuning`'s first stage)."""
     return BABBLE_KIND.get(reading(plant), "hold")
+
+
+_reading_kind = babble_kind          # for make_controller, whose babble_kind is its argument
+
+
+def initial_kind(name: str, plant) -> str:
+    """The excitation ``name`` is initialised from on ``plant``: its tuned ``babble_kind``
+    (:mod:`softctl.tuning`'s second stage chooses it; IFC's network is RNN's, so RNN's), else
+    the reading's default (:func:`babble_kind`)."""
+    own = tuned(reading(plant), "rnn" if name == "ifc" else name).get("babble_kind")
+    return own or babble_kind(plant)
 
 
 def reading(plant) -> str:
@@ -95,7 +107,7 @@ def _mpc(plant, seed, n_samples, data, **options):
 _TRAINED: dict = {}
 
 
-def _rnn(plant, seed, n_samples, data, recorded=None, **options):
+def _rnn(plant, seed, n_samples, data, recorded=None, kind=None, **options):
     from softctl.controllers import RNN
     if recorded is not None:    # data recorded elsewhere: the data themselves are the key
         source = hashlib.sha1(np.ascontiguousarray(recorded.s).tobytes()
@@ -103,7 +115,7 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
     else:
         source = (type(plant).__name__, getattr(plant, "preset", None), getattr(plant, "pressure_noise", None),
                   tuple(plant.params.items()) if hasattr(plant, "params") else None, plant.dt)
-    key = (source, seed, n_samples, tuple(sorted(options.items())))
+    key = (source, kind, seed, n_samples, tuple(sorted(options.items())))
     if key not in _TRAINED:
         from softctl.controllers import rnn_cache as cache
         dataset = data()
@@ -125,11 +137,12 @@ def _rnn(plant, seed, n_samples, data, recorded=None, **options):
     return controller
 
 
-def _ifc(plant, seed, n_samples, data, recorded=None, *, gain=None, **options):
+def _ifc(plant, seed, n_samples, data, recorded=None, kind=None, *, gain=None, **options):
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
     rnn_options = {**tuned(reading(plant), "rnn"), **options}
-    rnn = _rnn(plant, seed, n_samples, data, recorded, **rnn_options)
+    rnn_options.pop("babble_kind", None)             # the data's, not the network's (make_controller)
+    rnn = _rnn(plant, seed, n_samples, data, recorded, kind, **rnn_options)
     return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
 
 
@@ -214,36 +227,46 @@ def _nmpc_twin(plant, seed, n_samples, data, **options):
 # make_controller applies them unless the caller overrides them.
 TUNED: dict[str, dict[str, dict[str, Any]]] = {
     "finger": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-4},
+        "adapj": {"rule": "lm", "trust_radius": 1e-4, "babble_kind": "hold"},
         "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
-        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
+        "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10, "babble_kind": "multisine"},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30, "babble_kind": "hold"},
+        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
         "ifc": {"gain": 1e-3},
         "nmpc": {"horizon": 20, "r_weight": 0.01, "disturbance": True},
     },
     "pneumatic": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-5},
+        "adapj": {"rule": "lm", "trust_radius": 1e-5, "babble_kind": "hold"},
         "jacobian": {"form": "inverse", "settle_steps": 3, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50},
-        "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
-        "ifc": {"gain": 3.38e-3},
+        "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50, "babble_kind": "prbs"},
+        "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
+        "ifc": {"gain": 5.08e-3},
         "nmpc": {"horizon": 10, "r_weight": 1.0, "disturbance": False},
     },
     "finger:paper": {
-        "adapj": {"rule": "lm", "trust_radius": 3e-4},
+        "adapj": {"rule": "lm", "trust_radius": 3e-4, "babble_kind": "multisine"},
         "jacobian": {"form": "inverse", "settle_steps": 10, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 10, "r_weight": 10.0, "window": 10},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 128, "patience": 30},
-        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30},
+        "mpc": {"horizon": 10, "r_weight": 10.0, "window": 10, "babble_kind": "prbs"},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
+        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
         "ifc": {"gain": 1e-3},
         "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": True},
     },
+    # the real rig's recording's calibrated reading (models/pneumatic.py's PRESETS["recorded"]),
+    # tuned on it by the same procedure: `softctl tune --plant pneumatic --preset recorded`
+    "pneumatic:recorded": {
+        "adapj": {"rule": "rls", "trust_radius": 1e-5, "babble_kind": "hold"},
+        "jacobian": {"form": "inverse", "settle_steps": 10, "beta": (1.0, 1.0)},
+        "mpc": {"horizon": 5, "r_weight": 10.0, "window": 50, "babble_kind": "multisine"},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 64, "patience": 10, "babble_kind": "hold"},
+        "ifc": {"gain": 0.19684},
+        "nmpc": {"horizon": 20, "r_weight": 10.0, "disturbance": True},
+    },
     "pneumatic:smooth": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-3},
-        "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30},
-        "ifc": {"gain": 2.25e-3},
+        "adapj": {"rule": "lm", "trust_radius": 1e-3, "babble_kind": "hold"},
+        "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50, "babble_kind": "hold"},
+        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30, "babble_kind": "walk"},
+        "ifc": {"gain": 5.08e-3},
         "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": False},
     },
 }
@@ -294,11 +317,12 @@ def make_task(name: str, dt: float):
 
 
 def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = None,
-                    data=None, tuned_for: str | None = None, **options):
+                    data=None, tuned_for: str | None = None, babble_kind: str | None = None, **options):
     """A controller by name, initialised the paper's way on babbling data from ``plant``.
 
     ``n_samples`` defaults to the paper's amount for that controller (AdapJ: 100);
-    the babbling is of the plant's kind (``babble_kind``); ``data``, a
+    the babbling is of ``babble_kind`` (default: the controller's tuned kind, else the
+    reading's, :func:`initial_kind`); ``data``, a
     :class:`~softctl.Dataset` already recorded (on the rig, say), replaces it; ``tuned_for`` names the reading whose tuned
     hyperparameters apply (default: the plant's own, ``reading(plant)``); ``options`` override
     them (``TUNED``).
@@ -306,9 +330,13 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
     tuned_as = "nmpc" if name == "nmpc-twin" else name       # the twin runs with NMPC's winners
     options = {**tuned(tuned_for or reading(plant), tuned_as), **options}
+    # the excitation: the caller's, else the tuned one (IFC's network is RNN's), else the reading's
+    tuned_kind = options.pop("babble_kind", None) or (
+        tuned(tuned_for or reading(plant), "rnn").get("babble_kind") if name == "ifc" else None)
+    kind = babble_kind or tuned_kind or _reading_kind(plant)
     n = n_samples or paper_samples
-    source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=babble_kind(plant)))
+    source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=kind))
     if builder in (_rnn, _ifc):
-        return builder(plant, seed, n, source, data, **options)
+        return builder(plant, seed, n, source, data, None if data is not None else kind, **options)
     return builder(plant, seed, n, source, **options)
 

@@ -22,6 +22,13 @@ The procedure, the same for each controller:
    --controller NAME`` regenerates them. IFC is tuned on RNN's tuned network
    (its own hyperparameter is the gain); RNN_100 is tuned like RNN, on its
    100 samples; NMPC's twin (``nmpc-twin``) runs with NMPC's winners.
+4. **The excitation** a controller is initialised from is a setting too (issue 34): step 1
+   runs every candidate under the reading's default kind of babbling
+   (``softctl.experiment.babble_kind``); then the winner runs once under each kind of
+   ``KINDS`` (``"hold"``, ``"walk"``, ``"prbs"``, ``"multisine"``: four runs, the same for every
+   controller that babbles), and the lowest MAE's kind joins the winner as ``babble_kind``.
+   The Jacobian (it probes the plant) and NMPC (it knows a model) do not babble and have no
+   such stage; IFC's network is RNN's, so it takes RNN's kind.
 """
 
 from __future__ import annotations
@@ -34,12 +41,15 @@ from typing import Any
 import numpy as np
 
 from . import tasks
-from .experiment import make_controller, make_plant, reading
+from .experiment import babble_kind, make_controller, make_plant, reading
 from .runner import run
 
-__all__ = ["BUDGET", "SEARCH_SPACES", "TuningResult", "candidates", "trial_run", "tune"]
+__all__ = ["BUDGET", "KINDS", "SEARCH_SPACES", "TuningResult", "candidates", "trial_run", "tune", "tune_kind"]
 
 BUDGET = 18
+# step 4: the excitations a winner is run under (softctl.babble's kinds)
+KINDS = ("hold", "walk", "prbs", "multisine")
+BABBLING = ("adapj", "mpc", "rnn", "rnn_100")
 
 _RNN_SPACE = {"learning_rate": [1e-3, 3e-3, 1e-2], "batch_size": [32, 64, 128],
               "patience": [10, 30]}
@@ -67,11 +77,14 @@ class TuningResult:
     best: dict
     trials: list          # [{"params": {...}, "mae_mm": ..., "std_mm": ..., "seconds": ...}]
     seeds: int = 1        # each candidate's runs (tune's seeds)
+    kind_trials: list | None = None   # step 4: [{"babble_kind", "mae_mm", "seconds"}], one per KINDS
 
     def to_dict(self) -> dict:
         record = {"controller": self.controller, "plant": self.plant, "best": self.best,
                   "budget": BUDGET, "task": "tuning" if self.plant.startswith("finger") else "tuning-2d",
                   "trials": self.trials}
+        if self.kind_trials is not None:
+            record["kind_trials"] = self.kind_trials
         return record if self.seeds == 1 else {**record, "seeds": self.seeds}
 
     def margin(self) -> tuple[float, float] | None:
@@ -106,6 +119,10 @@ def trial_run(controller: str, params: dict, *, plant: str = "finger", preset: s
     :class:`softctl.runner.Result` and the controller (trained, for a study to run further).
     ``plant_options``: the plant's parameters and noise over the reading's (a twin's)."""
     p = make_plant(plant, preset=preset, **(plant_options or {}))
+    # step 1 runs under the reading's default excitation, whatever kind TUNED holds now; IFC's
+    # network is RNN's tuned one, its kind included (make_controller)
+    if controller in BABBLING:
+        params = {"babble_kind": babble_kind(p), **params}
     c = make_controller(controller, p, seed=seed, **params)
     return run(p, c, tuning_task(p, p.dt), seed=seed), c
 
@@ -149,6 +166,33 @@ def tune(controller: str, *, plant: str = "finger", preset: str | None = None, b
         trials.append(trial)
         if progress:
             progress(trials[-1])
-    best = min(trials, key=lambda t: t["mae_mm"])["params"]
+    winner = min(trials, key=lambda t: t["mae_mm"])
+    best, kind_trials = winner["params"], None
+    if controller in BABBLING:
+        kind, kind_trials = tune_kind(controller, best, winner["mae_mm"], plant=plant, preset=preset, seed=seed,
+                                      seeds=seeds, progress=progress, plant_options=plant_options)
+        best = {**best, "babble_kind": kind}
     which = reading(make_plant(plant, preset=preset)) + ("+twin" if plant_options else "")
-    return TuningResult(controller, which, best, trials, seeds)
+    return TuningResult(controller, which, best, trials, seeds, kind_trials)
+
+
+def tune_kind(controller: str, best: dict, best_mae: float, *, plant: str = "finger", preset: str | None = None,
+              seed: int = 0, seeds: int = 1, progress=None, plant_options: dict | None = None) -> tuple[str, list]:
+    """Step 4 of the procedure: ``best`` (step 1's winner, ``best_mae`` its MAE under the
+    reading's default kind) run under each kind of ``KINDS``; returns the kind with the lowest
+    MAE (ties: the first in ``KINDS``) and the trials. The default kind's run is step 1's."""
+    default = babble_kind(make_plant(plant, preset=preset))
+    trials: list[dict[str, Any]] = []
+    for kind in KINDS:
+        start = time.perf_counter()
+        if kind == default:
+            mae = best_mae
+        else:
+            mae = float(np.mean([trial_run(controller, {**best, "babble_kind": kind}, plant=plant, preset=preset,
+                                           seed=seed + k, plant_options=plant_options)[0].mae
+                                 for k in range(seeds)]))
+        trials.append({"babble_kind": kind, "mae_mm": mae, "seconds": time.perf_counter() - start,
+                       "step_1": kind == default})
+        if progress:
+            progress({"params": {**best, "babble_kind": kind}, "mae_mm": mae, "seconds": trials[-1]["seconds"]})
+    return str(min(trials, key=lambda t: t["mae_mm"])["babble_kind"]), trials

@@ -124,7 +124,11 @@ def test_the_tuned_options_are_the_winners_their_records_name():
     for reading, controllers in TUNED.items():
         for name, options in controllers.items():
             record = json.loads((root / reading.replace(":", "_") / f"tuning_{name}.json").read_text())
-            winner = min(record["trials"], key=lambda t: t["mae_mm"])["params"]
+            winner = dict(min(record["trials"], key=lambda t: t["mae_mm"])["params"])
+            if "kind_trials" in record:            # step 4: the excitation, chosen after the rest
+                winner["babble_kind"] = min(record["kind_trials"], key=lambda t: t["mae_mm"])["babble_kind"]
+                step_1 = [t for t in record["kind_trials"] if t["step_1"]]
+                assert len(step_1) == 1 and step_1[0]["mae_mm"] == min(t["mae_mm"] for t in record["trials"])
             assert record["best"] == winner, (reading, name)
             assert {k: (tuple(v) if isinstance(v, list) else v) for k, v in winner.items()} == options, \
                 (reading, name, winner, options)

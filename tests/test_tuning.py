@@ -11,9 +11,11 @@ from softctl.tuning import tune, tuning_task
 
 
 def direct(name, params, seed, preset=None):
-    """One candidate's run, made here as the procedure describes it."""
+    """One candidate's run, made here as the procedure describes it: step 1 babbles the
+    reading's default kind (the finger's: held levels) unless the candidate names one."""
     plant = make_plant("finger", preset=preset)
-    controller = make_controller(name, plant, seed=seed, **params)
+    kind = {"babble_kind": "hold"} if name in ("adapj", "mpc", "rnn", "rnn_100") else {}
+    controller = make_controller(name, plant, seed=seed, **{**kind, **params})
     return run(plant, controller, tuning_task(plant, plant.dt), seed=seed).mae
 
 
@@ -41,10 +43,27 @@ def test_several_seeds_rank_the_candidates_by_their_mean():
         assert trial["mae_sd_mm"] == pytest.approx(np.std(by_seed, ddof=1), rel=1e-12)
         assert len(set(by_seed)) == 3                  # the seeds do differ
     ranked = sorted(several.trials, key=lambda t: t["mae_mm"])
-    assert several.best == ranked[0]["params"]
+    assert {k: v for k, v in several.best.items() if k != "babble_kind"} == ranked[0]["params"]
     gap, sd = several.margin()
     assert gap == ranked[1]["mae_mm"] - ranked[0]["mae_mm"] >= 0 and sd == ranked[0]["mae_sd_mm"]
     assert several.to_dict()["seeds"] == 3
+
+
+def test_step_4_runs_the_winner_under_each_kind_and_keeps_the_lowest():
+    """The excitation stage (softctl.tuning, step 4): the winner's run under each of KINDS,
+    the default kind's being step 1's own; the lowest MAE's kind joins the winner."""
+    from softctl.tuning import KINDS
+    result = tune("mpc", plant="finger", budget=2)
+    winner = min(result.trials, key=lambda t: t["mae_mm"])
+    assert [t["babble_kind"] for t in result.kind_trials] == list(KINDS)
+    for trial in result.kind_trials:
+        expected = winner["mae_mm"] if trial["step_1"] else direct("mpc", {**winner["params"],
+                                                                           "babble_kind": trial["babble_kind"]}, 0)
+        assert trial["mae_mm"] == expected
+    assert [t["babble_kind"] for t in result.kind_trials if t["step_1"]] == ["hold"]
+    assert result.best == {**winner["params"], "babble_kind": min(result.kind_trials, key=lambda t: t["mae_mm"])["babble_kind"]}
+    assert len({t["mae_mm"] for t in result.kind_trials}) == len(KINDS)      # the kinds do differ
+    assert tune("jacobian", plant="finger", budget=1).kind_trials is None     # it probes, it does not babble
 
 
 @pytest.mark.parametrize("seeds", [0, -1, 1.5])

@@ -95,7 +95,7 @@ class RNNDefaults:
 class IFCDefaults:
     """IFC: the RNN plus an integral feedback compensation."""
 
-    gain: float = _default(1e-3, "tuning record docs/tuning/finger (the finger's best; the manipulator's chose 0.00338)")
+    gain: float = _default(1e-3, "tuning record docs/tuning/finger (the finger's best; the manipulator's chose 0.00508)")
 
 
 ADAPJ_DEFAULTS = AdapJDefaults()

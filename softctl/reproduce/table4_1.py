@@ -52,9 +52,11 @@ PAPER = [{"scenario": "sine-steps", "controller": name, "mae_mm": mae, "std_mm":
          for name, (mae, std, ms, n, fit) in _PAPER.items()]
 
 
-def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, preset: str | None = None) -> dict:
+def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, preset: str | None = None,
+                       babble_kind: str | None = None) -> dict:
     """Run the comparison on the finger in reading ``preset`` (its default if None); write
-    ``table4.1.json``, ``table4.1.md``, ``fig4.1.png`` and each run."""
+    ``table4.1.json``, ``table4.1.md``, ``fig4.1.png`` and each run. ``babble_kind``: every
+    controller initialised from this kind of babbling (default: each one's tuned kind)."""
     out = Path(out)
     plant = make_plant("finger", preset=preset)
     task = tasks.sine_steps(dt=plant.dt)
@@ -62,7 +64,7 @@ def reproduce_table4_1(out: Path, *, seed: int = 0, progress: bool = True, prese
     for name in ORDER:
         if progress:
             print(f"  {name}: initialising", flush=True)
-        controller = make_controller(name, plant, seed=seed)
+        controller = make_controller(name, plant, seed=seed, babble_kind=babble_kind)
         result = run(plant, controller, task, seed=seed, progress=progress)
         result.save(out / "runs" / name)
         results[name] = result

@@ -34,7 +34,8 @@ import numpy as np
 
 from softctl import tasks
 from softctl.dataset import babble
-from softctl.experiment import babble_kind, make_controller, make_plant, reading, tuned, twin_params
+from softctl.experiment import babble_kind as default_kind
+from softctl.experiment import make_controller, make_plant, reading, tuned, twin_params
 from softctl.runner import run
 
 from .report import write_comparison
@@ -78,7 +79,8 @@ PAPER = [{"scenario": scenario, "controller": name, "mae_mm": mae, "std_mm": std
 _WORKER: dict = {}   # per worker process: the controllers, built once
 
 
-def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, twin: np.ndarray | None):
+def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, twin: np.ndarray | None,
+                kind: str | None = None):
     """The controller ``name`` as initialised on Robot 1 at 10 Hz (built once per process).
 
     NMPC knows a model, not data: ``nmpc`` plans on the scenario's own plant (its robot and
@@ -96,7 +98,7 @@ def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, 
                 controller.n_fit_samples = 5000
             _WORKER[key] = controller
         return _WORKER[key]
-    if (name, preset) not in _WORKER:
+    if (name, preset, kind) not in _WORKER:
         from softctl.controllers import IFC, RNN
         robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
         if name in ("rnn", "ifc"):
@@ -104,27 +106,27 @@ def _controller(name: str, rnn_export: dict, preset: str | None, scenario: str, 
             gain = tuned(reading(robot1), "ifc").get("gain")
             controller = rnn if name == "rnn" else (IFC(rnn) if gain is None else IFC(rnn, gain))
         else:
-            controller = make_controller(name, robot1, seed=0)
-        _WORKER[(name, preset)] = controller
-    return _WORKER[(name, preset)]
+            controller = make_controller(name, robot1, seed=0, babble_kind=kind)
+        _WORKER[(name, preset, kind)] = controller
+    return _WORKER[(name, preset, kind)]
 
 
 def _run_one(name: str, task_name: str, scenario: str, trial: int, rnn_export: dict,
-             preset: str | None = None, twin: np.ndarray | None = None) -> dict:
+             preset: str | None = None, twin: np.ndarray | None = None, kind: str | None = None) -> dict:
     plant = make_plant("pneumatic", preset=preset, robot=SCENARIOS[scenario]["robot"],
                        dt=SCENARIOS[scenario]["dt"], seed=trial)
     task = TASKS[task_name](dt=plant.dt)
-    result = run(plant, _controller(name, rnn_export, preset, scenario, twin), task, seed=trial)
+    result = run(plant, _controller(name, rnn_export, preset, scenario, twin, kind), task, seed=trial)
     return {"controller": name, "task": task_name, "scenario": scenario, "trial": trial,
             "error": result.error, "s": result.s, "step_time": result.step_time,
             "summary": result.summary()}
 
 
-def initial_rnn(preset: str | None = None, rnn_options=None):
+def initial_rnn(preset: str | None = None, rnn_options=None, kind: str | None = None):
     """The RNN every RNN and IFC run of the table starts from: fitted on 5000 babbling samples
     of Robot 1 at 10 Hz (seed 0), read from softctl's cache of trained networks when it is there."""
     robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
-    return make_controller("rnn", robot1, seed=0, **(rnn_options or {}))
+    return make_controller("rnn", robot1, seed=0, **(rnn_options or {}), babble_kind=kind)
 
 
 def train_ahead(preset: str | None = None, rnn_options=None):
@@ -153,13 +155,15 @@ def _train_quietly(preset, rnn_options):
 
 
 def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, trials=TRIALS,
-                       scenarios=None, rnn_options=None, preset: str | None = None, controllers=None) -> dict:
+                       scenarios=None, rnn_options=None, preset: str | None = None, controllers=None,
+                       babble_kind: str | None = None) -> dict:
     """Run the 120 runs; write ``table4.2.json``, ``table4.2.md`` and ``fig4.3.png``.
 
     ``trials``, ``scenarios`` (names of ``SCENARIOS``) and ``rnn_options``
     (e.g. ``{"max_epochs": 3}``) shrink the protocol for quick checks; the
     defaults are the paper's. ``preset``: the manipulator's reading (its default if None).
-    ``controllers``: names of ``CONTROLLERS`` (default: all).
+    ``controllers``: names of ``CONTROLLERS`` (default: all). ``babble_kind``: every controller
+    initialised from this kind of babbling (default: each one's tuned kind).
     """
     scenarios = list(scenarios or SCENARIOS)
     controllers = list(controllers or CONTROLLERS)
@@ -172,13 +176,13 @@ def reproduce_table4_2(out: Path, *, n_jobs: int = 2, progress: bool = True, tri
     if progress:
         print("  initialising on Robot 1 at 10 Hz (RNN: 5000 samples)", flush=True)
     robot1 = make_plant("pneumatic", preset=preset, robot=1, dt=0.1)
-    export = initial_rnn(preset, rnn_options).export()
+    export = initial_rnn(preset, rnn_options, babble_kind).export()
     twin = None
     if "nmpc-twin" in controllers:
         if progress:
             print("  calibrating the twin on Robot 1's 5000 babbling samples", flush=True)
-        twin = twin_params(robot1, 0, 5000, lambda: babble(robot1, 5000, seed=0, kind=babble_kind(robot1)))
-    jobs = [(name, task, scenario, trial, export, preset, twin)
+        twin = twin_params(robot1, 0, 5000, lambda: babble(robot1, 5000, seed=0, kind=default_kind(robot1)))
+    jobs = [(name, task, scenario, trial, export, preset, twin, babble_kind)
             for task in TASKS for scenario in scenarios for name in controllers for trial in trials]
     if progress:
         print(f"  {len(jobs)} runs on {n_jobs} worker(s)", flush=True)
