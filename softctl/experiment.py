@@ -21,7 +21,7 @@ from .dataset import babble
 from .tasks import TASKS
 
 __all__ = ["PLANTS", "PRESETS", "TASKS", "CONTROLLERS", "make_plant", "make_task", "make_controller",
-           "reading", "tuned", "plant_for_preset", "babble_kind", "initial_kind", "model_plant", "twin_params"]
+           "reading", "tuned", "plant_for_preset", "babble_kind", "initial_kind", "tuned_kind", "model_plant", "twin_params"]
 
 
 def _finger(**kw):
@@ -71,8 +71,7 @@ def initial_kind(name: str, plant) -> str:
     """The excitation ``name`` is initialised from on ``plant``: its tuned ``babble_kind``
     (:mod:`softctl.tuning`'s second stage chooses it; IFC's network is RNN's, so RNN's), else
     the reading's default (:func:`babble_kind`)."""
-    own = tuned(reading(plant), "rnn" if name == "ifc" else name).get("babble_kind")
-    return own or babble_kind(plant)
+    return tuned_kind(reading(plant), name) or babble_kind(plant)
 
 
 def reading(plant) -> str:
@@ -141,7 +140,6 @@ def _ifc(plant, seed, n_samples, data, recorded=None, kind=None, *, gain=None, *
     from softctl.controllers import IFC
     # IFC is RNN's trained network plus the gain: the same network, by default
     rnn_options = {**tuned(reading(plant), "rnn"), **options}
-    rnn_options.pop("babble_kind", None)             # the data's, not the network's (make_controller)
     rnn = _rnn(plant, seed, n_samples, data, recorded, kind, **rnn_options)
     return IFC(rnn) if gain is None else IFC(rnn, gain=gain)
 
@@ -274,10 +272,23 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
 
 def tuned(plant_name: str, controller: str) -> dict:
     """The tuned options of ``controller`` on the reading ``plant_name`` (``reading``; {} if never
-    tuned there).
+    tuned there): its constructor's keywords. The excitation it is initialised from, which
+    ``TUNED`` holds beside them, is :func:`tuned_kind`'s.
 
     The real rig (``"rig"``) takes the simulated manipulator's default reading's.
     """
+    options = _tuned_entry(plant_name, controller)
+    options.pop("babble_kind", None)
+    return options
+
+
+def tuned_kind(plant_name: str, controller: str) -> str | None:
+    """The babbling kind ``controller`` was tuned to be initialised from on ``plant_name``
+    (:mod:`softctl.tuning`'s step 4; IFC's network is RNN's, so RNN's); None if none was."""
+    return _tuned_entry(plant_name, "rnn" if controller == "ifc" else controller).get("babble_kind")
+
+
+def _tuned_entry(plant_name: str, controller: str) -> dict:
     plant_name = "pneumatic" if plant_name == "rig" else plant_name
     return dict(TUNED.get(plant_name, {}).get(controller, {}))
 
@@ -331,9 +342,8 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     tuned_as = "nmpc" if name == "nmpc-twin" else name       # the twin runs with NMPC's winners
     options = {**tuned(tuned_for or reading(plant), tuned_as), **options}
     # the excitation: the caller's, else the tuned one (IFC's network is RNN's), else the reading's
-    tuned_kind = options.pop("babble_kind", None) or (
-        tuned(tuned_for or reading(plant), "rnn").get("babble_kind") if name == "ifc" else None)
-    kind = babble_kind or tuned_kind or _reading_kind(plant)
+    kind = babble_kind or options.pop("babble_kind", None) or tuned_kind(tuned_for or reading(plant), tuned_as) \
+        or _reading_kind(plant)
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=kind))
     if builder in (_rnn, _ifc):

@@ -8,8 +8,12 @@ holds no compiler (and whose cache is empty but for the trained networks, so tha
 library stands in for the compiler). AdapJ's step, and the Jacobian's beside its QP, compile
 nothing: their two paths are the fused CasADi step and the numpy one (``fused=False``), which
 the second process takes. The closed
-loop amplifies the last bits of a step, so the two MAEs are held to a bound (``BOUND``), not
-to equality; the figures measured are in ``docs/performance.md``.
+loop amplifies the last bits of a step, so the two MAEs are held to a bound, not to equality:
+``BOUND``, or what one noise draw moves that controller's loop if that is more (the std over
+``DRAWS`` more seeds of the compiled run, relative to their mean). On the manipulator the
+RNN's loop, initialised from held levels, moves by about 7 % from one draw to the next, and
+its two paths part by about 4 %; the others' draws move them by 4-5 %. The figures measured
+are in ``docs/performance.md``.
 """
 
 import json
@@ -23,6 +27,7 @@ import pytest
 
 # |MAE(pure) - MAE(compiled)| / MAE(compiled), at most: docs/performance.md
 BOUND = 0.03
+DRAWS = 4        # more noise seeds of each compiled loop: how far one draw moves it
 CONTROLLERS = ("adapj", "jacobian", "mpc", "rnn", "nmpc")
 STEPS = 300
 # AdapJ's and the Jacobian's steps: CasADi's virtual machine (fused, compiled nowhere) or numpy
@@ -45,17 +50,20 @@ for name in names:
         warnings.simplefilter("always")
         controller = make_controller(name, plant, seed=0, **options.get(name, {}))
         result = softctl.run(plant, controller, task, seed=0)
+        draws = [softctl.run(plant, controller, task, seed=s).mae for s in range(1, 1 + int(sys.argv[5]))]
     fallbacks = {str(w.message).split(":")[0] for w in caught if "compiling" in str(w.message) and "failed (" in str(w.message)}
     if name in ("adapj", "jacobian") and controller._fused is None:
         fallbacks.add("the numpy step")
-    out[name] = {"mae": float(result.mae), "fallbacks": sorted(fallbacks)}
+    spread = float(np.std(draws, ddof=1) / np.mean(draws)) if len(draws) > 1 else 0.0
+    out[name] = {"mae": float(result.mae), "fallbacks": sorted(fallbacks), "draw_spread": spread}
 out["plant"] = {"jit": plant.jit}     # False where no compiler is found (chosen up front, unsaid)
 print(json.dumps(out))
 """
 
 
-def probe(key: str, env: dict, options: dict) -> dict:
-    done = subprocess.run([sys.executable, "-c", PROBE, key, ",".join(CONTROLLERS), str(STEPS), json.dumps(options)],
+def probe(key: str, env: dict, options: dict, draws: int = 0) -> dict:
+    done = subprocess.run([sys.executable, "-c", PROBE, key, ",".join(CONTROLLERS), str(STEPS), json.dumps(options),
+                           str(draws)],
                           capture_output=True, text=True, env=env, timeout=1500)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -67,7 +75,7 @@ def test_compiled_and_pure_closed_loops_agree(key, tmp_path):
     compiled_cache, pure_cache, empty = Path(os.environ["SOFTCTL_CACHE_DIR"]), tmp_path / "pure", tmp_path / "bin"
     empty.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("CC", "SOFTCTL_NO_CACHE")}
-    compiled = probe(key, env, {})
+    compiled = probe(key, env, {}, DRAWS)
     # the trained networks only (training does not compile): the pure run's RNN is the same one
     pure_cache.mkdir()
     for entry in compiled_cache.glob("rnn-*"):
@@ -76,8 +84,8 @@ def test_compiled_and_pure_closed_loops_agree(key, tmp_path):
     lines = []
     for name in CONTROLLERS:
         c, p = compiled[name]["mae"], pure[name]["mae"]
-        lines.append(f"{name}: compiled {c:.6g} mm, pure {p:.6g} mm ({(p - c) / c:+.2%}); "
-                     f"fell back: {pure[name]['fallbacks']}")
+        lines.append(f"{name}: compiled {c:.6g} mm, pure {p:.6g} mm ({(p - c) / c:+.2%}; a draw moves it "
+                     f"{compiled[name]['draw_spread']:.2%}); fell back: {pure[name]['fallbacks']}")
     report = "\n".join(lines)
     print(report)
     # the plant's step: CasADi's JIT in the compiled run, interpreted in the pure one
@@ -86,4 +94,4 @@ def test_compiled_and_pure_closed_loops_agree(key, tmp_path):
         assert not compiled[name]["fallbacks"], f"{name} did not compile: {compiled[name]['fallbacks']}"
         assert pure[name]["fallbacks"], f"{name}: no pure path ran\n{report}"
         c, p = compiled[name]["mae"], pure[name]["mae"]
-        assert abs(p - c) <= BOUND * c, report
+        assert abs(p - c) <= max(BOUND, compiled[name]["draw_spread"]) * c, report

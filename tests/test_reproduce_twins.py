@@ -15,7 +15,7 @@ from softctl.reproduce.twins import GOAL, reproduce_twins
 
 @pytest.mark.same_process("calibration derivatives")
 def test_reproduce_twins_small_case(tmp_path):
-    out = reproduce_twins(tmp_path, truths=["Robot 3"], controllers=["adapj"], tasks=["spiral"], samples=1000,
+    out = reproduce_twins(tmp_path, truths=["Robot 1"], controllers=["adapj"], tasks=["spiral"], samples=1000,
                           seeds=2, twins=["calibrated", "arx"], n_jobs=1, progress=False)
     rows = out["rows"]
     assert [(r["twin"], r["controller"], r["task"]) for r in rows] == [("calibrated", "adapj", "spiral"),
@@ -28,9 +28,9 @@ def test_reproduce_twins_small_case(tmp_path):
     arx = rows[1]
     assert abs(arx["ratio"] - 1) < 0.3, arx
     record = json.loads((tmp_path / "twins.json").read_text())
-    assert record["summary"]["of"] == 2 and record["twins"]["Robot 3"]["arx"]["order"] in (1, 2, 3, 4)
+    assert record["summary"]["of"] == 2 and record["twins"]["Robot 1"]["arx"]["order"] in (1, 2, 3, 4)
     md = (tmp_path / "twins.md").read_text()
-    assert "| Robot 3 | adapj | spiral |" in md and "met in" in md
+    assert "| Robot 1 | adapj | spiral |" in md and "met in" in md
     assert (tmp_path / "twins.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="unknown truths"):
         reproduce_twins(tmp_path, truths=["Robot 4"], progress=False)

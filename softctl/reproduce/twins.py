@@ -65,7 +65,8 @@ def _twins(data, which, progress) -> dict:
         factories["calibrated"] = lambda seed: make_plant("pneumatic", seed=seed, **options)
         about["calibrated"] = {"params": cal["params"], "noise": (cal["noise"] or {}).get("plant_options"),
                                "at_bound": [b["param"] for b in cal["at_bound"]],
-                               "fit_percent_free_run": cal["fit_percent_free_run"]}
+                               "fit_percent_free_run": cal["fit_percent_free_run"],
+                               "ipopt": f"{cal['solver']['status']}, {cal['solver']['iterations']} iterations"}
     for twin, orders, structure in (("arx", (1, 2, 3, 4), "arx"), ("subspace", (2, 3, 4, 5, 6), "subspace")):
         if twin in which:
             report = identify(data, orders=orders, structure=structure)
@@ -177,6 +178,7 @@ def markdown(rows, about, summary) -> str:
         cal = twins_of.get("calibrated", {})
         lines.append(f"- {truth}: calibrated {', '.join(f'{k} {v:.3g}' for k, v in cal.get('params', {}).items())}"
                      + (f" (on a bound: {', '.join(cal['at_bound'])})" if cal.get("at_bound") else "")
+                     + (f", IPOPT {cal['ipopt']}" if cal.get("ipopt") else "")
                      + "".join(f"; {t} order {twins_of[t]['order']}" for t in ("arx", "subspace") if t in twins_of))
     return "\n".join(lines) + "\n"
 
