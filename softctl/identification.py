@@ -145,14 +145,8 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2, structure: str = "
         raise ValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
     if structure == "subspace":
         return _identify_subspace(dataset, orders, holdout)
-    s, a = dataset.s, dataset.a
-    n = len(dataset)
-    n_train = int(round((1 - holdout) * n))
-    if n_train < 10 or n - n_train < 10 + max(orders):
-        raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and fit orders {list(orders)}")
-    check_varies(s[: n_train + 1], "the training part")
-    s_train, a_train = s[: n_train + 1], a[:n_train]
-    s_test, a_test = s[n_train:], a[n_train:]
+    n, n_train, (s_train, a_train), (s_test, a_test) = _split(dataset, holdout, max(orders),
+                                                              f"fit orders {list(orders)}")
     models, arrays = [], {}
     for k in orders:
         Theta, Psi, W = fit_arx(s_train, a_train, k)
@@ -180,6 +174,18 @@ def identify(dataset, orders=(1, 2, 3), holdout: float = 0.2, structure: str = "
                      "arx": (Theta, Psi, sigma)}
     return _report(dataset, orders, holdout, n, n_train, s_test, models, arrays, "arx",
                    lambda k: InnovationsModel.from_arx(*arrays[k]["arx"], dataset.dt, source=f"ARX({k}, {k})"))
+
+
+def _split(dataset, holdout: float, held_least: int, what: str):
+    """``(n, n_train, (s, a) of the training part, (s, a) of the held-out part)``; ValueError
+    when the held-out part is shorter than ``10 + held_least`` or the training part is flat."""
+    s, a = dataset.s, dataset.a
+    n = len(dataset)
+    n_train = int(round((1 - holdout) * n))
+    if n_train < 10 or n - n_train < 10 + held_least:
+        raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and {what}")
+    check_varies(s[: n_train + 1], "the training part")
+    return n, n_train, (s[: n_train + 1], a[:n_train]), (s[n_train:], a[n_train:])
 
 
 def model_name(report: dict, order: int | None = None) -> str:
@@ -214,19 +220,11 @@ def _identify_subspace(dataset, orders, holdout) -> dict:
 
     from .subspace import default_horizon, fit_subspace, free_run, predict
 
-    s, a = dataset.s, dataset.a
-    n = len(dataset)
-    n_train = int(round((1 - holdout) * n))
     warm = default_horizon(max(orders))
-    if n - n_train < 10 + warm:
-        raise ValueError(f"{n} samples are too few to hold out {holdout:.0%} and warm up {warm} samples")
-    check_varies(s[: n_train + 1], "the training part")
-    s_train, a_train = s[: n_train + 1], a[:n_train]
-    s_test, a_test = s[n_train:], a[n_train:]
+    n, n_train, (s_train, a_train), (s_test, a_test) = _split(dataset, holdout, warm, f"warm up {warm} samples")
     models, arrays = [], {}
     for order in orders:
         model = fit_subspace(s_train, a_train, order, dataset.dt)
-        _, x_train = predict(model, s_train, a_train)
         s_hat, x_test = predict(model, s_test, a_test)
         simulated = np.vstack([s_hat[:warm], free_run(model, x_test[warm], a_test[warm:])])
         residuals = (s_test - s_hat)[warm:]
@@ -234,7 +232,7 @@ def _identify_subspace(dataset, orders, holdout) -> dict:
         train_residuals = (s_train - predict(model, s_train, a_train)[0])[warm:]
         train_residuals = train_residuals[np.isfinite(train_residuals).all(axis=1)]
         sigma = np.atleast_2d(np.cov(train_residuals.T, bias=True))
-        ds, da = s.shape[1], a.shape[1]
+        ds, da = s_train.shape[1], a_train.shape[1]
         parameters = order * (order + da + 2 * ds)               # A, B, K and C
         aic = float(train_residuals.shape[0] * np.log(max(np.linalg.det(sigma), 1e-300)) + 2 * parameters)
         system = ct.ss(model.A, model.B, model.C, model.D, dataset.dt)
