@@ -484,7 +484,8 @@ def _cmd_reproduce(args) -> int:
                 options["babble_kind"] = args.babble_kind
         if name == "table4.2" and ahead is not None:
             ahead.join()
-        say(f"reproducing {name} -> {out}" + (f" (preset {options['preset']})" if options else ""), flush=True)
+        say(f"reproducing {name} -> {out}" + "".join(f" ({k.replace('_', ' ')} {v})" for k, v in options.items()),
+            flush=True)
         import contextlib
         import io
         # with --json / -q, what a reproduction prints itself goes to stderr / nowhere

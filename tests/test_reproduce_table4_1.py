@@ -6,9 +6,10 @@ from softctl.cli import main
 
 
 def test_table4_1_writes_the_comparison(tmp_path, capsys):
-    assert main(["reproduce", "table4.1", "--out", str(tmp_path), "--no-progress"]) == 0
+    # every controller from held levels (the finger's tuned kinds but MPC's, which is a multisine)
+    assert main(["reproduce", "table4.1", "--out", str(tmp_path), "--no-progress", "--babble-kind", "hold"]) == 0
     printed = capsys.readouterr().out
-    assert "MAE ± std (mm) paper" in printed and "adapj" in printed
+    assert "MAE ± std (mm) paper" in printed and "adapj" in printed and "(babble kind hold)" in printed
     doc = json.loads((tmp_path / "table4.1.json").read_text())
     rows = {r["controller"]: r for r in doc["rows"]}
     paper = {r["controller"]: r for r in doc["paper"]["rows"]}
@@ -25,3 +26,8 @@ def test_table4_1_writes_the_comparison(tmp_path, capsys):
         assert (tmp_path / "runs" / name / "result.json").exists()
     assert (tmp_path / "fig4.1.png").read_bytes()[:4] == b"\x89PNG"
     assert "| sine-steps | adapj |" in (tmp_path / "table4.1.md").read_text()
+
+
+def test_babble_kind_is_refused_where_no_controller_babbles(tmp_path, capsys):
+    assert main(["reproduce", "fig4.2", "--babble-kind", "walk", "--out", str(tmp_path)]) == 2
+    assert "--babble-kind applies to table4.1 and table4.2, not fig4.2" in capsys.readouterr().err
