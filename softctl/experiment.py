@@ -10,6 +10,7 @@ names such as ``finger``, ``sine-steps`` and ``adapj`` into objects:
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from typing import Any
 
@@ -219,55 +220,19 @@ def _nmpc_twin(plant, seed, n_samples, data, **options):
 
 
 # The hyperparameters softctl.tuning chose for each controller, per plant reading
-# (``reading``), on that reading's tuning task (`softctl tune --plant P [--preset R]
-# --controller all` regenerates them, with every trial, into runs/tuning/READING/;
-# the records of the runs that chose these are docs/tuning/READING/).
-# make_controller applies them unless the caller overrides them.
-TUNED: dict[str, dict[str, dict[str, Any]]] = {
-    "finger": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-4, "babble_kind": "hold"},
-        "jacobian": {"form": "qp", "settle_steps": 10, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 5, "r_weight": 1.0, "window": 10, "babble_kind": "multisine"},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30, "babble_kind": "hold"},
-        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
-        "ifc": {"gain": 1e-3},
-        "nmpc": {"horizon": 20, "r_weight": 0.01, "disturbance": True},
-    },
-    "pneumatic": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-5, "babble_kind": "hold"},
-        "jacobian": {"form": "inverse", "settle_steps": 3, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 10, "r_weight": 1.0, "window": 50, "babble_kind": "prbs"},
-        "rnn": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
-        "ifc": {"gain": 5.08e-3},
-        "nmpc": {"horizon": 10, "r_weight": 1.0, "disturbance": False},
-    },
-    "finger:paper": {
-        "adapj": {"rule": "lm", "trust_radius": 3e-4, "babble_kind": "multisine"},
-        "jacobian": {"form": "inverse", "settle_steps": 10, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 10, "r_weight": 10.0, "window": 10, "babble_kind": "prbs"},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
-        "rnn_100": {"learning_rate": 1e-2, "batch_size": 128, "patience": 30, "babble_kind": "hold"},
-        "ifc": {"gain": 1e-3},
-        "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": True},
-    },
-    # the real rig's recording's calibrated reading (models/pneumatic.py's PRESETS["recorded"]),
-    # tuned on it by the same procedure: `softctl tune --plant pneumatic --preset recorded`
-    "pneumatic:recorded": {
-        "adapj": {"rule": "rls", "trust_radius": 1e-5, "babble_kind": "hold"},
-        "jacobian": {"form": "inverse", "settle_steps": 10, "beta": (1.0, 1.0)},
-        "mpc": {"horizon": 5, "r_weight": 10.0, "window": 50, "babble_kind": "multisine"},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 64, "patience": 10, "babble_kind": "hold"},
-        "ifc": {"gain": 0.19684},
-        "nmpc": {"horizon": 20, "r_weight": 10.0, "disturbance": True},
-    },
-    "pneumatic:smooth": {
-        "adapj": {"rule": "lm", "trust_radius": 1e-3, "babble_kind": "hold"},
-        "mpc": {"horizon": 3, "r_weight": 1.0, "window": 50, "babble_kind": "hold"},
-        "rnn": {"learning_rate": 1e-3, "batch_size": 32, "patience": 30, "babble_kind": "walk"},
-        "ifc": {"gain": 5.08e-3},
-        "nmpc": {"horizon": 5, "r_weight": 0.01, "disturbance": False},
-    },
-}
+# (``reading``), on that reading's tuning task: data, in softctl/tuned.json beside this module
+# (`softctl tune --plant P [--preset R] --controller all` regenerates them, with every trial,
+# into runs/tuning/READING/; the records of the runs that chose these are docs/tuning/READING/,
+# and a test holds the file to them). make_controller applies them unless the caller overrides them.
+def _load_tuned() -> dict[str, dict[str, dict[str, Any]]]:
+    from importlib.resources import files
+    record = json.loads(files("softctl").joinpath("tuned.json").read_text(encoding="utf-8"))
+    return {reading: {name: {k: (tuple(v) if isinstance(v, list) else v) for k, v in options.items()}
+                      for name, options in controllers.items()}
+            for reading, controllers in record["readings"].items()}
+
+
+TUNED: dict[str, dict[str, dict[str, Any]]] = _load_tuned()
 
 
 def tuned(plant_name: str, controller: str) -> dict:
