@@ -784,9 +784,10 @@ def _parser() -> argparse.ArgumentParser:
     fit.set_defaults(handler=_cmd_fit)
 
     ident = sub.add_parser(
-        "identify", help="ARX models of recorded data, scored by held-out free-run simulation",
-        description="Fit ARX(k, k) for each order on the first part of a recording and score "
-                    "them on the held-out rest: free-run simulation fit (per output), one-step fit, "
+        "identify", help="ARX or subspace models of recorded data, scored by held-out free-run simulation",
+        description="Fit ARX(k, k) for each order (or, with --structure subspace, a state space of "
+                    "each state dimension, its noise model estimated) on the first part of a recording "
+                    "and score them on the held-out rest: free-run simulation fit (per output), one-step fit, "
                     "residual whiteness, AIC; choose an order and write OUT/identify.json, the "
                     "model (model.json: state space and transfer function) and plots.",
         formatter_class=_DefaultsHelp)
