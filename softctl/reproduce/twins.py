@@ -25,6 +25,7 @@ A recorded run is one noise draw: its MAE itself moves by a few per cent from dr
 
 from __future__ import annotations
 
+import json
 import tempfile
 from functools import partial
 from pathlib import Path
@@ -147,7 +148,6 @@ def reproduce_twins(out: Path, *, truths=None, controllers=None, tasks=TASKS, sa
     summary = {"goal": f"|ratio - 1| <= {GOAL:.0%} (calibrated twin: every controller; identified: "
                        f"{', '.join(LINEAR)})",
                "met": sum(r["in_goal"] for r in applies), "of": len(applies)}
-    import json
     (out / "twins.json").write_text(json.dumps({"rows": rows, "twins": about, "summary": summary,
                                                 "samples": samples, "seeds": seeds}, indent=2) + "\n")
     (out / "twins.md").write_text(markdown(rows, about, summary))
