@@ -223,7 +223,7 @@ def _add_init_options(parser) -> None:
                              "walk of +-0.14 per step, the rig-safe kind), 'prbs' (a random binary "
                              "signal, +-1 held 1-5 steps) or 'multisine' (10 sines with random phases, "
                              "peak 1; softctl.babble). Default: the controller's tuned kind on the "
-                             "reading (softctl tune's second stage), else walk on the pneumatic "
+                             "reading (softctl tune's step 4), else walk on the pneumatic "
                              "manipulator's rig reading and hold elsewhere; hil run: hold")
     parser.add_argument("--controller-file", type=Path, default=None,
                         help="a controller saved by `softctl fit --save`, run instead of fitting one")
@@ -463,6 +463,10 @@ def _cmd_reproduce(args) -> int:
     presets = {plant_for_preset(p): p for p in args.preset or []}
     names = list(PAPER) if args.name == "all" else [args.name]
     ON: dict[str, Any] = dict(PLANTS)
+    if args.babble_kind is not None and args.name not in ("table4.1", "table4.2"):
+        raise ValueError(f"--babble-kind applies to table4.1 and table4.2, not {args.name}")
+    if args.name != "all" and presets and ON[args.name] is None:
+        raise ValueError(f"{args.name} takes no --preset: it runs on no one plant reading")
     if args.name != "all" and presets and ON[args.name] not in presets:
         raise ValueError(f"{args.name} runs on the {ON[args.name]}; --preset {', '.join(presets.values())} "
                          "is another plant's")
@@ -477,11 +481,7 @@ def _cmd_reproduce(args) -> int:
         out = args.out if len(names) == 1 else args.out / name
         options = {"preset": presets[ON[name]]} if ON[name] in presets else {}
         if args.babble_kind is not None:
-            if name not in ("table4.1", "table4.2"):
-                if args.name != "all":
-                    raise ValueError(f"--babble-kind applies to table4.1 and table4.2, not {name}")
-            else:
-                options["babble_kind"] = args.babble_kind
+            options["babble_kind"] = args.babble_kind
         if name == "table4.2" and ahead is not None:
             ahead.join()
         say(f"reproducing {name} -> {out}" + "".join(f" ({k.replace('_', ' ')} {v})" for k, v in options.items()),

@@ -61,7 +61,7 @@ BABBLE_KIND = {"pneumatic": "walk"}
 
 def babble_kind(plant) -> str:
     """``"walk"`` or ``"hold"``: the reading's default excitation (``BABBLE_KIND``), the one its
-    controllers' hyperparameters are tuned under (:mod:`softctl.tuning`'s first stage)."""
+    controllers' hyperparameters are tuned under (:mod:`softctl.tuning`'s step 1)."""
     return BABBLE_KIND.get(reading(plant), "hold")
 
 
@@ -70,7 +70,7 @@ _reading_kind = babble_kind          # for make_controller, whose babble_kind is
 
 def initial_kind(name: str, plant) -> str:
     """The excitation ``name`` is initialised from on ``plant``: its tuned ``babble_kind``
-    (:mod:`softctl.tuning`'s second stage chooses it; IFC's network is RNN's, so RNN's), else
+    (:mod:`softctl.tuning`'s step 4 chooses it; IFC's network is RNN's, so RNN's), else
     the reading's default (:func:`babble_kind`)."""
     return tuned_kind(reading(plant), name) or babble_kind(plant)
 

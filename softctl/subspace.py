@@ -19,13 +19,14 @@ sec. 10.6; MATLAB's ``n4sid``):
 2. its SVD: the first ``n`` directions span the state; the state sequence is the projection in
    that basis, a fixed linear map of each sample's past window (a finite-memory Kalman filter);
 3. ``C`` by least squares of ``s_t`` on ``x_t`` (``D = 0``: a plant's ``s_t`` cannot see
-   ``a_t``); the residuals are the innovations ``e_t``, ``Sigma`` their covariance;
+   ``a_t``); the residuals are the innovations ``e_t``;
 4. ``[A B K]`` by least squares of ``x_{t+1}`` on ``[x_t; a_t; e_t]`` (the innovations known, the
    state equation is linear in its matrices: the second step of Jansson's SSARX);
 5. ``B`` again, by least squares of the one-step predictor's errors over the whole record with
    ``A``, ``C``, ``K`` held (the predictor is linear in ``B``): the finite-window state carries an
    error into step 4's ``B``, which this removes (on the test's truth, the action's impulse
-   response's error fell by about half).
+   response's error fell by about half). ``Sigma`` is the covariance of the final one-step
+   predictor's innovations over the record.
 
 The state basis is arbitrary (any similarity ``T`` gives the same input-output behaviour), so
 what a test or a user compares are the Markov parameters ``C A^j B`` and ``C A^j K``
@@ -109,6 +110,10 @@ def fit_subspace(s, a, n: int, dt: float, *, horizon: int | None = None, source:
     # 5. B again, by the one-step predictor's errors over the whole record with A, C and K held
     # (linear in B): the state regression's B carries the finite-window state's error
     B, _ = _refit_b(A, C, K, y, u, n, da)
+    # Sigma: the final predictor's innovations over the record (past its first horizon)
+    model = InnovationsModel(A, B, C, np.zeros((ds, da)), K, Sigma, dt)
+    e = (s - predict(model, s, a)[0])[i:]
+    Sigma = np.atleast_2d(np.cov(e[np.isfinite(e).all(axis=1)].T, bias=True))
     return InnovationsModel(A, B, C, np.zeros((ds, da)), K, Sigma, dt,
                             source=source or f"subspace, n = {n}, horizon {i}")
 
@@ -127,9 +132,10 @@ def _refit_b(A, C, K, y, u, n, da):
     Fx, S, k = np.eye(n), np.zeros((n, n * da)), np.zeros(n)
     for t in range(N):
         regressors[t, :, :n], regressors[t, :, n:], known[t] = C @ Fx, C @ S, C @ k
-        Fx = F @ Fx
-        S = F @ S + np.kron(u[t][None, :], np.eye(n))        # d x / d vec(B), vec column-major
-        k = F @ k + (K @ y[t] if ok[t] else 0.0)
+        G = F if ok[t] else A               # a missing s_t: the state runs free, as predict() has it
+        Fx = G @ Fx
+        S = G @ S + np.kron(u[t][None, :], np.eye(n))        # d x / d vec(B), vec column-major
+        k = G @ k + (K @ y[t] if ok[t] else 0.0)
     theta = np.linalg.lstsq(regressors[ok].reshape(-1, n + n * da), (y[ok] - known[ok]).reshape(-1),
                             rcond=None)[0]
     return theta[n:].reshape(da, n).T, theta[:n]

@@ -25,8 +25,9 @@ The procedure, the same for each controller:
 4. **The excitation** a controller is initialised from is a setting too (issue 34): step 1
    runs every candidate under the reading's default kind of babbling
    (``softctl.experiment.babble_kind``); then the winner runs once under each kind of
-   ``KINDS`` (``"hold"``, ``"walk"``, ``"prbs"``, ``"multisine"``: four runs, the same for every
-   controller that babbles), and the lowest MAE's kind joins the winner as ``babble_kind``.
+   ``KINDS`` (``"hold"``, ``"walk"``, ``"prbs"``, ``"multisine"``: three new runs, the default
+   kind's being step 1's own, the same for every controller that babbles), and the lowest MAE's
+   kind joins the winner as ``babble_kind``.
    The Jacobian (it probes the plant) and NMPC (it knows a model) do not babble and have no
    such stage; IFC's network is RNN's, so it takes RNN's kind.
 """

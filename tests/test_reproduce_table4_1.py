@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from softctl.cli import main
 
 
@@ -28,6 +30,13 @@ def test_table4_1_writes_the_comparison(tmp_path, capsys):
     assert "| sine-steps | adapj |" in (tmp_path / "table4.1.md").read_text()
 
 
-def test_babble_kind_is_refused_where_no_controller_babbles(tmp_path, capsys):
-    assert main(["reproduce", "fig4.2", "--babble-kind", "walk", "--out", str(tmp_path)]) == 2
-    assert "--babble-kind applies to table4.1 and table4.2, not fig4.2" in capsys.readouterr().err
+@pytest.mark.parametrize("name", ["fig4.2", "all"])
+def test_babble_kind_is_refused_outside_the_two_tables(tmp_path, capsys, name):
+    assert main(["reproduce", name, "--babble-kind", "walk", "--out", str(tmp_path)]) == 2
+    assert f"--babble-kind applies to table4.1 and table4.2, not {name}" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_preset_is_refused_where_no_plant_reading_is_run(tmp_path, capsys):
+    assert main(["reproduce", "twins", "--preset", "smooth", "--out", str(tmp_path)]) == 2
+    assert "twins takes no --preset" in capsys.readouterr().err

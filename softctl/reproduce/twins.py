@@ -77,19 +77,27 @@ def _twins(data, which, progress) -> dict:
 
 
 def _truth_rows(truth: str, samples: int, controllers, tasks_, seeds: int, twins, progress) -> dict:
-    from softctl import tasks as task_module
-    from softctl.controller_files import load_controller, save_controller
     from softctl.dataset import babble
-    from softctl.experiment import make_controller, make_plant
-    from softctl.runner import run
-    from softctl.validation import validate
+    from softctl.experiment import make_plant
 
     preset, robot = TRUTHS[truth]
     say = (lambda line: print(f"  {truth}: {line}", flush=True)) if progress else None
     truth_plant = lambda seed: make_plant("pneumatic", preset=preset, robot=robot, seed=seed)
     data = babble(truth_plant(0), samples, seed=0, kind="walk")
     built = _twins(data, set(twins) | set(controllers), say)
-    folder = Path(tempfile.mkdtemp(prefix="softctl-twins-"))
+    with tempfile.TemporaryDirectory(prefix="softctl-twins-") as folder:
+        rows = _validated(truth, truth_plant, built, Path(folder), controllers, tasks_, seeds, twins, say)
+    return {"rows": rows, "twins": built["about"]}
+
+
+def _validated(truth, truth_plant, built, folder: Path, controllers, tasks_, seeds, twins, say) -> list:
+    """Each controller recorded on the truth and validated on each twin (the module docstring's 3-4)."""
+    from softctl import tasks as task_module
+    from softctl.controller_files import load_controller, save_controller
+    from softctl.experiment import make_controller, make_plant
+    from softctl.runner import run
+    from softctl.validation import validate
+
     rows = []
     for name in controllers:
         if name == "nmpc":          # plans on the calibrated model, as it would on the rig
@@ -116,7 +124,7 @@ def _truth_rows(truth: str, samples: int, controllers, tasks_, seeds: int, twins
                 if say:
                     say(f"{name} {task_name} on the {twin} twin: measured {report['measured_mae_mm']:.3f}, "
                         f"predicted {report['predicted_mae_mm']:.3f} mm (ratio {report['ratio']:.3f})")
-    return {"rows": rows, "twins": built["about"]}
+    return rows
 
 
 def reproduce_twins(out: Path, *, truths=None, controllers=None, tasks=TASKS, samples: int = 5000,
