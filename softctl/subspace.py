@@ -26,7 +26,7 @@ sec. 10.6; MATLAB's ``n4sid``):
    ``A``, ``C``, ``K`` held (the predictor is linear in ``B``): the finite-window state carries an
    error into step 4's ``B``, which this removes (on the test's truth, the action's impulse
    response's error fell by about half). ``Sigma`` is the covariance of the final one-step
-   predictor's innovations over the record.
+   predictor's innovations over the record (step 3's residuals', if that predictor is unstable).
 
 The state basis is arbitrary (any similarity ``T`` gives the same input-output behaviour), so
 what a test or a user compares are the Markov parameters ``C A^j B`` and ``C A^j K``
@@ -110,10 +110,16 @@ def fit_subspace(s, a, n: int, dt: float, *, horizon: int | None = None, source:
     # 5. B again, by the one-step predictor's errors over the whole record with A, C and K held
     # (linear in B): the state regression's B carries the finite-window state's error
     B, _ = _refit_b(A, C, K, y, u, n, da)
-    # Sigma: the final predictor's innovations over the record (past its first horizon)
-    model = InnovationsModel(A, B, C, np.zeros((ds, da)), K, Sigma, dt)
-    e = (s - predict(model, s, a)[0])[i:]
-    Sigma = np.atleast_2d(np.cov(e[np.isfinite(e).all(axis=1)].T, bias=True))
+    # Sigma: the final predictor's innovations over the record (past its first horizon), unless
+    # that predictor is unstable (A - K C with a pole outside the unit circle: a poor order), whose
+    # errors grow without bound; then the state regression's residuals (step 3) stand
+    if np.abs(np.linalg.eigvals(A - K @ C)).max() < 1:
+        model = InnovationsModel(A, B, C, np.zeros((ds, da)), K, Sigma, dt)
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = (s - predict(model, s, a)[0])[i:]
+        e = e[np.isfinite(e).all(axis=1)]
+        if len(e) > 10 * ds:
+            Sigma = np.atleast_2d(np.cov(e.T, bias=True))
     return InnovationsModel(A, B, C, np.zeros((ds, da)), K, Sigma, dt,
                             source=source or f"subspace, n = {n}, horizon {i}")
 
