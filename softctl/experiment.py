@@ -65,14 +65,11 @@ def babble_kind(plant) -> str:
     return BABBLE_KIND.get(reading(plant), "hold")
 
 
-_reading_kind = babble_kind          # for make_controller, whose babble_kind is its argument
-
-
-def initial_kind(name: str, plant) -> str:
-    """The excitation ``name`` is initialised from on ``plant``: its tuned ``babble_kind``
-    (:mod:`softctl.tuning`'s step 4 chooses it; IFC's network is RNN's, so RNN's), else
-    the reading's default (:func:`babble_kind`)."""
-    return tuned_kind(reading(plant), name) or babble_kind(plant)
+def initial_kind(name: str, plant, tuned_for: str | None = None) -> str:
+    """The excitation ``name`` is initialised from on ``plant``: its tuned ``babble_kind`` on
+    the reading ``tuned_for`` (default: the plant's; :mod:`softctl.tuning`'s step 4 chooses it;
+    IFC's network is RNN's, so RNN's), else the reading's default (:func:`babble_kind`)."""
+    return tuned_kind(tuned_for or reading(plant), name) or babble_kind(plant)
 
 
 def reading(plant) -> str:
@@ -306,9 +303,7 @@ def make_controller(name: str, plant, *, seed: int = 0, n_samples: int | None = 
     builder, paper_samples = _pick(CONTROLLERS, name, "controller")
     tuned_as = "nmpc" if name == "nmpc-twin" else name       # the twin runs with NMPC's winners
     options = {**tuned(tuned_for or reading(plant), tuned_as), **options}
-    # the excitation: the caller's, else the tuned one (IFC's network is RNN's), else the reading's
-    kind = babble_kind or options.pop("babble_kind", None) or tuned_kind(tuned_for or reading(plant), tuned_as) \
-        or _reading_kind(plant)
+    kind = babble_kind or initial_kind(tuned_as, plant, tuned_for)
     n = n_samples or paper_samples
     source = (lambda: data) if data is not None else (lambda: babble(plant, n, seed=seed, kind=kind))
     if builder in (_rnn, _ifc):

@@ -94,7 +94,8 @@ def fit_subspace(s, a, n: int, dt: float, *, horizon: int | None = None, source:
     U, S, _ = np.linalg.svd(O, full_matrices=False)
     M = (U[:, :n] / np.sqrt(S[:n])).T @ Lp            # x_k = M z_p(k), Gamma^+ O
     X = np.full((n, j), np.nan)
-    X[:, np.isfinite(Zp).all(axis=0)] = M @ Zp[:, np.isfinite(Zp).all(axis=0)]
+    past = np.isfinite(Zp).all(axis=0)
+    X[:, past] = M @ Zp[:, past]
     times = np.arange(i, i + j)
     Y, Uk = y[times].T, u[times].T
     # 3. C from s_k = C x_k + e_k
