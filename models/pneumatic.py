@@ -215,9 +215,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # the last 20 % held out), from the "rig" reading's start and default bounds, by
     #   softctl calibrate --plant pneumatic --data real_rig_babble.csv --s-columns x,y
     #       --a-columns a_h,a_v --time-column t --action-scale 50
-    # (IPOPT Solve_Succeeded, 38 iterations; the noise by prediction error). fill_time ends on
-    # its upper bound and vent_time on its lower one (calibration.json's "at_bound"): widening
-    # them moves damping onto its bound instead and IPOPT stops unconverged (docs/twins.md).
+    # (the noise by prediction error). fill_time ends on its upper bound and vent_time on its
+    # lower one (calibration.json's "at_bound"); what widening them does is in docs/twins.md.
     # The reading is kept as the data gave it, bounds and all, not tuned toward any figure.
     "recorded": {"params": {"pressure_gain": 0.017694, "damping": 0.011959, "fill_time": 0.35,
                             "vent_time": 0.028},

@@ -10,10 +10,9 @@ nothing: their two paths are the fused CasADi step and the numpy one (``fused=Fa
 the second process takes. The closed
 loop amplifies the last bits of a step, so the two MAEs are held to a bound, not to equality:
 ``BOUND``, or what one noise draw moves that controller's loop if that is more (the std over
-``DRAWS`` more seeds of the compiled run, relative to their mean). On the manipulator the
-RNN's loop, initialised from held levels, moves by about 7 % from one draw to the next, and
-its two paths part by about 4 %; the others' draws move them by 4-5 %. The figures measured
-are in ``docs/performance.md``.
+``DRAWS`` more seeds of the compiled run, relative to their mean): the claim that the two
+paths part by less than a noise draw moves the loop, as ``docs/performance.md`` makes it with
+the figures measured.
 """
 
 import json
